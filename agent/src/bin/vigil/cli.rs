@@ -1,0 +1,113 @@
+//! Command-line definition of `vigil`.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+/// Vigil operator CLI: status, mission control and the demo.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+pub struct Cli {
+    /// Service prefix of the agent to talk to.
+    #[arg(
+        long,
+        global = true,
+        default_value = "vigil/default",
+        env = "VIGIL_PREFIX"
+    )]
+    pub prefix: String,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Verbs.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Show the agent's status.
+    Status(StatusArgs),
+    /// Start or stop a run.
+    Run(RunArgs),
+    /// Set the active text queries.
+    Queries(QueriesArgs),
+    /// Run the demo: a sensor and an agent on the built-in source, printing the agent's status.
+    Demo(DemoArgs),
+}
+
+/// `vigil status`.
+#[derive(Debug, Args)]
+pub struct StatusArgs {
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Keep printing every N seconds.
+    #[arg(long)]
+    pub watch: Option<f64>,
+    /// Seconds to wait for the answer.
+    #[arg(long, default_value_t = 2.0)]
+    pub timeout: f64,
+}
+
+/// Run kinds on the command line.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum Kind {
+    /// A cleared patrol (reference).
+    Baseline,
+    /// A patrol compared with the baseline.
+    Patrol,
+}
+
+/// `vigil run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// start or stop.
+    #[command(subcommand)]
+    pub action: RunAction,
+}
+
+/// `vigil run start|stop`.
+#[derive(Debug, Subcommand)]
+pub enum RunAction {
+    /// Start a run.
+    Start {
+        /// baseline or patrol.
+        #[arg(long, value_enum)]
+        kind: Kind,
+        /// Site name.
+        #[arg(long)]
+        site: String,
+        /// Baseline run to compare with (patrol; default: the site's latest).
+        #[arg(long)]
+        baseline: Option<String>,
+    },
+    /// Stop the active run.
+    Stop,
+}
+
+/// `vigil queries`.
+#[derive(Debug, Args)]
+pub struct QueriesArgs {
+    /// Query texts, e.g. "small items" "trash".
+    #[arg(required = true)]
+    pub texts: Vec<String>,
+}
+
+/// `vigil demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Frames the sensor publishes.
+    #[arg(long, default_value_t = 300)]
+    pub frames: u64,
+    /// Sensor frame rate (0 = as fast as possible).
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Image width.
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    /// Image height.
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    /// Folder holding vigil-agent and vigil-sensor (default: next to this program).
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+}

@@ -1,0 +1,24 @@
+//! `vigil`: the operator CLI. One file per verb; failures exit non-zero with a clear message.
+
+mod cli;
+mod demo;
+mod queries;
+mod run;
+mod status;
+
+use clap::Parser;
+
+fn main() {
+    agent::logging::init();
+    let args = cli::Cli::parse();
+    let result = match args.command {
+        cli::Command::Status(a) => status::run(&args.prefix, a),
+        cli::Command::Run(a) => run::run(&args.prefix, a),
+        cli::Command::Queries(a) => queries::run(&args.prefix, a),
+        cli::Command::Demo(a) => demo::run(a),
+    };
+    if let Err(e) = result {
+        eprintln!("vigil: error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,122 @@
+//! Client side of the agent's `control` service, used by the `vigil` CLI, the demo, tests and
+//! any local program (the patrol runtime) that wants to steer the agent.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::client::Client;
+use iceoryx2::prelude::*;
+use ipc_types::control::{CodecError, decode, encode};
+use ipc_types::services::{self, Ipc};
+use ipc_types::{AgentStatus, ControlError, ControlRequest, ControlResponse, ServiceNames};
+
+/// Why a control request got no usable answer.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// Bad prefix.
+    #[error(transparent)]
+    Name(#[from] ipc_types::ServiceNameError),
+    /// The service could not be opened (incompatible settings from another version?).
+    #[error(transparent)]
+    Service(#[from] ipc_types::services::ServiceError),
+    /// iceoryx2 failure.
+    #[error("iceoryx2 {0}")]
+    Iceoryx(String),
+    /// No agent serves this prefix.
+    #[error("no agent is serving prefix {0:?} (is vigil-agent running with this prefix?)")]
+    NoAgent(String),
+    /// The agent did not answer in time.
+    #[error("the agent did not answer within {0:?}")]
+    Timeout(Duration),
+    /// The answer could not be decoded.
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+    /// The agent answered with an error.
+    #[error("agent refused: {0}")]
+    Refused(ControlError),
+    /// The agent answered with an unexpected variant.
+    #[error("unexpected answer from the agent")]
+    Unexpected,
+}
+
+/// A connection to one agent's control service.
+pub struct ControlClient {
+    // Field order matters: the port must drop before the node.
+    client: Client<Ipc, [u8], (), [u8], ()>,
+    _node: Node<Ipc>,
+    prefix: String,
+}
+
+impl ControlClient {
+    /// Opens the control service of the agent serving `prefix`. Does not install signal
+    /// handlers (the caller owns the process's signals).
+    pub fn connect(prefix: &str) -> Result<Self, ClientError> {
+        let names = ServiceNames::new(prefix)?;
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(|e| ClientError::Iceoryx(format!("node: {e:?}")))?;
+        let client = services::control_service(&node, &names)?
+            .client_builder()
+            .initial_max_slice_len(1024)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| ClientError::Iceoryx(format!("control client: {e:?}")))?;
+        Ok(Self {
+            client,
+            _node: node,
+            prefix: names.prefix().to_owned(),
+        })
+    }
+
+    /// Sends one request and waits up to `timeout` for the answer.
+    pub fn request(
+        &self,
+        request: &ControlRequest,
+        timeout: Duration,
+    ) -> Result<ControlResponse, ClientError> {
+        let bytes = encode(request)?;
+        let deadline = Instant::now() + timeout;
+        let pending = self
+            .client
+            .loan_slice_uninit(bytes.len())
+            .map_err(|e| ClientError::Iceoryx(format!("loan: {e:?}")))?
+            .write_from_slice(&bytes)
+            .send()
+            .map_err(|e| ClientError::Iceoryx(format!("send: {e:?}")))?;
+        if pending.number_of_server_connections() == 0 {
+            return Err(ClientError::NoAgent(self.prefix.clone()));
+        }
+        loop {
+            match pending.receive() {
+                Ok(Some(response)) => return Ok(decode::<ControlResponse>(response.payload())?),
+                Ok(None) => {}
+                Err(e) => return Err(ClientError::Iceoryx(format!("receive: {e:?}"))),
+            }
+            if Instant::now() >= deadline {
+                return Err(ClientError::Timeout(timeout));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Requests the agent's status.
+    pub fn status(&self, timeout: Duration) -> Result<AgentStatus, ClientError> {
+        match self.request(&ControlRequest::GetStatus, timeout)? {
+            ControlResponse::Status(s) => Ok(*s),
+            ControlResponse::Error(e) => Err(ClientError::Refused(e)),
+            ControlResponse::Ok { .. } => Err(ClientError::Unexpected),
+        }
+    }
+
+    /// Sends a request that answers `Ok` on success; turns `Error` into [`ClientError::Refused`].
+    pub fn command(
+        &self,
+        request: &ControlRequest,
+        timeout: Duration,
+    ) -> Result<ControlResponse, ClientError> {
+        match self.request(request, timeout)? {
+            ControlResponse::Error(e) => Err(ClientError::Refused(e)),
+            other => Ok(other),
+        }
+    }
+}

@@ -1,0 +1,237 @@
+//! Agent configuration: TOML, unknown keys rejected, every default in code.
+//!
+//! `deploy/config/agent.toml` documents every key with its default; a test parses it and
+//! checks that it equals [`AgentConfig::default`], so the file and the code cannot drift.
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+/// Why a configuration could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        /// File path.
+        path: String,
+        /// I/O error.
+        source: std::io::Error,
+    },
+    /// Not valid TOML, an unknown key, or a wrong type.
+    #[error("invalid config {path}: {source}")]
+    Parse {
+        /// File path.
+        path: String,
+        /// Parser error.
+        source: Box<toml::de::Error>,
+    },
+    /// Parsed but a value is out of range.
+    #[error("invalid config value: {0}")]
+    Invalid(String),
+}
+
+/// Whole agent configuration.
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgentConfig {
+    /// Shared-memory services.
+    pub ipc: IpcConfig,
+    /// Frame validation.
+    pub ingest: IngestConfig,
+    /// Keyframe selection.
+    pub keyframes: KeyframeConfig,
+    /// Status reporting.
+    pub status: StatusConfig,
+}
+
+/// Shared-memory services.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    /// Prefix of every service name, e.g. `vigil/truck7` → `vigil/truck7/frames`.
+    pub service_prefix: String,
+    /// How often the loop wakes without traffic to serve control requests, milliseconds.
+    pub tick_ms: u64,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            service_prefix: "vigil/default".into(),
+            tick_ms: 20,
+        }
+    }
+}
+
+/// Frame validation limits.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IngestConfig {
+    /// Largest accepted image width, pixels.
+    pub max_width_px: u32,
+    /// Largest accepted image height, pixels.
+    pub max_height_px: u32,
+    /// Accepted deviation of the pose quaternion's norm from 1.
+    pub quaternion_tolerance: f64,
+    /// Largest accepted |translation| component, metres (beyond: a corrupt pose).
+    pub max_abs_translation_m: f64,
+    /// Recompute the payload CRC-32 when the producer stamped one, and reject mismatches.
+    pub verify_checksum: bool,
+    /// At most one log line per rejection reason per this many seconds (the rest are counted).
+    pub reject_log_interval_s: f64,
+    /// Sensor streams whose frame-id sequence is tracked at once (oldest forgotten first).
+    pub max_tracked_streams: usize,
+}
+
+impl Default for IngestConfig {
+    fn default() -> Self {
+        Self {
+            max_width_px: 4096,
+            max_height_px: 4096,
+            quaternion_tolerance: 1e-3,
+            max_abs_translation_m: 100_000.0,
+            verify_checksum: true,
+            reject_log_interval_s: 5.0,
+            max_tracked_streams: 8,
+        }
+    }
+}
+
+/// Keyframe selection (paper §3.1: 5 cm and 0.05 rad).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KeyframeConfig {
+    /// A frame is redundant when a kept keyframe is within this distance…
+    pub min_translation_m: f64,
+    /// …and within this rotation angle.
+    pub min_rotation_rad: f64,
+    /// Most keyframes indexed per run; beyond it new keyframes are refused and counted.
+    pub max_per_run: usize,
+}
+
+impl Default for KeyframeConfig {
+    fn default() -> Self {
+        Self {
+            min_translation_m: 0.05,
+            min_rotation_rad: 0.05,
+            max_per_run: 100_000,
+        }
+    }
+}
+
+/// Status reporting.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StatusConfig {
+    /// Seconds between status lines on stderr (0 = never).
+    pub interval_s: f64,
+}
+
+impl Default for StatusConfig {
+    fn default() -> Self {
+        Self { interval_s: 5.0 }
+    }
+}
+
+impl AgentConfig {
+    /// Parses TOML text and validates ranges.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.to_owned(),
+            source: Box::new(e),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads and parses a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+
+    /// Checks value ranges that serde cannot.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: &str| Err(ConfigError::Invalid(m.to_owned()));
+        if ipc_types::ServiceNames::new(&self.ipc.service_prefix).is_err() {
+            return bad("ipc.service_prefix must be '/'-separated segments of [A-Za-z0-9_.-]");
+        }
+        if self.ipc.tick_ms == 0 || self.ipc.tick_ms > 1000 {
+            return bad("ipc.tick_ms must be in 1..=1000");
+        }
+        let i = &self.ingest;
+        if i.max_width_px == 0
+            || i.max_height_px == 0
+            || i.max_width_px > 16384
+            || i.max_height_px > 16384
+        {
+            return bad("ingest.max_width_px / max_height_px must be in 1..=16384");
+        }
+        if !(i.quaternion_tolerance > 0.0 && i.quaternion_tolerance < 0.5) {
+            return bad("ingest.quaternion_tolerance must be in (0, 0.5)");
+        }
+        if !(i.max_abs_translation_m > 0.0 && i.max_abs_translation_m.is_finite()) {
+            return bad("ingest.max_abs_translation_m must be positive and finite");
+        }
+        if !(i.reject_log_interval_s >= 0.0 && i.reject_log_interval_s.is_finite()) {
+            return bad("ingest.reject_log_interval_s must be >= 0");
+        }
+        if i.max_tracked_streams == 0 || i.max_tracked_streams > 1024 {
+            return bad("ingest.max_tracked_streams must be in 1..=1024");
+        }
+        let k = &self.keyframes;
+        if !(k.min_translation_m >= 0.0 && k.min_translation_m.is_finite()) {
+            return bad("keyframes.min_translation_m must be >= 0");
+        }
+        if !(k.min_rotation_rad >= 0.0 && k.min_rotation_rad <= std::f64::consts::PI) {
+            return bad("keyframes.min_rotation_rad must be in [0, pi]");
+        }
+        if k.max_per_run == 0 {
+            return bad("keyframes.max_per_run must be > 0");
+        }
+        if !(self.status.interval_s >= 0.0 && self.status.interval_s.is_finite()) {
+            return bad("status.interval_s must be >= 0");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn documented_file_equals_defaults() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/config/agent.toml");
+        let cfg = AgentConfig::load(Path::new(path)).unwrap();
+        assert_eq!(cfg, AgentConfig::default());
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_rejected() {
+        assert!(matches!(
+            AgentConfig::from_toml("[ipc]\nprefix = \"x\"\n", "t"),
+            Err(ConfigError::Parse { .. })
+        ));
+        assert!(matches!(
+            AgentConfig::from_toml("bogus = 1\n", "t"),
+            Err(ConfigError::Parse { .. })
+        ));
+        assert!(matches!(
+            AgentConfig::from_toml("[keyframes]\nmax_per_run = 0\n", "t"),
+            Err(ConfigError::Invalid(_))
+        ));
+        assert!(matches!(
+            AgentConfig::from_toml("[ipc]\nservice_prefix = \"a b\"\n", "t"),
+            Err(ConfigError::Invalid(_))
+        ));
+        let partial =
+            AgentConfig::from_toml("[keyframes]\nmin_translation_m = 0.1\n", "t").unwrap();
+        assert_eq!(partial.keyframes.min_translation_m, 0.1);
+        assert_eq!(partial.keyframes.min_rotation_rad, 0.05);
+    }
+}

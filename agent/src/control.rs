@@ -1,0 +1,212 @@
+//! Control requests: runs (start/stop), the query set, status. Pure state handling; the
+//! mission loop moves bytes in and out of the `control` service and calls [`RunRegistry`] and
+//! friends from here.
+//!
+//! Runs are kept in memory for now: a bounded history (oldest forgotten first) from which a
+//! patrol run finds its site's latest baseline. Persisting baselines to disk belongs to the
+//! baseline store.
+
+use std::collections::VecDeque;
+
+use ipc_types::{ControlError, QuerySet, RunKind, RunStatus};
+
+/// Runs of this agent process: the active one and a bounded history.
+#[derive(Debug)]
+pub struct RunRegistry {
+    next_id: u64,
+    active: Option<RunStatus>,
+    history: VecDeque<RunStatus>,
+    capacity: usize,
+    /// Runs forgotten at the bound.
+    pub evicted: u64,
+}
+
+impl RunRegistry {
+    /// Empty registry remembering at most `capacity` finished runs. Run ids start from the
+    /// wall clock in milliseconds so they do not repeat across agent restarts.
+    pub fn new(capacity: usize, first_id: u64) -> Self {
+        Self {
+            next_id: first_id.max(1),
+            active: None,
+            history: VecDeque::new(),
+            capacity: capacity.max(1),
+            evicted: 0,
+        }
+    }
+
+    /// The active run.
+    pub fn active(&self) -> Option<&RunStatus> {
+        self.active.as_ref()
+    }
+
+    /// Mutable active run (to update its keyframe count).
+    pub fn active_mut(&mut self) -> Option<&mut RunStatus> {
+        self.active.as_mut()
+    }
+
+    /// The active run, else the last finished one.
+    pub fn current_or_last(&self) -> Option<&RunStatus> {
+        self.active.as_ref().or_else(|| self.history.back())
+    }
+
+    /// Finished runs remembered.
+    pub fn history_len(&self) -> usize {
+        self.history.len()
+    }
+
+    /// Bound on remembered runs.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Starts a run; fails when one is active, or a patrol has no baseline to compare with.
+    pub fn start(
+        &mut self,
+        kind: RunKind,
+        site: &str,
+        baseline: Option<String>,
+    ) -> Result<RunStatus, ControlError> {
+        let site = site.trim();
+        if site.is_empty()
+            || site.len() > 128
+            || !site
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
+        {
+            return Err(ControlError::BadRequest(
+                "site must be 1..=128 characters of [A-Za-z0-9_.-]".into(),
+            ));
+        }
+        if let Some(a) = &self.active {
+            return Err(ControlError::Conflict(format!(
+                "run {} is active; stop it first",
+                a.name
+            )));
+        }
+        let baseline = match (kind, baseline) {
+            (RunKind::Baseline, Some(_)) => {
+                return Err(ControlError::BadRequest(
+                    "a baseline run does not take a baseline".into(),
+                ));
+            }
+            (RunKind::Baseline, None) => None,
+            (RunKind::Patrol, Some(name)) => {
+                if !self
+                    .history
+                    .iter()
+                    .any(|r| r.kind == RunKind::Baseline && r.site == site && r.name == name)
+                {
+                    return Err(ControlError::Conflict(format!(
+                        "no baseline run {name:?} of site {site:?} is known"
+                    )));
+                }
+                Some(name)
+            }
+            (RunKind::Patrol, None) => {
+                let latest = self
+                    .history
+                    .iter()
+                    .rev()
+                    .find(|r| r.kind == RunKind::Baseline && r.site == site);
+                match latest {
+                    Some(b) => Some(b.name.clone()),
+                    None => {
+                        return Err(ControlError::Conflict(format!(
+                            "site {site:?} has no baseline run yet"
+                        )));
+                    }
+                }
+            }
+        };
+        let run_id = self.next_id;
+        self.next_id += 1;
+        let kind_name = match kind {
+            RunKind::Baseline => "baseline",
+            RunKind::Patrol => "patrol",
+        };
+        let run = RunStatus {
+            run_id,
+            name: format!("{site}-{kind_name}-{run_id}"),
+            site: site.to_owned(),
+            kind,
+            baseline,
+            active: true,
+            keyframes: 0,
+        };
+        self.active = Some(run.clone());
+        Ok(run)
+    }
+
+    /// Stops the active run and remembers it.
+    pub fn stop(&mut self) -> Result<RunStatus, ControlError> {
+        let mut run = self
+            .active
+            .take()
+            .ok_or_else(|| ControlError::Conflict("no run is active".into()))?;
+        run.active = false;
+        if self.history.len() >= self.capacity {
+            self.history.pop_front();
+            self.evicted += 1;
+        }
+        self.history.push_back(run.clone());
+        Ok(run)
+    }
+}
+
+/// Builds the next query set from request texts.
+pub fn next_query_set(current: &QuerySet, texts: &[String]) -> Result<QuerySet, ControlError> {
+    QuerySet::new(current.version + 1, texts).map_err(|e| ControlError::BadRequest(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn patrol_needs_a_baseline_of_its_site() {
+        let mut r = RunRegistry::new(2, 100);
+        assert!(matches!(
+            r.start(RunKind::Patrol, "home", None),
+            Err(ControlError::Conflict(_))
+        ));
+        let b = r.start(RunKind::Baseline, "home", None).unwrap();
+        assert!(matches!(
+            r.start(RunKind::Baseline, "home", None),
+            Err(ControlError::Conflict(_))
+        ));
+        r.stop().unwrap();
+        assert!(matches!(r.stop(), Err(ControlError::Conflict(_))));
+        let p = r.start(RunKind::Patrol, "home", None).unwrap();
+        assert_eq!(p.baseline.as_deref(), Some(b.name.as_str()));
+        assert!(p.run_id > b.run_id);
+        r.stop().unwrap();
+        assert!(matches!(
+            r.start(RunKind::Patrol, "office", None),
+            Err(ControlError::Conflict(_))
+        ));
+        assert!(matches!(
+            r.start(RunKind::Patrol, "home", Some("nope".into())),
+            Err(ControlError::Conflict(_))
+        ));
+        assert!(matches!(
+            r.start(RunKind::Baseline, "bad site", None),
+            Err(ControlError::BadRequest(_))
+        ));
+        // Bounded history: a third finished run evicts the first.
+        r.start(RunKind::Baseline, "office", None).unwrap();
+        r.stop().unwrap();
+        assert_eq!(r.history_len(), 2);
+        assert_eq!(r.evicted, 1);
+    }
+
+    #[test]
+    fn query_sets_are_versioned() {
+        let q = next_query_set(&QuerySet::default(), &["trash".into(), "dishes".into()]).unwrap();
+        assert_eq!(q.version, 1);
+        assert_eq!(q.to_vec(), vec!["trash", "dishes"]);
+        assert!(matches!(
+            next_query_set(&q, &["".into()]),
+            Err(ControlError::BadRequest(_))
+        ));
+    }
+}

@@ -1,0 +1,194 @@
+//! Keyframe selection (paper §3.1): a frame is redundant when some kept keyframe is within
+//! `min_translation_m` **and** `min_rotation_rad` of it; only keyframes go on to detection.
+//!
+//! Kept camera centres are indexed in a kiddo k-d tree, so a decision costs a radius query
+//! instead of a scan over all keyframes. kiddo v5 leaf buckets cannot hold more than their
+//! size of *identical* points (a camera turning in place keeps many keyframes at one
+//! position), so the tree stores each distinct position once and a side table lists the
+//! orientations kept there.
+//!
+//! Bound: at most `max_per_run` keyframes per run. At the bound a frame that would have been a
+//! keyframe is refused (counted in `refused_at_bound`, reported in status); kept keyframes are
+//! never dropped, since later stages refer to them.
+
+use std::collections::HashMap;
+
+use kiddo::SquaredEuclidean;
+
+use crate::config::KeyframeConfig;
+use crate::geometry::{Pose, rotation_angle_between};
+
+/// Outcome of offering a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Decision {
+    /// Kept, with its index in the run.
+    Keyframe(u64),
+    /// A kept keyframe is close in position and orientation.
+    Redundant,
+    /// Would be a keyframe, but the run's keyframe bound is reached.
+    RefusedAtBound,
+}
+
+struct Site {
+    /// Orientations kept at this exact position.
+    quats: Vec<[f64; 4]>,
+}
+
+/// Incremental keyframe selector for one run.
+pub struct KeyframeSelector {
+    cfg: KeyframeConfig,
+    tree: kiddo::KdTree<f64, 3>,
+    sites: Vec<Site>,
+    site_of_position: HashMap<[u64; 3], usize>,
+    kept: u64,
+    /// Frames offered.
+    pub offered: u64,
+    /// Frames refused because the bound was reached.
+    pub refused_at_bound: u64,
+}
+
+impl KeyframeSelector {
+    /// An empty selector.
+    pub fn new(cfg: KeyframeConfig) -> Self {
+        Self {
+            cfg,
+            tree: kiddo::KdTree::new(),
+            sites: Vec::new(),
+            site_of_position: HashMap::new(),
+            kept: 0,
+            offered: 0,
+            refused_at_bound: 0,
+        }
+    }
+
+    /// Keyframes kept so far.
+    pub fn len(&self) -> u64 {
+        self.kept
+    }
+
+    /// True before the first keyframe.
+    pub fn is_empty(&self) -> bool {
+        self.kept == 0
+    }
+
+    /// The configured bound.
+    pub fn capacity(&self) -> usize {
+        self.cfg.max_per_run
+    }
+
+    fn is_redundant(&self, pose: &Pose) -> bool {
+        let r = self.cfg.min_translation_m;
+        let r2 = r * r;
+        // kiddo's `within` is inclusive on the squared radius; the rule is "within 5 cm", also
+        // inclusive, so the two agree.
+        self.tree
+            .within_unsorted::<SquaredEuclidean>(&pose.translation_m, r2)
+            .iter()
+            .any(|nn| {
+                self.sites[nn.item as usize].quats.iter().any(|q| {
+                    rotation_angle_between(q, &pose.quat_xyzw) <= self.cfg.min_rotation_rad
+                })
+            })
+    }
+
+    /// Offers one frame's pose; keeps it if it is not redundant.
+    pub fn offer(&mut self, pose: &Pose) -> Decision {
+        self.offered += 1;
+        if self.is_redundant(pose) {
+            return Decision::Redundant;
+        }
+        if self.kept as usize >= self.cfg.max_per_run {
+            self.refused_at_bound += 1;
+            return Decision::RefusedAtBound;
+        }
+        let key = pose.translation_m.map(f64::to_bits);
+        match self.site_of_position.get(&key) {
+            Some(&i) => self.sites[i].quats.push(pose.quat_xyzw),
+            None => {
+                let i = self.sites.len();
+                self.sites.push(Site {
+                    quats: vec![pose.quat_xyzw],
+                });
+                self.site_of_position.insert(key, i);
+                self.tree.add(&pose.translation_m, i as u64);
+            }
+        }
+        let index = self.kept;
+        self.kept += 1;
+        Decision::Keyframe(index)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::dist2;
+    use proptest::prelude::*;
+
+    fn yaw(t: f64) -> [f64; 4] {
+        [0.0, 0.0, (t / 2.0).sin(), (t / 2.0).cos()]
+    }
+
+    fn naive(poses: &[Pose], cfg: &KeyframeConfig) -> Vec<usize> {
+        let mut kept: Vec<usize> = Vec::new();
+        for (i, p) in poses.iter().enumerate() {
+            let redundant = kept.iter().any(|&k| {
+                dist2(&poses[k].translation_m, &p.translation_m) <= cfg.min_translation_m.powi(2)
+                    && rotation_angle_between(&poses[k].quat_xyzw, &p.quat_xyzw)
+                        <= cfg.min_rotation_rad
+            });
+            if !redundant {
+                kept.push(i);
+            }
+        }
+        kept
+    }
+
+    #[test]
+    fn turning_in_place_keeps_many_keyframes_at_one_position() {
+        // More identical positions than a kiddo bucket (32) holds; 100 × 0.06 rad stays below 2π.
+        let mut s = KeyframeSelector::new(KeyframeConfig::default());
+        let n = (0..100).filter(|i| {
+            let p = Pose {
+                translation_m: [1.0, 2.0, 1.2],
+                quat_xyzw: yaw(*i as f64 * 0.06),
+            };
+            matches!(s.offer(&p), Decision::Keyframe(_))
+        });
+        assert_eq!(n.count(), 100);
+    }
+
+    #[test]
+    fn bound_refuses_and_counts() {
+        let cfg = KeyframeConfig {
+            max_per_run: 3,
+            ..KeyframeConfig::default()
+        };
+        let mut s = KeyframeSelector::new(cfg);
+        for i in 0..5 {
+            s.offer(&Pose {
+                translation_m: [i as f64, 0.0, 0.0],
+                quat_xyzw: yaw(0.0),
+            });
+        }
+        assert_eq!(s.len(), 3);
+        assert_eq!(s.refused_at_bound, 2);
+    }
+
+    proptest! {
+        #[test]
+        fn agrees_with_naive_scan(steps in proptest::collection::vec((-0.04f64..0.04, -0.04f64..0.04, -0.05f64..0.05), 1..300)) {
+            let cfg = KeyframeConfig::default();
+            let mut poses = Vec::new();
+            let (mut x, mut y, mut th) = (0.0, 0.0, 0.0);
+            for (dx, dy, dth) in steps {
+                x += dx; y += dy; th += dth;
+                poses.push(Pose { translation_m: [x, y, 1.2], quat_xyzw: yaw(th) });
+            }
+            let mut s = KeyframeSelector::new(cfg.clone());
+            let ours: Vec<usize> = poses.iter().enumerate()
+                .filter_map(|(i, p)| matches!(s.offer(p), Decision::Keyframe(_)).then_some(i)).collect();
+            prop_assert_eq!(ours, naive(&poses, &cfg));
+        }
+    }
+}

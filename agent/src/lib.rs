@@ -1,0 +1,23 @@
+//! Vigil's change-detection agent: the daemon library behind `vigil-agent` and the operator
+//! CLI `vigil`.
+//!
+//! Organised by pipeline stage, data flowing one way: [`ingest`] (take and validate frames
+//! from shared memory) → [`keyframe`] (drop redundant frames) → later stages. [`mission`]
+//! wires the stages for a run and owns the loop; [`control`] answers the control service;
+//! [`status`] holds the counters everyone reports. Stages never import `mission`, `control`
+//! or the CLI.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
+
+pub mod client;
+pub mod config;
+pub mod control;
+pub mod geometry;
+pub mod ingest;
+pub mod keyframe;
+pub mod logging;
+pub mod mission;
+pub mod ratelog;
+pub mod status;
+
+/// Agent software version (the crate version).
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

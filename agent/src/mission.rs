@@ -1,0 +1,542 @@
+//! The mission: wires ingest → keyframe selection for the active run, serves control
+//! requests, reports status, and owns the loop and its shutdown.
+//!
+//! One thread: an iceoryx2 `WaitSet` wakes on the sensor's frame-ready events and on a short
+//! interval tick (control requests, status line, and a drain of the frame subscriber in case
+//! a producer does not notify). Frames are processed in place in shared memory and released
+//! at once, so the subscriber never holds more than one sample.
+//!
+//! Shutdown ladder: SIGINT/SIGTERM (iceoryx2's handler wakes the WaitSet) or
+//! [`Shutdown::request`] → stop taking frames → log the final status → drop the ports (their
+//! shared memory is released) → return. Nothing here blocks for long, so it completes well
+//! within 2 s.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use iceoryx2::node::CleanupState;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::server::Server;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use ipc_types::control::{decode, encode};
+use ipc_types::services::{self, FRAMES_SUBSCRIBER_BUFFER, Ipc, ServiceError};
+use ipc_types::{
+    AgentStatus, ControlError, ControlRequest, ControlResponse, FrameHeader, KeyframeNotice,
+    QuerySet, QueueFill, ServiceNames,
+};
+use tracing::{debug, error, info, warn};
+
+use crate::config::AgentConfig;
+use crate::control::{RunRegistry, next_query_set};
+use crate::ingest::{
+    RejectReason, Sequence, StreamTracker, ValidFrame, payload_crc, validate_frame,
+};
+use crate::keyframe::{Decision, KeyframeSelector};
+use crate::ratelog::RateLimiter;
+use crate::status::{Counters, Extra, snapshot, status_line};
+
+/// Finished runs remembered in memory.
+const RUN_HISTORY: usize = 64;
+
+/// Errors that stop the mission from starting or running.
+#[derive(Debug, thiserror::Error)]
+pub enum MissionError {
+    /// Bad service prefix.
+    #[error(transparent)]
+    Name(#[from] ipc_types::ServiceNameError),
+    /// A service could not be opened or created.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// An iceoryx2 port, node or waitset could not be created.
+    #[error("iceoryx2 {what}: {detail}")]
+    Iceoryx {
+        /// Which object.
+        what: &'static str,
+        /// The iceoryx2 error.
+        detail: String,
+    },
+}
+
+fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> MissionError {
+    move |e| MissionError::Iceoryx {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// A handle to stop [`run`] from another thread (tests, embedding). Signals work without it.
+#[derive(Debug, Clone, Default)]
+pub struct Shutdown(Arc<AtomicBool>);
+
+impl Shutdown {
+    /// Asks the mission to stop at its next wake-up.
+    pub fn request(&self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+    /// Whether a stop was requested.
+    pub fn requested(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// Why the mission loop ended, and the final status.
+#[derive(Debug)]
+pub struct MissionSummary {
+    /// What ended it.
+    pub reason: &'static str,
+    /// Counters at the end.
+    pub status: AgentStatus,
+}
+
+/// The state the loop mutates: stages and counters, no ports.
+struct State {
+    cfg: AgentConfig,
+    names: ServiceNames,
+    counters: Counters,
+    tracker: StreamTracker,
+    selector: KeyframeSelector,
+    reject_log: RateLimiter<RejectReason>,
+    runs: RunRegistry,
+    queries: QuerySet,
+    last_status_line: Instant,
+}
+
+impl State {
+    fn new(cfg: AgentConfig, names: ServiceNames) -> Self {
+        let now_ms = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(1, |d| d.as_millis() as u64);
+        Self {
+            tracker: StreamTracker::new(cfg.ingest.max_tracked_streams),
+            selector: KeyframeSelector::new(cfg.keyframes.clone()),
+            reject_log: RateLimiter::new(Duration::from_secs_f64(cfg.ingest.reject_log_interval_s)),
+            runs: RunRegistry::new(RUN_HISTORY, now_ms),
+            queries: QuerySet::default(),
+            counters: Counters::default(),
+            last_status_line: Instant::now(),
+            cfg,
+            names,
+        }
+    }
+
+    fn reject(&mut self, reason: RejectReason, header: &FrameHeader) {
+        self.counters.reject(reason);
+        if let Some(suppressed) = self.reject_log.check(reason, Instant::now()) {
+            warn!(
+                reason = reason.name(),
+                stream_id = header.stream_id,
+                frame_id = header.frame_id,
+                suppressed_since_last = suppressed,
+                "rejected frame: {reason}"
+            );
+        }
+    }
+
+    /// Validates one frame and offers it to keyframe selection. Returns the notice to publish
+    /// when it became a keyframe.
+    fn on_frame(&mut self, header: &FrameHeader, payload: &[u8]) -> Option<KeyframeNotice> {
+        self.counters.frames_received += 1;
+        let frame = match validate_frame(header, payload, &self.cfg.ingest) {
+            Ok(f) => f,
+            Err(reason) => {
+                self.reject(reason, header);
+                return None;
+            }
+        };
+        match self.tracker.observe(frame.stream_id, frame.frame_id) {
+            Sequence::Stale => {
+                self.reject(RejectReason::StaleFrameId, header);
+                return None;
+            }
+            Sequence::InOrder { lost, new_stream } => {
+                if new_stream {
+                    info!(
+                        stream_id = frame.stream_id,
+                        first_frame_id = frame.frame_id,
+                        "new sensor stream"
+                    );
+                }
+                if lost > 0 {
+                    debug!(
+                        stream_id = frame.stream_id,
+                        lost, "frames lost before frame {}", frame.frame_id
+                    );
+                }
+            }
+        }
+        self.counters.frames_accepted += 1;
+        self.counters.last_frame = Some((frame.stream_id, frame.frame_id));
+        self.select(&frame, payload)
+    }
+
+    fn select(&mut self, frame: &ValidFrame, payload: &[u8]) -> Option<KeyframeNotice> {
+        match self.selector.offer(&frame.world_from_camera) {
+            Decision::Redundant => None,
+            Decision::RefusedAtBound => {
+                if self.selector.refused_at_bound == 1
+                    || self.selector.refused_at_bound.is_power_of_two()
+                {
+                    warn!(
+                        bound = self.selector.capacity(),
+                        refused = self.selector.refused_at_bound,
+                        "keyframe bound of the run reached; new keyframes refused"
+                    );
+                }
+                None
+            }
+            Decision::Keyframe(index) => {
+                self.counters.keyframes += 1;
+                let run_id = match self.runs.active_mut() {
+                    Some(run) => {
+                        run.keyframes += 1;
+                        run.run_id
+                    }
+                    None => 0,
+                };
+                // Verified already when the producer stamped a CRC; otherwise compute it now so
+                // consumers of the notice can check what they read.
+                let crc = if self.cfg.ingest.verify_checksum && frame.payload_crc32 != 0 {
+                    frame.payload_crc32
+                } else {
+                    payload_crc(frame, payload)
+                };
+                debug!(frame_id = frame.frame_id, index, "keyframe");
+                Some(KeyframeNotice {
+                    payload_crc32: crc,
+                    frame_id: frame.frame_id,
+                    stream_id: frame.stream_id,
+                    run_id,
+                    stamp_ns: frame.stamp_ns,
+                    keyframe_index: index,
+                    world_from_camera_translation_m: frame.world_from_camera.translation_m,
+                    world_from_camera_quat_xyzw: frame.world_from_camera.quat_xyzw,
+                    ..KeyframeNotice::default()
+                })
+            }
+        }
+    }
+
+    fn status(&self) -> AgentStatus {
+        let bounded = vec![
+            QueueFill {
+                name: "keyframe_index".into(),
+                len: self.selector.len(),
+                capacity: self.selector.capacity() as u64,
+                dropped: self.selector.refused_at_bound,
+            },
+            QueueFill {
+                name: "tracked_streams".into(),
+                len: self.tracker.len() as u64,
+                capacity: self.tracker.capacity() as u64,
+                dropped: self.tracker.evicted,
+            },
+            QueueFill {
+                name: "frames_subscriber_buffer".into(),
+                len: 0,
+                capacity: FRAMES_SUBSCRIBER_BUFFER as u64,
+                dropped: self.tracker.lost,
+            },
+            QueueFill {
+                name: "run_history".into(),
+                len: self.runs.history_len() as u64,
+                capacity: self.runs.capacity() as u64,
+                dropped: self.runs.evicted,
+            },
+        ];
+        snapshot(
+            &self.counters,
+            Extra {
+                service_prefix: self.names.prefix().to_owned(),
+                frames_lost: self.tracker.lost,
+                streams_seen: self.tracker.streams_seen,
+                queries: (self.queries.version, self.queries.to_vec()),
+                run: self.runs.current_or_last().cloned(),
+                bounded,
+            },
+        )
+    }
+
+    /// Handles one control request. Returns the response and, for a query change, the new set
+    /// to publish.
+    fn on_control(&mut self, request: ControlRequest) -> (ControlResponse, Option<QuerySet>) {
+        let fail = |e: ControlError| (ControlResponse::Error(e), None);
+        match request {
+            ControlRequest::GetStatus => (ControlResponse::Status(Box::new(self.status())), None),
+            ControlRequest::StartRun {
+                kind,
+                site,
+                baseline,
+            } => match self.runs.start(kind, &site, baseline) {
+                Ok(run) => {
+                    // Keyframes are per run: a fresh index, so the new run keeps its own views.
+                    self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
+                    info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, "run started");
+                    (
+                        ControlResponse::Ok {
+                            message: format!("started {}", run.name),
+                            run: Some(run),
+                        },
+                        None,
+                    )
+                }
+                Err(e) => fail(e),
+            },
+            ControlRequest::StopRun => match self.runs.stop() {
+                Ok(run) => {
+                    self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
+                    info!(run = %run.name, keyframes = run.keyframes, "run stopped");
+                    (
+                        ControlResponse::Ok {
+                            message: format!("stopped {}", run.name),
+                            run: Some(run),
+                        },
+                        None,
+                    )
+                }
+                Err(e) => fail(e),
+            },
+            ControlRequest::SetQueries { texts } => match next_query_set(&self.queries, &texts) {
+                Ok(set) => {
+                    self.queries = set;
+                    info!(version = set.version, queries = ?set.to_vec(), "query set changed");
+                    (
+                        ControlResponse::Ok {
+                            message: format!("query set version {}", set.version),
+                            run: None,
+                        },
+                        Some(set),
+                    )
+                }
+                Err(e) => fail(e),
+            },
+        }
+    }
+
+    fn maybe_status_line(&mut self, now: Instant) {
+        let interval = self.cfg.status.interval_s;
+        if interval > 0.0 && now.duration_since(self.last_status_line).as_secs_f64() >= interval {
+            self.counters.update_rates(now, interval.min(1.0));
+            self.last_status_line = now;
+            info!("status: {}", status_line(&self.status()));
+        } else {
+            self.counters.update_rates(now, interval.clamp(1.0, 5.0));
+        }
+    }
+}
+
+/// The ports of one mission.
+struct Ports {
+    frames: Subscriber<Ipc, [u8], FrameHeader>,
+    frames_ready: Listener<Ipc>,
+    keyframes: Publisher<Ipc, KeyframeNotice, ()>,
+    queries: Publisher<Ipc, QuerySet, ()>,
+    control: Server<Ipc, [u8], (), [u8], ()>,
+}
+
+fn cleanup_dead_nodes(node: &Node<Ipc>) {
+    let CleanupState {
+        cleanups,
+        failed_cleanups,
+    } = node.try_cleanup_dead_nodes();
+    if cleanups > 0 || failed_cleanups > 0 {
+        info!(
+            cleanups,
+            failed_cleanups, "removed stale iceoryx2 resources of dead nodes"
+        );
+    }
+}
+
+fn open_ports(node: &Node<Ipc>, names: &ServiceNames) -> Result<Ports, MissionError> {
+    let frames = services::frames_service(node, names)?
+        .subscriber_builder()
+        .buffer_size(FRAMES_SUBSCRIBER_BUFFER)
+        .create()
+        .map_err(iox("frames subscriber"))?;
+    let frames_ready = services::frames_ready_service(node, names)?
+        .listener_builder()
+        .create()
+        .map_err(iox("frames listener"))?;
+    let keyframes = services::keyframes_service(node, names)?
+        .publisher_builder()
+        .create()
+        .map_err(iox("keyframes publisher"))?;
+    let queries = services::queries_service(node, names)?
+        .publisher_builder()
+        .create()
+        .map_err(iox("queries publisher"))?;
+    let control = services::control_service(node, names)?
+        .server_builder()
+        .initial_max_slice_len(4096)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .map_err(iox("control server"))?;
+    Ok(Ports {
+        frames,
+        frames_ready,
+        keyframes,
+        queries,
+        control,
+    })
+}
+
+impl Ports {
+    /// Takes every waiting frame. Each sample is released before the next is taken.
+    fn drain_frames(&self, state: &mut State) {
+        loop {
+            match self.frames.receive() {
+                Ok(Some(sample)) => {
+                    // Copy the header out of shared memory first: validation then works on
+                    // values the producer can no longer change underneath us.
+                    let header = *sample.user_header();
+                    if let Some(notice) = state.on_frame(&header, sample.payload()) {
+                        if let Err(e) = self.keyframes.send_copy(notice) {
+                            state.counters.notice_publish_failures += 1;
+                            warn!("keyframe notice not published: {e:?}");
+                        }
+                    }
+                }
+                Ok(None) => return,
+                Err(e) => {
+                    state.counters.receive_errors += 1;
+                    if state.counters.receive_errors.is_power_of_two() {
+                        error!(
+                            count = state.counters.receive_errors,
+                            "frame receive failed: {e:?}"
+                        );
+                    }
+                    return;
+                }
+            }
+        }
+    }
+
+    fn serve_control(&self, state: &mut State) {
+        loop {
+            let request = match self.control.receive() {
+                Ok(Some(r)) => r,
+                Ok(None) => return,
+                Err(e) => {
+                    warn!("control receive failed: {e:?}");
+                    return;
+                }
+            };
+            let (response, new_queries) = match decode::<ControlRequest>(request.payload()) {
+                Ok(req) => {
+                    debug!(?req, "control request");
+                    state.on_control(req)
+                }
+                Err(e) => (
+                    ControlResponse::Error(ControlError::BadRequest(e.to_string())),
+                    None,
+                ),
+            };
+            if let Some(set) = new_queries {
+                if let Err(e) = self.queries.send_copy(set) {
+                    warn!("query set not published: {e:?}");
+                }
+            }
+            let bytes = match encode(&response) {
+                Ok(b) => b,
+                Err(e) => match encode(&ControlResponse::Error(ControlError::Internal(
+                    e.to_string(),
+                ))) {
+                    Ok(b) => b,
+                    Err(_) => continue,
+                },
+            };
+            match request.loan_slice_uninit(bytes.len()) {
+                Ok(slot) => {
+                    if let Err(e) = slot.write_from_slice(&bytes).send() {
+                        warn!("control response not sent: {e:?}");
+                    }
+                }
+                Err(e) => warn!(
+                    "control response of {} bytes not loaned: {e:?}",
+                    bytes.len()
+                ),
+            }
+        }
+    }
+}
+
+/// Runs the agent until a signal or `shutdown`. `ready` is called once the services are up.
+pub fn run(
+    cfg: AgentConfig,
+    shutdown: Shutdown,
+    ready: impl FnOnce(&ServiceNames),
+) -> Result<MissionSummary, MissionError> {
+    let names = ServiceNames::new(&cfg.ipc.service_prefix)?;
+    let node = NodeBuilder::new()
+        .name(&"vigil-agent".try_into().map_err(iox("node name"))?)
+        .create::<Ipc>()
+        .map_err(iox("node"))?;
+    cleanup_dead_nodes(&node);
+    let ports = open_ports(&node, &names)?;
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(iox("waitset"))?;
+    let ready_guard = waitset
+        .attach_notification(&ports.frames_ready)
+        .map_err(iox("waitset attach"))?;
+    let tick = Duration::from_millis(cfg.ipc.tick_ms);
+    let tick_guard = waitset
+        .attach_interval(tick)
+        .map_err(iox("waitset interval"))?;
+
+    let mut state = State::new(cfg, names.clone());
+    info!(
+        prefix = names.prefix(),
+        version = crate::VERSION,
+        "agent ready"
+    );
+    ready(&names);
+
+    let mut last_cleanup = Instant::now();
+    let result = waitset.wait_and_process(|id| {
+        if id.has_event_from(&ready_guard) {
+            // Consume the wake-ups, then the frames they announced.
+            let _ = ports.frames_ready.try_wait(|_| {});
+            ports.drain_frames(&mut state);
+        }
+        if id.has_event_from(&tick_guard) {
+            ports.drain_frames(&mut state);
+            ports.serve_control(&mut state);
+            let now = Instant::now();
+            state.maybe_status_line(now);
+            // A crashed peer (SIGKILLed sensor) leaves resources behind; clean them while running
+            // so a restarted sensor and the dead one's subscribers slots are freed promptly.
+            if now.duration_since(last_cleanup) >= Duration::from_secs(2) {
+                cleanup_dead_nodes(&node);
+                last_cleanup = now;
+            }
+        }
+        if shutdown.requested() {
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
+    });
+    let reason = match result {
+        Ok(WaitSetRunResult::TerminationRequest) => "SIGTERM",
+        Ok(WaitSetRunResult::Interrupt) => "SIGINT",
+        Ok(WaitSetRunResult::StopRequest) => "shutdown requested",
+        Ok(WaitSetRunResult::AllEventsHandled) => "all events handled",
+        Err(e) => {
+            error!("waitset failed: {e:?}");
+            "waitset error"
+        }
+    };
+    // Final drain of control so a client waiting on a last request is not left hanging.
+    ports.serve_control(&mut state);
+    let status = state.status();
+    info!(
+        reason,
+        "agent stopping; final status: {}",
+        status_line(&status)
+    );
+    Ok(MissionSummary { reason, status })
+}

@@ -1,0 +1,314 @@
+//! Control requests and responses (request-response service `control`), serde + postcard.
+//!
+//! Variable-size messages travel as a `[u8]` slice holding one postcard-encoded
+//! [`Envelope`]; the envelope carries [`CONTROL_PROTOCOL_VERSION`] so old clients get a clear
+//! error instead of garbage.
+
+use serde::{Deserialize, Serialize};
+
+/// Version of the control message encoding.
+pub const CONTROL_PROTOCOL_VERSION: u16 = 1;
+
+/// Kind of a mission run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RunKind {
+    /// A cleared patrol: its keyframes become the reference for later runs of the site.
+    Baseline,
+    /// A patrol compared with the site's baseline.
+    Patrol,
+}
+
+/// A request to the agent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum ControlRequest {
+    /// Return [`AgentStatus`].
+    GetStatus,
+    /// Start a run of `site`. A patrol run compares with `baseline` (a run name) or, when
+    /// `None`, with the site's latest baseline.
+    StartRun {
+        /// Baseline or patrol.
+        kind: RunKind,
+        /// Site (place) name.
+        site: String,
+        /// Baseline run to compare with (patrol only).
+        baseline: Option<String>,
+    },
+    /// Stop the active run.
+    StopRun,
+    /// Replace the active query set.
+    SetQueries {
+        /// Query texts, at most [`crate::MAX_QUERIES`].
+        texts: Vec<String>,
+    },
+}
+
+/// A typed failure answer.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, thiserror::Error)]
+pub enum ControlError {
+    /// The request was malformed or carried a different protocol version.
+    #[error("bad request: {0}")]
+    BadRequest(String),
+    /// The request conflicts with the agent's state (e.g. stop without an active run).
+    #[error("conflict: {0}")]
+    Conflict(String),
+    /// The agent failed while carrying out the request.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+/// The agent's answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum ControlResponse {
+    /// Answer to [`ControlRequest::GetStatus`].
+    Status(Box<AgentStatus>),
+    /// The request was carried out.
+    Ok {
+        /// What happened, for humans.
+        message: String,
+        /// The run affected, if any.
+        run: Option<RunStatus>,
+    },
+    /// The request failed.
+    Error(ControlError),
+}
+
+/// One named counter.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CounterEntry {
+    /// Stable machine name, e.g. `non_unit_quaternion`.
+    pub name: String,
+    /// Count since the agent started.
+    pub count: u64,
+}
+
+/// How full one bounded queue, map or cache is.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct QueueFill {
+    /// Name of the bounded structure.
+    pub name: String,
+    /// Entries now.
+    pub len: u64,
+    /// Configured bound.
+    pub capacity: u64,
+    /// Entries refused or evicted at the bound so far.
+    pub dropped: u64,
+}
+
+/// The active (or last) run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunStatus {
+    /// Numeric run id (stamped on keyframes and events).
+    pub run_id: u64,
+    /// Run name, unique per site.
+    pub name: String,
+    /// Site name.
+    pub site: String,
+    /// Baseline or patrol.
+    pub kind: RunKind,
+    /// Baseline run compared with (patrol only).
+    pub baseline: Option<String>,
+    /// Whether the run is still active.
+    pub active: bool,
+    /// Keyframes kept in this run.
+    pub keyframes: u64,
+}
+
+/// Snapshot of the agent's counters and state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentStatus {
+    /// Agent software version.
+    pub version: String,
+    /// Service prefix the agent serves.
+    pub service_prefix: String,
+    /// Seconds since the agent started.
+    pub uptime_s: f64,
+    /// Frames taken from shared memory.
+    pub frames_received: u64,
+    /// Frames that passed validation.
+    pub frames_accepted: u64,
+    /// Frames rejected, by reason (every reason listed, zeros included).
+    pub frames_rejected: Vec<CounterEntry>,
+    /// Frames lost between sensor and agent (gaps in frame ids).
+    pub frames_lost: u64,
+    /// Sensor sessions (stream ids) seen.
+    pub streams_seen: u64,
+    /// Keyframes kept since start, all runs.
+    pub keyframes: u64,
+    /// Accepted frames per second over the last status interval.
+    pub frame_rate_hz: f64,
+    /// Keyframes per second over the last status interval.
+    pub keyframe_rate_hz: f64,
+    /// Last accepted frame (stream id, frame id).
+    pub last_frame: Option<(u64, u64)>,
+    /// Active query set version and texts.
+    pub queries: (u64, Vec<String>),
+    /// The active or last run.
+    pub run: Option<RunStatus>,
+    /// Fill levels of every bounded structure.
+    pub bounded: Vec<QueueFill>,
+}
+
+impl AgentStatus {
+    /// The count of one rejection reason, 0 when unknown.
+    pub fn rejected(&self, reason: &str) -> u64 {
+        self.frames_rejected
+            .iter()
+            .find(|c| c.name == reason)
+            .map_or(0, |c| c.count)
+    }
+    /// Total rejected frames.
+    pub fn rejected_total(&self) -> u64 {
+        self.frames_rejected.iter().map(|c| c.count).sum()
+    }
+}
+
+/// What travels on the wire: a version plus the body.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Envelope<T> {
+    /// Must equal [`CONTROL_PROTOCOL_VERSION`].
+    pub protocol_version: u16,
+    /// The request or response.
+    pub body: T,
+}
+
+/// Why a control message could not be decoded or encoded.
+#[derive(Debug, thiserror::Error)]
+pub enum CodecError {
+    /// Not a postcard envelope of the expected type.
+    #[error("undecodable control message: {0}")]
+    Postcard(#[from] postcard::Error),
+    /// Another protocol version.
+    #[error("control protocol version {0}, expected {CONTROL_PROTOCOL_VERSION}")]
+    Version(u16),
+    /// Larger than the service carries.
+    #[error("control message of {0} bytes exceeds {max} bytes", max = crate::services::CONTROL_MAX_MESSAGE_BYTES)]
+    TooLarge(usize),
+}
+
+/// Encodes a request or response into its wire bytes.
+pub fn encode<T: Serialize>(body: &T) -> Result<Vec<u8>, CodecError> {
+    let bytes = postcard::to_stdvec(&Envelope {
+        protocol_version: CONTROL_PROTOCOL_VERSION,
+        body,
+    })?;
+    if bytes.len() > crate::services::CONTROL_MAX_MESSAGE_BYTES {
+        return Err(CodecError::TooLarge(bytes.len()));
+    }
+    Ok(bytes)
+}
+
+/// Decodes wire bytes, checking the protocol version.
+pub fn decode<T: for<'de> Deserialize<'de>>(bytes: &[u8]) -> Result<T, CodecError> {
+    #[derive(Deserialize)]
+    struct VersionOnly {
+        protocol_version: u16,
+    }
+    let v: VersionOnly = postcard::take_from_bytes(bytes).map(|(v, _)| v)?;
+    if v.protocol_version != CONTROL_PROTOCOL_VERSION {
+        return Err(CodecError::Version(v.protocol_version));
+    }
+    let env: Envelope<T> = postcard::from_bytes(bytes)?;
+    Ok(env.body)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn status() -> AgentStatus {
+        AgentStatus {
+            version: "0.1.0".into(),
+            service_prefix: "vigil/t".into(),
+            uptime_s: 1.5,
+            frames_received: 10,
+            frames_accepted: 9,
+            frames_rejected: vec![CounterEntry {
+                name: "nan_pose".into(),
+                count: 1,
+            }],
+            frames_lost: 2,
+            streams_seen: 1,
+            keyframes: 3,
+            frame_rate_hz: 30.0,
+            keyframe_rate_hz: 5.0,
+            last_frame: Some((7, 9)),
+            queries: (1, vec!["trash".into()]),
+            run: Some(RunStatus {
+                run_id: 1,
+                name: "r1".into(),
+                site: "office".into(),
+                kind: RunKind::Patrol,
+                baseline: None,
+                active: true,
+                keyframes: 3,
+            }),
+            bounded: vec![QueueFill {
+                name: "keyframe_index".into(),
+                len: 3,
+                capacity: 100,
+                dropped: 0,
+            }],
+        }
+    }
+
+    #[test]
+    fn round_trip_every_variant() {
+        let reqs = vec![
+            ControlRequest::GetStatus,
+            ControlRequest::StartRun {
+                kind: RunKind::Baseline,
+                site: "home".into(),
+                baseline: None,
+            },
+            ControlRequest::StartRun {
+                kind: RunKind::Patrol,
+                site: "home".into(),
+                baseline: Some("b1".into()),
+            },
+            ControlRequest::StopRun,
+            ControlRequest::SetQueries {
+                texts: vec!["trash".into(), "dishes".into()],
+            },
+        ];
+        for r in reqs {
+            let back: ControlRequest = decode(&encode(&r).unwrap()).unwrap();
+            assert_eq!(back, r);
+        }
+        let resps = vec![
+            ControlResponse::Status(Box::new(status())),
+            ControlResponse::Ok {
+                message: "ok".into(),
+                run: None,
+            },
+            ControlResponse::Error(ControlError::Conflict("no run".into())),
+        ];
+        for r in resps {
+            let back: ControlResponse = decode(&encode(&r).unwrap()).unwrap();
+            assert_eq!(back, r);
+        }
+        assert_eq!(status().rejected("nan_pose"), 1);
+        assert_eq!(status().rejected("other"), 0);
+    }
+
+    #[test]
+    fn wrong_version_is_typed() {
+        let bytes = postcard::to_stdvec(&Envelope {
+            protocol_version: 99,
+            body: ControlRequest::GetStatus,
+        })
+        .unwrap();
+        assert!(matches!(
+            decode::<ControlRequest>(&bytes),
+            Err(CodecError::Version(99))
+        ));
+    }
+
+    proptest! {
+        #[test]
+        fn garbage_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..256)) {
+            let _ = decode::<ControlRequest>(&bytes);
+            let _ = decode::<ControlResponse>(&bytes);
+        }
+    }
+}
