@@ -61,11 +61,7 @@ impl ControlClient {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
             .map_err(|e| ClientError::Iceoryx(format!("control client: {e:?}")))?;
-        Ok(Self {
-            client,
-            _node: node,
-            prefix: names.prefix().to_owned(),
-        })
+        Ok(Self { client, _node: node, prefix: names.prefix().to_owned() })
     }
 
     /// Sends one request and waits up to `timeout` for the answer.

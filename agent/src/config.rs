@@ -57,10 +57,7 @@ pub struct IpcConfig {
 
 impl Default for IpcConfig {
     fn default() -> Self {
-        Self {
-            service_prefix: "vigil/default".into(),
-            tick_ms: 20,
-        }
+        Self { service_prefix: "vigil/default".into(), tick_ms: 20 }
     }
 }
 
@@ -112,11 +109,7 @@ pub struct KeyframeConfig {
 
 impl Default for KeyframeConfig {
     fn default() -> Self {
-        Self {
-            min_translation_m: 0.05,
-            min_rotation_rad: 0.05,
-            max_per_run: 100_000,
-        }
+        Self { min_translation_m: 0.05, min_rotation_rad: 0.05, max_per_run: 100_000 }
     }
 }
 
@@ -137,20 +130,16 @@ impl Default for StatusConfig {
 impl AgentConfig {
     /// Parses TOML text and validates ranges.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: origin.to_owned(),
-            source: Box::new(e),
-        })?;
+        let cfg: Self = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { path: origin.to_owned(), source: Box::new(e) })?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     /// Reads and parses a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
         Self::from_toml(&text, &path.display().to_string())
     }
 
@@ -164,11 +153,7 @@ impl AgentConfig {
             return bad("ipc.tick_ms must be in 1..=1000");
         }
         let i = &self.ingest;
-        if i.max_width_px == 0
-            || i.max_height_px == 0
-            || i.max_width_px > 16384
-            || i.max_height_px > 16384
-        {
+        if i.max_width_px == 0 || i.max_height_px == 0 || i.max_width_px > 16384 || i.max_height_px > 16384 {
             return bad("ingest.max_width_px / max_height_px must be in 1..=16384");
         }
         if !(i.quaternion_tolerance > 0.0 && i.quaternion_tolerance < 0.5) {
@@ -217,10 +202,7 @@ mod tests {
             AgentConfig::from_toml("[ipc]\nprefix = \"x\"\n", "t"),
             Err(ConfigError::Parse { .. })
         ));
-        assert!(matches!(
-            AgentConfig::from_toml("bogus = 1\n", "t"),
-            Err(ConfigError::Parse { .. })
-        ));
+        assert!(matches!(AgentConfig::from_toml("bogus = 1\n", "t"), Err(ConfigError::Parse { .. })));
         assert!(matches!(
             AgentConfig::from_toml("[keyframes]\nmax_per_run = 0\n", "t"),
             Err(ConfigError::Invalid(_))
@@ -229,8 +211,7 @@ mod tests {
             AgentConfig::from_toml("[ipc]\nservice_prefix = \"a b\"\n", "t"),
             Err(ConfigError::Invalid(_))
         ));
-        let partial =
-            AgentConfig::from_toml("[keyframes]\nmin_translation_m = 0.1\n", "t").unwrap();
+        let partial = AgentConfig::from_toml("[keyframes]\nmin_translation_m = 0.1\n", "t").unwrap();
         assert_eq!(partial.keyframes.min_translation_m, 0.1);
         assert_eq!(partial.keyframes.min_rotation_rad, 0.05);
     }

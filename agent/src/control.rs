@@ -69,25 +69,16 @@ impl RunRegistry {
         let site = site.trim();
         if site.is_empty()
             || site.len() > 128
-            || !site
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
+            || !site.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
         {
-            return Err(ControlError::BadRequest(
-                "site must be 1..=128 characters of [A-Za-z0-9_.-]".into(),
-            ));
+            return Err(ControlError::BadRequest("site must be 1..=128 characters of [A-Za-z0-9_.-]".into()));
         }
         if let Some(a) = &self.active {
-            return Err(ControlError::Conflict(format!(
-                "run {} is active; stop it first",
-                a.name
-            )));
+            return Err(ControlError::Conflict(format!("run {} is active; stop it first", a.name)));
         }
         let baseline = match (kind, baseline) {
             (RunKind::Baseline, Some(_)) => {
-                return Err(ControlError::BadRequest(
-                    "a baseline run does not take a baseline".into(),
-                ));
+                return Err(ControlError::BadRequest("a baseline run does not take a baseline".into()));
             }
             (RunKind::Baseline, None) => None,
             (RunKind::Patrol, Some(name)) => {
@@ -103,17 +94,12 @@ impl RunRegistry {
                 Some(name)
             }
             (RunKind::Patrol, None) => {
-                let latest = self
-                    .history
-                    .iter()
-                    .rev()
-                    .find(|r| r.kind == RunKind::Baseline && r.site == site);
+                let latest =
+                    self.history.iter().rev().find(|r| r.kind == RunKind::Baseline && r.site == site);
                 match latest {
                     Some(b) => Some(b.name.clone()),
                     None => {
-                        return Err(ControlError::Conflict(format!(
-                            "site {site:?} has no baseline run yet"
-                        )));
+                        return Err(ControlError::Conflict(format!("site {site:?} has no baseline run yet")));
                     }
                 }
             }
@@ -139,10 +125,7 @@ impl RunRegistry {
 
     /// Stops the active run and remembers it.
     pub fn stop(&mut self) -> Result<RunStatus, ControlError> {
-        let mut run = self
-            .active
-            .take()
-            .ok_or_else(|| ControlError::Conflict("no run is active".into()))?;
+        let mut run = self.active.take().ok_or_else(|| ControlError::Conflict("no run is active".into()))?;
         run.active = false;
         if self.history.len() >= self.capacity {
             self.history.pop_front();
@@ -165,33 +148,21 @@ mod tests {
     #[test]
     fn patrol_needs_a_baseline_of_its_site() {
         let mut r = RunRegistry::new(2, 100);
-        assert!(matches!(
-            r.start(RunKind::Patrol, "home", None),
-            Err(ControlError::Conflict(_))
-        ));
+        assert!(matches!(r.start(RunKind::Patrol, "home", None), Err(ControlError::Conflict(_))));
         let b = r.start(RunKind::Baseline, "home", None).unwrap();
-        assert!(matches!(
-            r.start(RunKind::Baseline, "home", None),
-            Err(ControlError::Conflict(_))
-        ));
+        assert!(matches!(r.start(RunKind::Baseline, "home", None), Err(ControlError::Conflict(_))));
         r.stop().unwrap();
         assert!(matches!(r.stop(), Err(ControlError::Conflict(_))));
         let p = r.start(RunKind::Patrol, "home", None).unwrap();
         assert_eq!(p.baseline.as_deref(), Some(b.name.as_str()));
         assert!(p.run_id > b.run_id);
         r.stop().unwrap();
-        assert!(matches!(
-            r.start(RunKind::Patrol, "office", None),
-            Err(ControlError::Conflict(_))
-        ));
+        assert!(matches!(r.start(RunKind::Patrol, "office", None), Err(ControlError::Conflict(_))));
         assert!(matches!(
             r.start(RunKind::Patrol, "home", Some("nope".into())),
             Err(ControlError::Conflict(_))
         ));
-        assert!(matches!(
-            r.start(RunKind::Baseline, "bad site", None),
-            Err(ControlError::BadRequest(_))
-        ));
+        assert!(matches!(r.start(RunKind::Baseline, "bad site", None), Err(ControlError::BadRequest(_))));
         // Bounded history: a third finished run evicts the first.
         r.start(RunKind::Baseline, "office", None).unwrap();
         r.stop().unwrap();
@@ -204,9 +175,6 @@ mod tests {
         let q = next_query_set(&QuerySet::default(), &["trash".into(), "dishes".into()]).unwrap();
         assert_eq!(q.version, 1);
         assert_eq!(q.to_vec(), vec!["trash", "dishes"]);
-        assert!(matches!(
-            next_query_set(&q, &["".into()]),
-            Err(ControlError::BadRequest(_))
-        ));
+        assert!(matches!(next_query_set(&q, &["".into()]), Err(ControlError::BadRequest(_))));
     }
 }

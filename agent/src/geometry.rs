@@ -22,9 +22,7 @@ pub fn quat_normalized(q: &[f64; 4]) -> [f64; 4] {
 
 /// Geodesic angle between two orientations, radians in `[0, pi]` (sign of `q` irrelevant).
 pub fn rotation_angle_between(a: &[f64; 4], b: &[f64; 4]) -> f64 {
-    let dot = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
-        .abs()
-        .min(1.0);
+    let dot = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]).abs().min(1.0);
     2.0 * dot.acos()
 }
 
@@ -46,8 +44,7 @@ mod tests {
         let neg = [-q[0], -q[1], -q[2], -q[3]];
         assert!(rotation_angle_between(&q, &neg) < 1e-6);
         assert!(
-            (rotation_angle_between(&yaw(0.0), &yaw(std::f64::consts::PI)) - std::f64::consts::PI)
-                .abs()
+            (rotation_angle_between(&yaw(0.0), &yaw(std::f64::consts::PI)) - std::f64::consts::PI).abs()
                 < 1e-9
         );
     }

@@ -141,9 +141,7 @@ pub struct ValidFrame {
 }
 
 fn region(offset: u64, len: u64, payload_len: usize) -> Result<Range<usize>, RejectReason> {
-    let end = offset
-        .checked_add(len)
-        .ok_or(RejectReason::RegionOutOfBounds)?;
+    let end = offset.checked_add(len).ok_or(RejectReason::RegionOutOfBounds)?;
     if end > payload_len as u64 {
         return Err(RejectReason::RegionOutOfBounds);
     }
@@ -166,10 +164,7 @@ pub fn validate_header(
     if h.depth_format != DEPTH_FORMAT_U16 {
         return Err(RejectReason::DepthFormat);
     }
-    if h.width_px == 0
-        || h.height_px == 0
-        || h.width_px > cfg.max_width_px
-        || h.height_px > cfg.max_height_px
+    if h.width_px == 0 || h.height_px == 0 || h.width_px > cfg.max_width_px || h.height_px > cfg.max_height_px
     {
         return Err(RejectReason::Dimensions);
     }
@@ -195,8 +190,7 @@ pub fn validate_header(
     let (w, hh) = (f64::from(h.width_px), f64::from(h.height_px));
     let focal_ok = |f: f64| f.is_finite() && f > 0.0 && f < 1e6;
     let centre_ok = |c: f64, size: f64| c.is_finite() && c > -size && c < 2.0 * size;
-    if !focal_ok(h.fx_px) || !focal_ok(h.fy_px) || !centre_ok(h.cx_px, w) || !centre_ok(h.cy_px, hh)
-    {
+    if !focal_ok(h.fx_px) || !focal_ok(h.fy_px) || !centre_ok(h.cx_px, w) || !centre_ok(h.cy_px, hh) {
         return Err(RejectReason::Intrinsics);
     }
     if !(h.depth_m_per_unit.is_finite() && h.depth_m_per_unit > 1e-6 && h.depth_m_per_unit <= 1.0) {
@@ -211,16 +205,8 @@ pub fn validate_header(
         color,
         depth,
         depth_m_per_unit: h.depth_m_per_unit,
-        intrinsics: Intrinsics {
-            fx_px: h.fx_px,
-            fy_px: h.fy_px,
-            cx_px: h.cx_px,
-            cy_px: h.cy_px,
-        },
-        world_from_camera: Pose {
-            translation_m: t,
-            quat_xyzw: quat_normalized(&q),
-        },
+        intrinsics: Intrinsics { fx_px: h.fx_px, fy_px: h.fy_px, cx_px: h.cx_px, cy_px: h.cy_px },
+        world_from_camera: Pose { translation_m: t, quat_xyzw: quat_normalized(&q) },
         payload_crc32: h.payload_crc32,
     })
 }
@@ -240,9 +226,7 @@ pub fn validate_frame(
     cfg: &IngestConfig,
 ) -> Result<ValidFrame, RejectReason> {
     let frame = validate_header(h, payload.len(), cfg)?;
-    if cfg.verify_checksum
-        && frame.payload_crc32 != 0
-        && payload_crc(&frame, payload) != frame.payload_crc32
+    if cfg.verify_checksum && frame.payload_crc32 != 0 && payload_crc(&frame, payload) != frame.payload_crc32
     {
         return Err(RejectReason::Checksum);
     }
@@ -270,10 +254,9 @@ pub struct StreamTracker {
     capacity: usize,
     last: HashMap<u64, (u64, u64)>, // stream -> (last frame id, last-seen tick)
     tick: u64,
-    /// Frames lost inside streams (gaps).
+    /// Frames of tracked streams never received: gaps, and the frames a stream had sent
+    /// before the first one we got (frame ids start at 0).
     pub lost: u64,
-    /// Frames a stream had sent before we first saw it (joined mid-stream).
-    pub before_join: u64,
     /// Distinct streams seen (including forgotten ones).
     pub streams_seen: u64,
     /// Streams forgotten at the bound.
@@ -288,7 +271,6 @@ impl StreamTracker {
             last: HashMap::new(),
             tick: 0,
             lost: 0,
-            before_join: 0,
             streams_seen: 0,
             evicted: 0,
         }
@@ -321,30 +303,19 @@ impl StreamTracker {
                 *last = frame_id;
                 *seen = self.tick;
                 self.lost += lost;
-                Sequence::InOrder {
-                    lost,
-                    new_stream: false,
-                }
+                Sequence::InOrder { lost, new_stream: false }
             }
             None => {
-                if self.last.len() >= self.capacity {
-                    if let Some(oldest) = self
-                        .last
-                        .iter()
-                        .min_by_key(|(_, (_, seen))| *seen)
-                        .map(|(k, _)| *k)
-                    {
-                        self.last.remove(&oldest);
-                        self.evicted += 1;
-                    }
+                if self.last.len() >= self.capacity
+                    && let Some(oldest) = self.last.iter().min_by_key(|(_, (_, seen))| *seen).map(|(k, _)| *k)
+                {
+                    self.last.remove(&oldest);
+                    self.evicted += 1;
                 }
                 self.last.insert(stream_id, (frame_id, self.tick));
                 self.streams_seen += 1;
-                self.before_join += frame_id;
-                Sequence::InOrder {
-                    lost: 0,
-                    new_stream: true,
-                }
+                self.lost += frame_id;
+                Sequence::InOrder { lost: frame_id, new_stream: true }
             }
         }
     }
@@ -357,18 +328,9 @@ mod tests {
     use proptest::prelude::*;
 
     fn good() -> (FrameHeader, Vec<u8>) {
-        let mut h = FrameHeader {
-            fx_px: 50.0,
-            fy_px: 50.0,
-            cx_px: 31.5,
-            cy_px: 23.5,
-            ..FrameHeader::default()
-        };
-        FrameLayout {
-            width_px: 64,
-            height_px: 48,
-        }
-        .apply(&mut h);
+        let mut h =
+            FrameHeader { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5, ..FrameHeader::default() };
+        FrameLayout { width_px: 64, height_px: 48 }.apply(&mut h);
         let payload: Vec<u8> = (0..64 * 48 * 5).map(|i| (i % 251) as u8).collect();
         let mut hasher = crc32fast::Hasher::new();
         hasher.update(&payload);
@@ -389,139 +351,45 @@ mod tests {
         let cfg = IngestConfig::default();
         let (g, p) = good();
         let cases: Vec<(FrameHeader, RejectReason)> = vec![
-            (
-                FrameHeader {
-                    layout_version: 99,
-                    ..g
-                },
-                RejectReason::LayoutVersion,
-            ),
-            (
-                FrameHeader {
-                    color_format: 7,
-                    ..g
-                },
-                RejectReason::ColorFormat,
-            ),
-            (
-                FrameHeader {
-                    depth_format: 7,
-                    ..g
-                },
-                RejectReason::DepthFormat,
-            ),
+            (FrameHeader { layout_version: 99, ..g }, RejectReason::LayoutVersion),
+            (FrameHeader { color_format: 7, ..g }, RejectReason::ColorFormat),
+            (FrameHeader { depth_format: 7, ..g }, RejectReason::DepthFormat),
             (FrameHeader { width_px: 0, ..g }, RejectReason::Dimensions),
+            (FrameHeader { width_px: 100_000, ..g }, RejectReason::Dimensions),
+            (FrameHeader { color_len_bytes: 10, ..g }, RejectReason::LengthMismatch),
+            (FrameHeader { depth_offset_bytes: u64::MAX - 1, ..g }, RejectReason::RegionOutOfBounds),
+            (FrameHeader { depth_offset_bytes: 100, ..g }, RejectReason::RegionOverlap),
             (
-                FrameHeader {
-                    width_px: 100_000,
-                    ..g
-                },
-                RejectReason::Dimensions,
-            ),
-            (
-                FrameHeader {
-                    color_len_bytes: 10,
-                    ..g
-                },
-                RejectReason::LengthMismatch,
-            ),
-            (
-                FrameHeader {
-                    depth_offset_bytes: u64::MAX - 1,
-                    ..g
-                },
-                RejectReason::RegionOutOfBounds,
-            ),
-            (
-                FrameHeader {
-                    depth_offset_bytes: 100,
-                    ..g
-                },
-                RejectReason::RegionOverlap,
-            ),
-            (
-                FrameHeader {
-                    world_from_camera_translation_m: [f64::NAN, 0.0, 0.0],
-                    ..g
-                },
+                FrameHeader { world_from_camera_translation_m: [f64::NAN, 0.0, 0.0], ..g },
                 RejectReason::NonFinitePose,
             ),
             (
-                FrameHeader {
-                    world_from_camera_quat_xyzw: [0.0, 0.0, 0.0, 2.0],
-                    ..g
-                },
+                FrameHeader { world_from_camera_quat_xyzw: [0.0, 0.0, 0.0, 2.0], ..g },
                 RejectReason::NonUnitQuaternion,
             ),
             (FrameHeader { fx_px: -1.0, ..g }, RejectReason::Intrinsics),
-            (
-                FrameHeader {
-                    cy_px: f64::INFINITY,
-                    ..g
-                },
-                RejectReason::Intrinsics,
-            ),
-            (
-                FrameHeader {
-                    depth_m_per_unit: 0.0,
-                    ..g
-                },
-                RejectReason::DepthScale,
-            ),
-            (
-                FrameHeader {
-                    payload_crc32: g.payload_crc32 ^ 1,
-                    ..g
-                },
-                RejectReason::Checksum,
-            ),
+            (FrameHeader { cy_px: f64::INFINITY, ..g }, RejectReason::Intrinsics),
+            (FrameHeader { depth_m_per_unit: 0.0, ..g }, RejectReason::DepthScale),
+            (FrameHeader { payload_crc32: g.payload_crc32 ^ 1, ..g }, RejectReason::Checksum),
         ];
         for (h, want) in cases {
             assert_eq!(validate_frame(&h, &p, &cfg), Err(want), "{h:?}");
         }
         // Payload shorter than the header claims.
-        assert_eq!(
-            validate_frame(&g, &p[..p.len() - 1], &cfg),
-            Err(RejectReason::RegionOutOfBounds)
-        );
+        assert_eq!(validate_frame(&g, &p[..p.len() - 1], &cfg), Err(RejectReason::RegionOutOfBounds));
     }
 
     #[test]
     fn tracker_counts_gaps_streams_and_stale() {
         let mut t = StreamTracker::new(2);
-        assert_eq!(
-            t.observe(1, 0),
-            Sequence::InOrder {
-                lost: 0,
-                new_stream: true
-            }
-        );
-        assert_eq!(
-            t.observe(1, 3),
-            Sequence::InOrder {
-                lost: 2,
-                new_stream: false
-            }
-        );
+        assert_eq!(t.observe(1, 0), Sequence::InOrder { lost: 0, new_stream: true });
+        assert_eq!(t.observe(1, 3), Sequence::InOrder { lost: 2, new_stream: false });
         assert_eq!(t.observe(1, 3), Sequence::Stale);
-        assert_eq!(
-            t.observe(2, 10),
-            Sequence::InOrder {
-                lost: 0,
-                new_stream: true
-            }
-        );
-        assert_eq!(t.before_join, 10);
-        assert_eq!(
-            t.observe(3, 0),
-            Sequence::InOrder {
-                lost: 0,
-                new_stream: true
-            }
-        );
+        assert_eq!(t.observe(2, 10), Sequence::InOrder { lost: 10, new_stream: true });
+        assert_eq!(t.observe(3, 0), Sequence::InOrder { lost: 0, new_stream: true });
         assert_eq!(t.len(), 2);
         assert_eq!(t.evicted, 1);
-        assert_eq!(t.lost, 2);
+        assert_eq!(t.lost, 12);
         assert_eq!(t.streams_seen, 3);
     }
 

@@ -81,14 +81,12 @@ impl KeyframeSelector {
         let r2 = r * r;
         // kiddo's `within` is inclusive on the squared radius; the rule is "within 5 cm", also
         // inclusive, so the two agree.
-        self.tree
-            .within_unsorted::<SquaredEuclidean>(&pose.translation_m, r2)
-            .iter()
-            .any(|nn| {
-                self.sites[nn.item as usize].quats.iter().any(|q| {
-                    rotation_angle_between(q, &pose.quat_xyzw) <= self.cfg.min_rotation_rad
-                })
-            })
+        self.tree.within_unsorted::<SquaredEuclidean>(&pose.translation_m, r2).iter().any(|nn| {
+            self.sites[nn.item as usize]
+                .quats
+                .iter()
+                .any(|q| rotation_angle_between(q, &pose.quat_xyzw) <= self.cfg.min_rotation_rad)
+        })
     }
 
     /// Offers one frame's pose; keeps it if it is not redundant.
@@ -106,9 +104,7 @@ impl KeyframeSelector {
             Some(&i) => self.sites[i].quats.push(pose.quat_xyzw),
             None => {
                 let i = self.sites.len();
-                self.sites.push(Site {
-                    quats: vec![pose.quat_xyzw],
-                });
+                self.sites.push(Site { quats: vec![pose.quat_xyzw] });
                 self.site_of_position.insert(key, i);
                 self.tree.add(&pose.translation_m, i as u64);
             }
@@ -134,8 +130,7 @@ mod tests {
         for (i, p) in poses.iter().enumerate() {
             let redundant = kept.iter().any(|&k| {
                 dist2(&poses[k].translation_m, &p.translation_m) <= cfg.min_translation_m.powi(2)
-                    && rotation_angle_between(&poses[k].quat_xyzw, &p.quat_xyzw)
-                        <= cfg.min_rotation_rad
+                    && rotation_angle_between(&poses[k].quat_xyzw, &p.quat_xyzw) <= cfg.min_rotation_rad
             });
             if !redundant {
                 kept.push(i);
@@ -149,10 +144,7 @@ mod tests {
         // More identical positions than a kiddo bucket (32) holds; 100 × 0.06 rad stays below 2π.
         let mut s = KeyframeSelector::new(KeyframeConfig::default());
         let n = (0..100).filter(|i| {
-            let p = Pose {
-                translation_m: [1.0, 2.0, 1.2],
-                quat_xyzw: yaw(*i as f64 * 0.06),
-            };
+            let p = Pose { translation_m: [1.0, 2.0, 1.2], quat_xyzw: yaw(*i as f64 * 0.06) };
             matches!(s.offer(&p), Decision::Keyframe(_))
         });
         assert_eq!(n.count(), 100);
@@ -160,16 +152,10 @@ mod tests {
 
     #[test]
     fn bound_refuses_and_counts() {
-        let cfg = KeyframeConfig {
-            max_per_run: 3,
-            ..KeyframeConfig::default()
-        };
+        let cfg = KeyframeConfig { max_per_run: 3, ..KeyframeConfig::default() };
         let mut s = KeyframeSelector::new(cfg);
         for i in 0..5 {
-            s.offer(&Pose {
-                translation_m: [i as f64, 0.0, 0.0],
-                quat_xyzw: yaw(0.0),
-            });
+            s.offer(&Pose { translation_m: [i as f64, 0.0, 0.0], quat_xyzw: yaw(0.0) });
         }
         assert_eq!(s.len(), 3);
         assert_eq!(s.refused_at_bound, 2);

@@ -25,16 +25,14 @@ use iceoryx2::waitset::WaitSetRunResult;
 use ipc_types::control::{decode, encode};
 use ipc_types::services::{self, FRAMES_SUBSCRIBER_BUFFER, Ipc, ServiceError};
 use ipc_types::{
-    AgentStatus, ControlError, ControlRequest, ControlResponse, FrameHeader, KeyframeNotice,
-    QuerySet, QueueFill, ServiceNames,
+    AgentStatus, ControlError, ControlRequest, ControlResponse, FrameHeader, KeyframeNotice, QuerySet,
+    QueueFill, ServiceNames,
 };
 use tracing::{debug, error, info, warn};
 
 use crate::config::AgentConfig;
 use crate::control::{RunRegistry, next_query_set};
-use crate::ingest::{
-    RejectReason, Sequence, StreamTracker, ValidFrame, payload_crc, validate_frame,
-};
+use crate::ingest::{RejectReason, Sequence, StreamTracker, ValidFrame, payload_crc, validate_frame};
 use crate::keyframe::{Decision, KeyframeSelector};
 use crate::ratelog::RateLimiter;
 use crate::status::{Counters, Extra, snapshot, status_line};
@@ -62,10 +60,7 @@ pub enum MissionError {
 }
 
 fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> MissionError {
-    move |e| MissionError::Iceoryx {
-        what,
-        detail: format!("{e:?}"),
-    }
+    move |e| MissionError::Iceoryx { what, detail: format!("{e:?}") }
 }
 
 /// A handle to stop [`run`] from another thread (tests, embedding). Signals work without it.
@@ -107,9 +102,7 @@ struct State {
 
 impl State {
     fn new(cfg: AgentConfig, names: ServiceNames) -> Self {
-        let now_ms = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(1, |d| d.as_millis() as u64);
+        let now_ms = SystemTime::now().duration_since(UNIX_EPOCH).map_or(1, |d| d.as_millis() as u64);
         Self {
             tracker: StreamTracker::new(cfg.ingest.max_tracked_streams),
             selector: KeyframeSelector::new(cfg.keyframes.clone()),
@@ -154,17 +147,10 @@ impl State {
             }
             Sequence::InOrder { lost, new_stream } => {
                 if new_stream {
-                    info!(
-                        stream_id = frame.stream_id,
-                        first_frame_id = frame.frame_id,
-                        "new sensor stream"
-                    );
+                    info!(stream_id = frame.stream_id, first_frame_id = frame.frame_id, "new sensor stream");
                 }
                 if lost > 0 {
-                    debug!(
-                        stream_id = frame.stream_id,
-                        lost, "frames lost before frame {}", frame.frame_id
-                    );
+                    debug!(stream_id = frame.stream_id, lost, "frames lost before frame {}", frame.frame_id);
                 }
             }
         }
@@ -177,9 +163,7 @@ impl State {
         match self.selector.offer(&frame.world_from_camera) {
             Decision::Redundant => None,
             Decision::RefusedAtBound => {
-                if self.selector.refused_at_bound == 1
-                    || self.selector.refused_at_bound.is_power_of_two()
-                {
+                if self.selector.refused_at_bound == 1 || self.selector.refused_at_bound.is_power_of_two() {
                     warn!(
                         bound = self.selector.capacity(),
                         refused = self.selector.refused_at_bound,
@@ -266,22 +250,13 @@ impl State {
         let fail = |e: ControlError| (ControlResponse::Error(e), None);
         match request {
             ControlRequest::GetStatus => (ControlResponse::Status(Box::new(self.status())), None),
-            ControlRequest::StartRun {
-                kind,
-                site,
-                baseline,
-            } => match self.runs.start(kind, &site, baseline) {
+            ControlRequest::StartRun { kind, site, baseline } => match self.runs.start(kind, &site, baseline)
+            {
                 Ok(run) => {
                     // Keyframes are per run: a fresh index, so the new run keeps its own views.
                     self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
                     info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, "run started");
-                    (
-                        ControlResponse::Ok {
-                            message: format!("started {}", run.name),
-                            run: Some(run),
-                        },
-                        None,
-                    )
+                    (ControlResponse::Ok { message: format!("started {}", run.name), run: Some(run) }, None)
                 }
                 Err(e) => fail(e),
             },
@@ -289,13 +264,7 @@ impl State {
                 Ok(run) => {
                     self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
                     info!(run = %run.name, keyframes = run.keyframes, "run stopped");
-                    (
-                        ControlResponse::Ok {
-                            message: format!("stopped {}", run.name),
-                            run: Some(run),
-                        },
-                        None,
-                    )
+                    (ControlResponse::Ok { message: format!("stopped {}", run.name), run: Some(run) }, None)
                 }
                 Err(e) => fail(e),
             },
@@ -338,15 +307,9 @@ struct Ports {
 }
 
 fn cleanup_dead_nodes(node: &Node<Ipc>) {
-    let CleanupState {
-        cleanups,
-        failed_cleanups,
-    } = node.try_cleanup_dead_nodes();
+    let CleanupState { cleanups, failed_cleanups } = node.try_cleanup_dead_nodes();
     if cleanups > 0 || failed_cleanups > 0 {
-        info!(
-            cleanups,
-            failed_cleanups, "removed stale iceoryx2 resources of dead nodes"
-        );
+        info!(cleanups, failed_cleanups, "removed stale iceoryx2 resources of dead nodes");
     }
 }
 
@@ -374,13 +337,7 @@ fn open_ports(node: &Node<Ipc>, names: &ServiceNames) -> Result<Ports, MissionEr
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .create()
         .map_err(iox("control server"))?;
-    Ok(Ports {
-        frames,
-        frames_ready,
-        keyframes,
-        queries,
-        control,
-    })
+    Ok(Ports { frames, frames_ready, keyframes, queries, control })
 }
 
 impl Ports {
@@ -392,21 +349,18 @@ impl Ports {
                     // Copy the header out of shared memory first: validation then works on
                     // values the producer can no longer change underneath us.
                     let header = *sample.user_header();
-                    if let Some(notice) = state.on_frame(&header, sample.payload()) {
-                        if let Err(e) = self.keyframes.send_copy(notice) {
-                            state.counters.notice_publish_failures += 1;
-                            warn!("keyframe notice not published: {e:?}");
-                        }
+                    if let Some(notice) = state.on_frame(&header, sample.payload())
+                        && let Err(e) = self.keyframes.send_copy(notice)
+                    {
+                        state.counters.notice_publish_failures += 1;
+                        warn!("keyframe notice not published: {e:?}");
                     }
                 }
                 Ok(None) => return,
                 Err(e) => {
                     state.counters.receive_errors += 1;
                     if state.counters.receive_errors.is_power_of_two() {
-                        error!(
-                            count = state.counters.receive_errors,
-                            "frame receive failed: {e:?}"
-                        );
+                        error!(count = state.counters.receive_errors, "frame receive failed: {e:?}");
                     }
                     return;
                 }
@@ -429,21 +383,16 @@ impl Ports {
                     debug!(?req, "control request");
                     state.on_control(req)
                 }
-                Err(e) => (
-                    ControlResponse::Error(ControlError::BadRequest(e.to_string())),
-                    None,
-                ),
+                Err(e) => (ControlResponse::Error(ControlError::BadRequest(e.to_string())), None),
             };
-            if let Some(set) = new_queries {
-                if let Err(e) = self.queries.send_copy(set) {
-                    warn!("query set not published: {e:?}");
-                }
+            if let Some(set) = new_queries
+                && let Err(e) = self.queries.send_copy(set)
+            {
+                warn!("query set not published: {e:?}");
             }
             let bytes = match encode(&response) {
                 Ok(b) => b,
-                Err(e) => match encode(&ControlResponse::Error(ControlError::Internal(
-                    e.to_string(),
-                ))) {
+                Err(e) => match encode(&ControlResponse::Error(ControlError::Internal(e.to_string()))) {
                     Ok(b) => b,
                     Err(_) => continue,
                 },
@@ -454,10 +403,7 @@ impl Ports {
                         warn!("control response not sent: {e:?}");
                     }
                 }
-                Err(e) => warn!(
-                    "control response of {} bytes not loaned: {e:?}",
-                    bytes.len()
-                ),
+                Err(e) => warn!("control response of {} bytes not loaned: {e:?}", bytes.len()),
             }
         }
     }
@@ -476,23 +422,13 @@ pub fn run(
         .map_err(iox("node"))?;
     cleanup_dead_nodes(&node);
     let ports = open_ports(&node, &names)?;
-    let waitset = WaitSetBuilder::new()
-        .create::<Ipc>()
-        .map_err(iox("waitset"))?;
-    let ready_guard = waitset
-        .attach_notification(&ports.frames_ready)
-        .map_err(iox("waitset attach"))?;
+    let waitset = WaitSetBuilder::new().create::<Ipc>().map_err(iox("waitset"))?;
+    let ready_guard = waitset.attach_notification(&ports.frames_ready).map_err(iox("waitset attach"))?;
     let tick = Duration::from_millis(cfg.ipc.tick_ms);
-    let tick_guard = waitset
-        .attach_interval(tick)
-        .map_err(iox("waitset interval"))?;
+    let tick_guard = waitset.attach_interval(tick).map_err(iox("waitset interval"))?;
 
     let mut state = State::new(cfg, names.clone());
-    info!(
-        prefix = names.prefix(),
-        version = crate::VERSION,
-        "agent ready"
-    );
+    info!(prefix = names.prefix(), version = crate::VERSION, "agent ready");
     ready(&names);
 
     let mut last_cleanup = Instant::now();
@@ -514,11 +450,7 @@ pub fn run(
                 last_cleanup = now;
             }
         }
-        if shutdown.requested() {
-            CallbackProgression::Stop
-        } else {
-            CallbackProgression::Continue
-        }
+        if shutdown.requested() { CallbackProgression::Stop } else { CallbackProgression::Continue }
     });
     let reason = match result {
         Ok(WaitSetRunResult::TerminationRequest) => "SIGTERM",
@@ -533,10 +465,6 @@ pub fn run(
     // Final drain of control so a client waiting on a last request is not left hanging.
     ports.serve_control(&mut state);
     let status = state.status();
-    info!(
-        reason,
-        "agent stopping; final status: {}",
-        status_line(&status)
-    );
+    info!(reason, "agent stopping; final status: {}", status_line(&status));
     Ok(MissionSummary { reason, status })
 }

@@ -17,10 +17,7 @@ pub struct RateLimiter<K> {
 impl<K: Eq + Hash + Copy> RateLimiter<K> {
     /// One line per `interval` per key.
     pub fn new(interval: Duration) -> Self {
-        Self {
-            interval,
-            state: HashMap::new(),
-        }
+        Self { interval, state: HashMap::new() }
     }
 
     /// Returns `Some(suppressed)` when a line should be logged now (with the number of

@@ -82,10 +82,7 @@ impl Counters {
     pub fn rejected_entries(&self) -> Vec<CounterEntry> {
         RejectReason::ALL
             .iter()
-            .map(|r| CounterEntry {
-                name: r.name().to_owned(),
-                count: self.rejected[r.index()],
-            })
+            .map(|r| CounterEntry { name: r.name().to_owned(), count: self.rejected[r.index()] })
             .collect()
     }
 }
@@ -129,33 +126,18 @@ pub fn snapshot(c: &Counters, extra: Extra) -> AgentStatus {
 
 /// One human-readable status line (non-zero rejection reasons only).
 pub fn status_line(s: &AgentStatus) -> String {
-    let reasons: Vec<String> = s
-        .frames_rejected
-        .iter()
-        .filter(|c| c.count > 0)
-        .map(|c| format!("{}={}", c.name, c.count))
-        .collect();
+    let reasons: Vec<String> =
+        s.frames_rejected.iter().filter(|c| c.count > 0).map(|c| format!("{}={}", c.name, c.count)).collect();
     let run = s.run.as_ref().map_or_else(
         || "none".to_owned(),
-        |r| {
-            format!(
-                "{}({:?},{})",
-                r.name,
-                r.kind,
-                if r.active { "active" } else { "stopped" }
-            )
-        },
+        |r| format!("{}({:?},{})", r.name, r.kind, if r.active { "active" } else { "stopped" }),
     );
     format!(
         "received={} accepted={} rejected={}{} lost={} streams={} keyframes={} rate={:.1}Hz keyframe_rate={:.1}Hz run={}",
         s.frames_received,
         s.frames_accepted,
         s.rejected_total(),
-        if reasons.is_empty() {
-            String::new()
-        } else {
-            format!(" [{}]", reasons.join(" "))
-        },
+        if reasons.is_empty() { String::new() } else { format!(" [{}]", reasons.join(" ")) },
         s.frames_lost,
         s.streams_seen,
         s.keyframes,

@@ -151,10 +151,7 @@ pub struct AgentStatus {
 impl AgentStatus {
     /// The count of one rejection reason, 0 when unknown.
     pub fn rejected(&self, reason: &str) -> u64 {
-        self.frames_rejected
-            .iter()
-            .find(|c| c.name == reason)
-            .map_or(0, |c| c.count)
+        self.frames_rejected.iter().find(|c| c.name == reason).map_or(0, |c| c.count)
     }
     /// Total rejected frames.
     pub fn rejected_total(&self) -> u64 {
@@ -187,10 +184,7 @@ pub enum CodecError {
 
 /// Encodes a request or response into its wire bytes.
 pub fn encode<T: Serialize>(body: &T) -> Result<Vec<u8>, CodecError> {
-    let bytes = postcard::to_stdvec(&Envelope {
-        protocol_version: CONTROL_PROTOCOL_VERSION,
-        body,
-    })?;
+    let bytes = postcard::to_stdvec(&Envelope { protocol_version: CONTROL_PROTOCOL_VERSION, body })?;
     if bytes.len() > crate::services::CONTROL_MAX_MESSAGE_BYTES {
         return Err(CodecError::TooLarge(bytes.len()));
     }
@@ -223,10 +217,7 @@ mod tests {
             uptime_s: 1.5,
             frames_received: 10,
             frames_accepted: 9,
-            frames_rejected: vec![CounterEntry {
-                name: "nan_pose".into(),
-                count: 1,
-            }],
+            frames_rejected: vec![CounterEntry { name: "nan_pose".into(), count: 1 }],
             frames_lost: 2,
             streams_seen: 1,
             keyframes: 3,
@@ -243,12 +234,7 @@ mod tests {
                 active: true,
                 keyframes: 3,
             }),
-            bounded: vec![QueueFill {
-                name: "keyframe_index".into(),
-                len: 3,
-                capacity: 100,
-                dropped: 0,
-            }],
+            bounded: vec![QueueFill { name: "keyframe_index".into(), len: 3, capacity: 100, dropped: 0 }],
         }
     }
 
@@ -256,20 +242,14 @@ mod tests {
     fn round_trip_every_variant() {
         let reqs = vec![
             ControlRequest::GetStatus,
-            ControlRequest::StartRun {
-                kind: RunKind::Baseline,
-                site: "home".into(),
-                baseline: None,
-            },
+            ControlRequest::StartRun { kind: RunKind::Baseline, site: "home".into(), baseline: None },
             ControlRequest::StartRun {
                 kind: RunKind::Patrol,
                 site: "home".into(),
                 baseline: Some("b1".into()),
             },
             ControlRequest::StopRun,
-            ControlRequest::SetQueries {
-                texts: vec!["trash".into(), "dishes".into()],
-            },
+            ControlRequest::SetQueries { texts: vec!["trash".into(), "dishes".into()] },
         ];
         for r in reqs {
             let back: ControlRequest = decode(&encode(&r).unwrap()).unwrap();
@@ -277,10 +257,7 @@ mod tests {
         }
         let resps = vec![
             ControlResponse::Status(Box::new(status())),
-            ControlResponse::Ok {
-                message: "ok".into(),
-                run: None,
-            },
+            ControlResponse::Ok { message: "ok".into(), run: None },
             ControlResponse::Error(ControlError::Conflict("no run".into())),
         ];
         for r in resps {
@@ -293,15 +270,9 @@ mod tests {
 
     #[test]
     fn wrong_version_is_typed() {
-        let bytes = postcard::to_stdvec(&Envelope {
-            protocol_version: 99,
-            body: ControlRequest::GetStatus,
-        })
-        .unwrap();
-        assert!(matches!(
-            decode::<ControlRequest>(&bytes),
-            Err(CodecError::Version(99))
-        ));
+        let bytes =
+            postcard::to_stdvec(&Envelope { protocol_version: 99, body: ControlRequest::GetStatus }).unwrap();
+        assert!(matches!(decode::<ControlRequest>(&bytes), Err(CodecError::Version(99))));
     }
 
     proptest! {

@@ -88,12 +88,8 @@ mod tests {
         let copy = h;
         assert_eq!(copy, h);
         assert_eq!(h.expected_payload_len(), Some(320 * 240 * 4));
-        let huge = DetectionHeader {
-            mask_width_px: u32::MAX,
-            mask_height_px: u32::MAX,
-            mask_count: u32::MAX,
-            ..h
-        };
+        let huge =
+            DetectionHeader { mask_width_px: u32::MAX, mask_height_px: u32::MAX, mask_count: u32::MAX, ..h };
         assert_eq!(huge.expected_payload_len(), None);
         // SAFETY: returns a static string.
         assert_eq!(

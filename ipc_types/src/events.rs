@@ -117,12 +117,9 @@ mod tests {
         assert!(f.query_text().is_some());
         assert!(f.query_text().unwrap_or_default().len() <= MAX_QUERY_BYTES);
         assert_eq!(ChangeState::from_u32(99), None);
-        for s in [
-            ChangeState::Candidate,
-            ChangeState::Changed,
-            ChangeState::Unchanged,
-            ChangeState::Unverified,
-        ] {
+        for s in
+            [ChangeState::Candidate, ChangeState::Changed, ChangeState::Unchanged, ChangeState::Unverified]
+        {
             assert_eq!(ChangeState::from_u32(s as u32), Some(s));
         }
     }

@@ -154,11 +154,7 @@ mod tests {
             world_from_camera_translation_m: [1.0, -2.0, 1.2],
             ..FrameHeader::default()
         };
-        FrameLayout {
-            width_px: 640,
-            height_px: 480,
-        }
-        .apply(&mut h);
+        FrameLayout { width_px: 640, height_px: 480 }.apply(&mut h);
         let bytes = as_bytes(&h).to_vec();
         let mut back = FrameHeader::default();
         // SAFETY: same size, repr(C), every bit pattern of the source came from a valid header.

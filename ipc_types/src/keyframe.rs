@@ -66,9 +66,6 @@ mod tests {
         assert_eq!(m, n);
         assert_eq!(m.layout_version, LAYOUT_VERSION);
         // SAFETY: returns a static string.
-        assert_eq!(
-            unsafe { <KeyframeNotice as ZeroCopySend>::type_name() },
-            "vigil_KeyframeNotice"
-        );
+        assert_eq!(unsafe { <KeyframeNotice as ZeroCopySend>::type_name() }, "vigil_KeyframeNotice");
     }
 }

@@ -66,10 +66,7 @@ impl QuerySet {
         if texts.len() > MAX_QUERIES {
             return Err(QuerySetError::TooMany(texts.len()));
         }
-        let mut set = Self {
-            version,
-            ..Self::default()
-        };
+        let mut set = Self { version, ..Self::default() };
         for (i, t) in texts.iter().enumerate() {
             let t = t.as_ref().trim();
             if t.is_empty() {
@@ -105,9 +102,7 @@ impl QuerySet {
 
     /// The texts as owned strings (invalid entries become empty strings).
     pub fn to_vec(&self) -> Vec<String> {
-        (0..self.len())
-            .map(|i| self.get(i).unwrap_or_default().to_owned())
-            .collect()
+        (0..self.len()).map(|i| self.get(i).unwrap_or_default().to_owned()).collect()
     }
 }
 
@@ -119,20 +114,11 @@ mod tests {
     #[test]
     fn rejects_bad_sets() {
         assert_eq!(QuerySet::new(1, &[""]), Err(QuerySetError::Empty));
-        assert!(matches!(
-            QuerySet::new(1, &["a", "a"]),
-            Err(QuerySetError::Duplicate(_))
-        ));
+        assert!(matches!(QuerySet::new(1, &["a", "a"]), Err(QuerySetError::Duplicate(_))));
         let long = "x".repeat(MAX_QUERY_BYTES + 1);
-        assert!(matches!(
-            QuerySet::new(1, &[long]),
-            Err(QuerySetError::TooLong(_))
-        ));
+        assert!(matches!(QuerySet::new(1, &[long]), Err(QuerySetError::TooLong(_))));
         let many: Vec<String> = (0..=MAX_QUERIES).map(|i| i.to_string()).collect();
-        assert_eq!(
-            QuerySet::new(1, &many),
-            Err(QuerySetError::TooMany(MAX_QUERIES + 1))
-        );
+        assert_eq!(QuerySet::new(1, &many), Err(QuerySetError::TooMany(MAX_QUERIES + 1)));
     }
 
     proptest! {

@@ -99,16 +99,12 @@ impl ServiceNames {
         let ok = !prefix.is_empty()
             && prefix.split('/').all(|seg| {
                 !seg.is_empty()
-                    && seg
-                        .chars()
-                        .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-'))
+                    && seg.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-'))
             });
         if !ok {
             return Err(ServiceNameError::InvalidPrefix(prefix.to_owned()));
         }
-        Ok(Self {
-            prefix: prefix.to_owned(),
-        })
+        Ok(Self { prefix: prefix.to_owned() })
     }
 
     /// The prefix without a trailing slash.
@@ -169,20 +165,12 @@ pub type ControlService = request_response::PortFactory<Ipc, [u8], (), [u8], ()>
 /// Port factory of an event (wake-up) service.
 pub type ReadyService = event::PortFactory<Ipc>;
 
-fn pubsub_err(
-    name: &ServiceName,
-) -> impl FnOnce(PublishSubscribeOpenOrCreateError) -> ServiceError + '_ {
-    move |source| ServiceError::PubSub {
-        name: name.to_string(),
-        source,
-    }
+fn pubsub_err(name: &ServiceName) -> impl FnOnce(PublishSubscribeOpenOrCreateError) -> ServiceError + '_ {
+    move |source| ServiceError::PubSub { name: name.to_string(), source }
 }
 
 /// Opens or creates `frames` with the documented sizing.
-pub fn frames_service(
-    node: &Node<Ipc>,
-    names: &ServiceNames,
-) -> Result<FramesService, ServiceError> {
+pub fn frames_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<FramesService, ServiceError> {
     let name = names.frames()?;
     node.service_builder(&name)
         .publish_subscribe::<[u8]>()
@@ -198,27 +186,18 @@ pub fn frames_service(
 }
 
 /// Opens or creates the wake-up event service of `frames`.
-pub fn frames_ready_service(
-    node: &Node<Ipc>,
-    names: &ServiceNames,
-) -> Result<ReadyService, ServiceError> {
+pub fn frames_ready_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<ReadyService, ServiceError> {
     let name = names.frames_ready()?;
     node.service_builder(&name)
         .event()
         .max_notifiers(FRAMES_MAX_PUBLISHERS + 2)
         .max_listeners(FRAMES_MAX_SUBSCRIBERS + 1)
         .open_or_create()
-        .map_err(|source| ServiceError::Event {
-            name: name.to_string(),
-            source,
-        })
+        .map_err(|source| ServiceError::Event { name: name.to_string(), source })
 }
 
 /// Opens or creates `detections`.
-pub fn detections_service(
-    node: &Node<Ipc>,
-    names: &ServiceNames,
-) -> Result<DetectionsService, ServiceError> {
+pub fn detections_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<DetectionsService, ServiceError> {
     let name = names.detections()?;
     node.service_builder(&name)
         .publish_subscribe::<[u8]>()
@@ -234,10 +213,7 @@ pub fn detections_service(
 }
 
 /// Opens or creates `keyframes`.
-pub fn keyframes_service(
-    node: &Node<Ipc>,
-    names: &ServiceNames,
-) -> Result<KeyframesService, ServiceError> {
+pub fn keyframes_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<KeyframesService, ServiceError> {
     let name = names.keyframes()?;
     node.service_builder(&name)
         .publish_subscribe::<KeyframeNotice>()
@@ -252,10 +228,7 @@ pub fn keyframes_service(
 }
 
 /// Opens or creates `queries` (history 1: late joiners get the current set).
-pub fn queries_service(
-    node: &Node<Ipc>,
-    names: &ServiceNames,
-) -> Result<QueriesService, ServiceError> {
+pub fn queries_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<QueriesService, ServiceError> {
     let name = names.queries()?;
     node.service_builder(&name)
         .publish_subscribe::<QuerySet>()
@@ -270,10 +243,7 @@ pub fn queries_service(
 }
 
 /// Opens or creates `events`.
-pub fn events_service(
-    node: &Node<Ipc>,
-    names: &ServiceNames,
-) -> Result<EventsService, ServiceError> {
+pub fn events_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<EventsService, ServiceError> {
     let name = names.events()?;
     node.service_builder(&name)
         .publish_subscribe::<ChangeEvent>()
@@ -288,10 +258,7 @@ pub fn events_service(
 }
 
 /// Opens or creates `control` (one server: the agent; a few clients: CLI, runtime, tests).
-pub fn control_service(
-    node: &Node<Ipc>,
-    names: &ServiceNames,
-) -> Result<ControlService, ServiceError> {
+pub fn control_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<ControlService, ServiceError> {
     let name = names.control()?;
     node.service_builder(&name)
         .request_response::<[u8], [u8]>()
@@ -303,10 +270,7 @@ pub fn control_service(
         .enable_safe_overflow_for_requests(true)
         .enable_safe_overflow_for_responses(true)
         .open_or_create()
-        .map_err(|source| ServiceError::RequestResponse {
-            name: name.to_string(),
-            source,
-        })
+        .map_err(|source| ServiceError::RequestResponse { name: name.to_string(), source })
 }
 
 /// How often a waiting loop wakes to check for termination when nothing arrives.

@@ -9,12 +9,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 #[command(version, about)]
 pub struct Cli {
     /// Service prefix of the agent to talk to.
-    #[arg(
-        long,
-        global = true,
-        default_value = "vigil/default",
-        env = "VIGIL_PREFIX"
-    )]
+    #[arg(long, global = true, default_value = "vigil/default", env = "VIGIL_PREFIX")]
     pub prefix: String,
     /// What to do.
     #[command(subcommand)]

@@ -50,10 +50,7 @@ impl Drop for Guard {
 fn binary(dir: &Path, name: &str) -> anyhow::Result<PathBuf> {
     let p = dir.join(name);
     if !p.is_file() {
-        bail!(
-            "{} not found; build the workspace first (cargo build --release --workspace)",
-            p.display()
-        );
+        bail!("{} not found; build the workspace first (cargo build --release --workspace)", p.display());
     }
     Ok(p)
 }
@@ -61,10 +58,7 @@ fn binary(dir: &Path, name: &str) -> anyhow::Result<PathBuf> {
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let dir = match args.bin_dir {
         Some(d) => d,
-        None => std::env::current_exe()?
-            .parent()
-            .context("executable has no folder")?
-            .to_path_buf(),
+        None => std::env::current_exe()?.parent().context("executable has no folder")?.to_path_buf(),
     };
     let prefix = format!("vigil/demo-{}", std::process::id());
     println!("vigil demo: agent and sensor on service prefix {prefix}");
@@ -92,18 +86,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         name: "vigil-sensor",
         child: Command::new(binary(&dir, "vigil-sensor")?)
             .args(["--prefix", &prefix, "--wait-for-subscriber", "10"])
-            .args([
-                "--frames",
-                &args.frames.to_string(),
-                "--fps",
-                &args.fps.to_string(),
-            ])
-            .args([
-                "--width",
-                &args.width.to_string(),
-                "--height",
-                &args.height.to_string(),
-            ])
+            .args(["--frames", &args.frames.to_string(), "--fps", &args.fps.to_string()])
+            .args(["--width", &args.width.to_string(), "--height", &args.height.to_string()])
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .spawn()
@@ -150,10 +134,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         }
     );
     for b in &s.bounded {
-        println!(
-            "  bound {:<26} {:>8} / {:<8} dropped {}",
-            b.name, b.len, b.capacity, b.dropped
-        );
+        println!("  bound {:<26} {:>8} / {:<8} dropped {}", b.name, b.len, b.capacity, b.dropped);
     }
     if s.frames_received == 0 || s.keyframes == 0 {
         bail!("the agent received no frames");

@@ -10,10 +10,9 @@ use crate::cli::QueriesArgs;
 
 pub fn run(prefix: &str, args: QueriesArgs) -> anyhow::Result<()> {
     let client = ControlClient::connect(prefix).context("connecting to the agent")?;
-    if let ControlResponse::Ok { message, .. } = client.command(
-        &ControlRequest::SetQueries { texts: args.texts },
-        Duration::from_secs(2),
-    )? {
+    if let ControlResponse::Ok { message, .. } =
+        client.command(&ControlRequest::SetQueries { texts: args.texts }, Duration::from_secs(2))?
+    {
         println!("{message}");
     }
     Ok(())

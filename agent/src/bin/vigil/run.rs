@@ -11,11 +11,7 @@ use crate::cli::{Kind, RunAction, RunArgs};
 pub fn run(prefix: &str, args: RunArgs) -> anyhow::Result<()> {
     let client = ControlClient::connect(prefix).context("connecting to the agent")?;
     let request = match args.action {
-        RunAction::Start {
-            kind,
-            site,
-            baseline,
-        } => ControlRequest::StartRun {
+        RunAction::Start { kind, site, baseline } => ControlRequest::StartRun {
             kind: match kind {
                 Kind::Baseline => RunKind::Baseline,
                 Kind::Patrol => RunKind::Patrol,
@@ -25,9 +21,7 @@ pub fn run(prefix: &str, args: RunArgs) -> anyhow::Result<()> {
         },
         RunAction::Stop => ControlRequest::StopRun,
     };
-    if let ControlResponse::Ok { message, run } =
-        client.command(&request, Duration::from_secs(2))?
-    {
+    if let ControlResponse::Ok { message, run } = client.command(&request, Duration::from_secs(2))? {
         println!("{message}");
         if let Some(r) = run {
             println!(

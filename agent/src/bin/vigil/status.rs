@@ -16,16 +16,10 @@ pub fn run(prefix: &str, args: StatusArgs) -> anyhow::Result<()> {
         if args.json {
             println!("{}", serde_json::to_string_pretty(&s)?);
         } else {
-            println!(
-                "agent {} on {} up {:.0}s",
-                s.version, s.service_prefix, s.uptime_s
-            );
+            println!("agent {} on {} up {:.0}s", s.version, s.service_prefix, s.uptime_s);
             println!("  {}", status_line(&s));
             for b in &s.bounded {
-                println!(
-                    "  {:<26} {:>8} / {:<8} dropped {}",
-                    b.name, b.len, b.capacity, b.dropped
-                );
+                println!("  {:<26} {:>8} / {:<8} dropped {}", b.name, b.len, b.capacity, b.dropped);
             }
         }
         match args.watch {
