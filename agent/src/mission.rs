@@ -432,7 +432,7 @@ pub fn run(
     ready(&names);
 
     let mut last_cleanup = Instant::now();
-    let result = waitset.wait_and_process(|id| {
+    let mut on_event = |id: WaitSetAttachmentId<Ipc>| {
         if id.has_event_from(&ready_guard) {
             // Consume the wake-ups, then the frames they announced.
             let _ = ports.frames_ready.try_wait(|_| {});
@@ -443,23 +443,31 @@ pub fn run(
             ports.serve_control(&mut state);
             let now = Instant::now();
             state.maybe_status_line(now);
-            // A crashed peer (SIGKILLed sensor) leaves resources behind; clean them while running
-            // so a restarted sensor and the dead one's subscribers slots are freed promptly.
+            // A crashed peer (SIGKILLed sensor) leaves resources behind; clean them while
+            // running so its slots are freed promptly.
             if now.duration_since(last_cleanup) >= Duration::from_secs(2) {
                 cleanup_dead_nodes(&node);
                 last_cleanup = now;
             }
         }
         if shutdown.requested() { CallbackProgression::Stop } else { CallbackProgression::Continue }
-    });
-    let reason = match result {
-        Ok(WaitSetRunResult::TerminationRequest) => "SIGTERM",
-        Ok(WaitSetRunResult::Interrupt) => "SIGINT",
-        Ok(WaitSetRunResult::StopRequest) => "shutdown requested",
-        Ok(WaitSetRunResult::AllEventsHandled) => "all events handled",
-        Err(e) => {
-            error!("waitset failed: {e:?}");
-            "waitset error"
+    };
+    let reason = loop {
+        match waitset.wait_and_process(&mut on_event) {
+            // iceoryx2 reports every interrupted wait as `Interrupt`, whatever the signal
+            // (SIGCONT after a SIGSTOP, SIGWINCH, ...). Waiting again lets iceoryx2 check whether
+            // SIGINT/SIGTERM was the cause: then the next call returns `TerminationRequest`.
+            Ok(WaitSetRunResult::Interrupt) => {
+                debug!("wait interrupted by a signal; checking for termination");
+                continue;
+            }
+            Ok(WaitSetRunResult::TerminationRequest) => break "SIGINT/SIGTERM",
+            Ok(WaitSetRunResult::StopRequest) => break "shutdown requested",
+            Ok(WaitSetRunResult::AllEventsHandled) => break "all events handled",
+            Err(e) => {
+                error!("waitset failed: {e:?}");
+                break "waitset error";
+            }
         }
     };
     // Final drain of control so a client waiting on a last request is not left hanging.

@@ -1,0 +1,53 @@
+//! `vigil-bench`: benchmark programs that print their figures side by side with the reference
+//! they are measured against, in the same run (human table, or one JSON object with `--json`).
+//!
+//! One subcommand per benchmark, each in its own module with a `run(args)` entry point:
+//! `ipc` (iceoryx2 shared memory against a Unix domain socket). Hidden subcommands are the
+//! helper roles a benchmark spawns as separate processes (e.g. `ipc-receiver`).
+
+mod clock;
+mod host;
+mod ipc;
+mod sched;
+mod stats;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Vigil benchmarks.
+#[derive(Debug, Parser)]
+#[command(
+    name = "vigil-bench",
+    version,
+    about = "Vigil benchmarks: figures printed side by side with their reference, in the same run"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Publish→receive latency of one frame-sized message: iceoryx2 publish-subscribe
+    /// (zero-copy shared memory) against a Unix domain stream socket, between two processes.
+    Ipc(ipc::IpcArgs),
+    /// Receiver role of `ipc`, spawned by it as a separate process (not for direct use).
+    #[command(name = "ipc-receiver", hide = true)]
+    IpcReceiver(ipc::ReceiverArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Ipc(args) => ipc::run(&args),
+        Command::IpcReceiver(args) => ipc::run_receiver(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("vigil-bench: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,158 @@
+//! Harness for Vigil's multi-process integration tests: locate the real binaries, give each
+//! test its own service prefix, spawn processes that are killed when the test ends (pass or
+//! fail), and wait for conditions with deadlines instead of fixed sleeps.
+// A test harness: panicking with a clear message is how it reports a broken set-up.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use agent::client::ControlClient;
+use ipc_types::AgentStatus;
+
+/// Folder of the workspace's binaries for the profile this test was built with
+/// (`target/<profile>/`, the parent of the test executable's `deps/`).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap_or_default();
+    let mut dir = exe.parent().map(PathBuf::from).unwrap_or_default();
+    if dir.ends_with("deps") {
+        dir.pop();
+    }
+    dir
+}
+
+/// Path of a workspace binary. Panics with the fix when it has not been built, since the
+/// tests spawn the real programs: `cargo build --workspace --bins` first.
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(p.is_file(), "{} is missing: run `cargo build --workspace --bins` before the tests", p.display());
+    p
+}
+
+/// A service prefix no other test (or concurrent run) uses.
+pub fn unique_prefix(tag: &str) -> String {
+    static N: AtomicU64 = AtomicU64::new(0);
+    let nanos =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    format!("vigil/test-{tag}-{}-{}-{nanos}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+}
+
+/// A child process that is SIGKILLed on drop if still running.
+pub struct Proc {
+    /// Program name, for messages.
+    pub name: String,
+    /// The child.
+    pub child: Child,
+}
+
+impl Proc {
+    /// Spawns `name` from the workspace binaries with `args`; stdout is piped, stderr inherited
+    /// (visible with `--nocapture`).
+    pub fn spawn(name: &str, args: &[&str]) -> Self {
+        let child = Command::new(bin(name))
+            .args(args)
+            .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()))
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+        Self { name: name.to_owned(), child }
+    }
+
+    /// Process id.
+    pub fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    /// Sends a signal.
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(self.pid(), sig) };
+    }
+
+    /// Waits up to `timeout` for exit.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                return Some(s);
+            }
+            if Instant::now() >= deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Whether it is still running.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// Reads everything it wrote on stdout (after it exited).
+    pub fn stdout(&mut self) -> String {
+        let mut s = String::new();
+        if let Some(mut out) = self.child.stdout.take() {
+            let _ = std::io::Read::read_to_string(&mut out, &mut s);
+        }
+        s
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.running() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Polls `f` until it returns `Some` or `timeout` passes.
+pub fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if Instant::now() >= deadline {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Starts `vigil-agent` on `prefix` and waits until its control service answers.
+pub fn start_agent(prefix: &str, extra: &[&str]) -> (Proc, ControlClient) {
+    let mut args = vec!["--prefix", prefix, "--status-interval", "1"];
+    args.extend_from_slice(extra);
+    let mut agent = Proc::spawn("vigil-agent", &args);
+    let client = ControlClient::connect(prefix).expect("control client");
+    let up = wait_for(Duration::from_secs(20), || client.status(Duration::from_millis(200)).ok());
+    assert!(up.is_some(), "vigil-agent did not answer on {prefix} (running: {})", agent.running());
+    (agent, client)
+}
+
+/// Status, waiting until `pred` holds (or the timeout; then the last status is returned).
+pub fn status_when(
+    client: &ControlClient,
+    timeout: Duration,
+    pred: impl Fn(&AgentStatus) -> bool,
+) -> AgentStatus {
+    let mut last = None;
+    let got = wait_for(timeout, || {
+        let s = client.status(Duration::from_millis(500)).ok()?;
+        let ok = pred(&s);
+        last = Some(s.clone());
+        ok.then_some(s)
+    });
+    got.or(last).expect("no status from the agent")
+}
+
+/// Parses the one-line JSON summary `vigil-sensor` prints on exit.
+pub fn sensor_summary(out: &str) -> serde_json::Value {
+    let line = out.lines().rev().find(|l| l.trim_start().starts_with('{')).unwrap_or("{}");
+    serde_json::from_str(line).unwrap_or(serde_json::Value::Null)
+}
