@@ -7,12 +7,14 @@
 //! any frame a running sensor published.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
+pub mod classes;
 pub mod driver;
 pub mod publish;
 pub mod rng;
 pub mod simple;
 pub mod source;
+pub mod truth_channel;
 
 pub use publish::{FramePublisher, PublishError, Published};
 pub use simple::{SimpleConfig, SimpleSource};
-pub use source::{FrameMeta, FrameSource, Intrinsics, Pose, SourceError};
+pub use source::{FrameMeta, FrameSource, FrameTruth, Intrinsics, Pose, SourceError};

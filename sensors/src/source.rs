@@ -128,6 +128,23 @@ pub trait FrameSource: Send {
     /// `width*height*2` bytes holding u16 little-endian depth units (0 = no measurement).
     /// Returns `Ok(None)` at the end of the source.
     fn next_into(&mut self, color: &mut [u8], depth: &mut [u8]) -> Result<Option<FrameMeta>, SourceError>;
+
+    /// Ground truth of the frame last returned by [`FrameSource::next_into`], for simulated
+    /// sources: the per-pixel object ids (row-major, `width*height`, 0 = nothing hit) and the
+    /// **true** `world_from_camera` (the header carries the pose with simulated odometry
+    /// noise). Real sources have none.
+    fn truth(&self) -> Option<FrameTruth<'_>> {
+        None
+    }
+}
+
+/// Simulation ground truth of one frame (see [`FrameSource::truth`]).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameTruth<'a> {
+    /// Object id per pixel, row-major; ids index the source's [`crate::classes::ObjectTable`].
+    pub object_ids: &'a [u16],
+    /// The camera's true pose.
+    pub world_from_camera: Pose,
 }
 
 /// Checks the caller's buffers against a layout; shared by every source.
