@@ -182,3 +182,38 @@ fn a_lagging_agent_gets_the_newest_frames_and_counts_the_lost() {
     assert!(s.frames_lost >= 100, "the frozen agent must have lost frames: {s:?}");
     assert_eq!(s.rejected_total(), 0);
 }
+
+#[test]
+fn a_restarted_agent_cleans_up_after_a_killed_one() {
+    // A SIGKILLed agent leaves its ports (the control server's single slot among them) in
+    // shared memory; the next agent on the same prefix must remove them and serve again.
+    let prefix = unique_prefix("agent-restart");
+    let (first, _client) = start_agent(&prefix, &[]);
+    first.signal(libc::SIGKILL);
+    let mut first = first;
+    assert!(first.wait_exit(Duration::from_secs(5)).is_some());
+
+    let (mut second, client) = start_agent(&prefix, &[]);
+    let mut sensor = Proc::spawn(
+        "vigil-sensor",
+        &[
+            "--prefix",
+            &prefix,
+            "--frames",
+            "30",
+            "--fps",
+            "100",
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--wait-for-subscriber",
+            "10",
+        ],
+    );
+    assert!(sensor.wait_exit(Duration::from_secs(20)).expect("sensor hangs").success());
+    let s = status_when(&client, Duration::from_secs(10), |s| s.frames_accepted >= 30);
+    assert_eq!(s.frames_accepted, 30, "{s:?}");
+    second.signal(libc::SIGTERM);
+    assert!(second.wait_exit(Duration::from_secs(2)).is_some());
+}
