@@ -219,12 +219,6 @@ impl State {
                 dropped: self.tracker.evicted,
             },
             QueueFill {
-                name: "frames_subscriber_buffer".into(),
-                len: 0,
-                capacity: FRAMES_SUBSCRIBER_BUFFER as u64,
-                dropped: self.tracker.lost,
-            },
-            QueueFill {
                 name: "run_history".into(),
                 len: self.runs.history_len() as u64,
                 capacity: self.runs.capacity() as u64,
