@@ -9,6 +9,7 @@
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod client;
+pub mod cluster;
 pub mod config;
 pub mod control;
 pub mod geometry;

@@ -1,0 +1,661 @@
+//! Incremental DBSCAN over voxel positions, maintained as voxels are inserted and evicted
+//! instead of being recomputed from scratch per keyframe.
+//!
+//! Definitions (those of batch DBSCAN and of Open3D's `cluster_dbscan`): the neighbourhood of
+//! a point is every point within `eps` (inclusive), itself included; a point is *core* when its
+//! neighbourhood has at least `min_points` points; core points within `eps` of each other are
+//! connected, and a cluster is a connected component of core points plus the *border* points
+//! (non-core points within `eps` of one of its cores). A border point near several clusters
+//! joins the one with the smallest cluster id (batch DBSCAN's choice depends on visiting
+//! order, so any bordering cluster is correct). Everything else is noise.
+//!
+//! Cost. A uniform hash grid with cell size `eps` answers neighbourhood queries from the 27
+//! cells around a point. Inserting a point updates the counts of its neighbours; every point
+//! that becomes core is joined to the components of its core neighbours (components merge
+//! small-into-large, so relabelling is amortised O(log n) per point). Removing a point may
+//! demote neighbours and split their component: only the affected components are rebuilt, by
+//! a search over their own core points. The work is proportional to the neighbourhoods and
+//! components touched, never to the whole map.
+//!
+//! Cluster ids are stable: a merge keeps the older (smaller) id and reports the merge; a split
+//! keeps the id on the largest part and gives the others new ids. [`ClusterEvent`]s say what
+//! happened since the caller last drained them.
+
+use std::collections::{HashMap, HashSet, VecDeque};
+
+/// Index of a point in the structure (stable while the point exists).
+pub type PointId = u32;
+
+/// DBSCAN parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DbscanParams {
+    /// Neighbourhood radius, metres.
+    pub eps_m: f64,
+    /// Points (the point itself included) a neighbourhood needs for its centre to be core.
+    pub min_points: u32,
+}
+
+/// What happened to cluster ids.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ClusterEvent {
+    /// A new cluster appeared.
+    Created(u64),
+    /// Cluster `absorbed` merged into the older cluster `into`.
+    Merged {
+        /// The younger id, gone now.
+        absorbed: u64,
+        /// The surviving (older) id.
+        into: u64,
+    },
+    /// Cluster `from` lost a part, which became the new cluster `new`.
+    Split {
+        /// The id kept by the largest part.
+        from: u64,
+        /// The id of the split-off part.
+        new: u64,
+    },
+    /// Cluster lost all its core points.
+    Dissolved(u64),
+}
+
+#[derive(Debug, Clone)]
+struct Point {
+    pos: [f64; 3],
+    cell: [i64; 3],
+    /// Points within eps, itself included.
+    count: u32,
+    /// Component, for core points.
+    comp: Option<u32>,
+}
+
+#[derive(Debug, Clone)]
+struct Component {
+    cluster_id: u64,
+    /// Core points (may hold stale entries of demoted or removed points until a rebuild).
+    members: Vec<PointId>,
+}
+
+/// The incremental clustering.
+#[derive(Debug)]
+pub struct IncrementalDbscan {
+    params: DbscanParams,
+    eps2: f64,
+    points: Vec<Option<Point>>,
+    free_points: Vec<PointId>,
+    grid: HashMap<[i64; 3], Vec<PointId>>,
+    comps: Vec<Option<Component>>,
+    free_comps: Vec<u32>,
+    next_cluster_id: u64,
+    live: usize,
+    events: VecDeque<ClusterEvent>,
+    max_events: usize,
+    /// Events dropped because the caller did not drain them (bounded log).
+    pub events_dropped: u64,
+    dirty: HashSet<u64>,
+}
+
+/// A cluster as extracted: its id and its points (core first, then border).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClusterPoints {
+    /// Stable cluster id.
+    pub cluster_id: u64,
+    /// Core points.
+    pub core: Vec<PointId>,
+    /// Border points assigned to this cluster.
+    pub border: Vec<PointId>,
+}
+
+impl IncrementalDbscan {
+    /// An empty structure. `max_events` bounds the undrained event log (oldest dropped first).
+    pub fn new(params: DbscanParams, max_events: usize) -> Self {
+        Self {
+            params,
+            eps2: params.eps_m * params.eps_m,
+            points: Vec::new(),
+            free_points: Vec::new(),
+            grid: HashMap::new(),
+            comps: Vec::new(),
+            free_comps: Vec::new(),
+            next_cluster_id: 1,
+            live: 0,
+            events: VecDeque::new(),
+            max_events: max_events.max(1),
+            events_dropped: 0,
+            dirty: HashSet::new(),
+        }
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> DbscanParams {
+        self.params
+    }
+
+    /// Points held.
+    pub fn len(&self) -> usize {
+        self.live
+    }
+
+    /// True when no point is held.
+    pub fn is_empty(&self) -> bool {
+        self.live == 0
+    }
+
+    /// Position of a point.
+    pub fn position(&self, id: PointId) -> Option<[f64; 3]> {
+        self.point(id).map(|p| p.pos)
+    }
+
+    fn point(&self, id: PointId) -> Option<&Point> {
+        self.points.get(id as usize).and_then(Option::as_ref)
+    }
+
+    fn point_mut(&mut self, id: PointId) -> Option<&mut Point> {
+        self.points.get_mut(id as usize).and_then(Option::as_mut)
+    }
+
+    fn cell_of(&self, pos: &[f64; 3]) -> [i64; 3] {
+        pos.map(|v| (v / self.params.eps_m).floor() as i64)
+    }
+
+    /// Points within eps of `pos` (inclusive), excluding `skip`.
+    fn neighbours(&self, pos: &[f64; 3], skip: Option<PointId>, out: &mut Vec<PointId>) {
+        out.clear();
+        let c = self.cell_of(pos);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    let Some(ids) = self.grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
+                        continue;
+                    };
+                    for &id in ids {
+                        if Some(id) == skip {
+                            continue;
+                        }
+                        if let Some(q) = self.point(id) {
+                            let d = [q.pos[0] - pos[0], q.pos[1] - pos[1], q.pos[2] - pos[2]];
+                            if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= self.eps2 {
+                                out.push(id);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn is_core_count(&self, count: u32) -> bool {
+        count >= self.params.min_points
+    }
+
+    fn push_event(&mut self, e: ClusterEvent) {
+        if self.events.len() >= self.max_events {
+            self.events.pop_front();
+            self.events_dropped += 1;
+        }
+        self.events.push_back(e);
+    }
+
+    /// Takes the events since the last call.
+    pub fn drain_events(&mut self) -> Vec<ClusterEvent> {
+        self.events.drain(..).collect()
+    }
+
+    /// Cluster ids whose points changed since the last call (created, grown, merged, split).
+    pub fn take_dirty(&mut self) -> Vec<u64> {
+        let mut v: Vec<u64> = self.dirty.drain().collect();
+        v.sort_unstable();
+        v
+    }
+
+    fn new_comp(&mut self, members: Vec<PointId>, cluster_id: u64) -> u32 {
+        let comp = Component { cluster_id, members };
+        let idx = match self.free_comps.pop() {
+            Some(i) => {
+                self.comps[i as usize] = Some(comp);
+                i
+            }
+            None => {
+                self.comps.push(Some(comp));
+                (self.comps.len() - 1) as u32
+            }
+        };
+        let ids = self.comps[idx as usize].as_ref().map(|c| c.members.clone()).unwrap_or_default();
+        for id in ids {
+            if let Some(p) = self.point_mut(id) {
+                p.comp = Some(idx);
+            }
+        }
+        self.dirty.insert(cluster_id);
+        idx
+    }
+
+    fn fresh_cluster_id(&mut self) -> u64 {
+        let id = self.next_cluster_id;
+        self.next_cluster_id += 1;
+        id
+    }
+
+    /// Inserts a point; returns its id.
+    pub fn insert(&mut self, pos: [f64; 3]) -> PointId {
+        let mut nbrs = Vec::new();
+        self.neighbours(&pos, None, &mut nbrs);
+        let cell = self.cell_of(&pos);
+        let point = Point { pos, cell, count: nbrs.len() as u32 + 1, comp: None };
+        let id = match self.free_points.pop() {
+            Some(i) => {
+                self.points[i as usize] = Some(point);
+                i
+            }
+            None => {
+                self.points.push(Some(point));
+                (self.points.len() - 1) as PointId
+            }
+        };
+        self.grid.entry(cell).or_default().push(id);
+        self.live += 1;
+
+        let min = self.params.min_points;
+        let mut new_cores = Vec::new();
+        let mut touched = Vec::new();
+        for &q in &nbrs {
+            if let Some(p) = self.point_mut(q) {
+                p.count += 1;
+                if p.count == min {
+                    new_cores.push(q);
+                }
+                // The new point borders this point's cluster.
+                touched.extend(p.comp);
+            }
+        }
+        for c in touched {
+            if let Some(comp) = self.comps[c as usize].as_ref() {
+                self.dirty.insert(comp.cluster_id);
+            }
+        }
+        if self.is_core_count(nbrs.len() as u32 + 1) {
+            new_cores.push(id);
+        }
+        for c in new_cores {
+            self.make_core(c);
+        }
+        id
+    }
+
+    /// Joins a point that just became core to its core neighbours' components.
+    fn make_core(&mut self, id: PointId) {
+        let Some(pos) = self.point(id).map(|p| p.pos) else { return };
+        let mut nbrs = Vec::new();
+        self.neighbours(&pos, Some(id), &mut nbrs);
+        let mut comps: Vec<u32> = nbrs.iter().filter_map(|&q| self.point(q).and_then(|p| p.comp)).collect();
+        comps.sort_unstable();
+        comps.dedup();
+        match comps.len() {
+            0 => {
+                let cid = self.fresh_cluster_id();
+                self.new_comp(vec![id], cid);
+                self.push_event(ClusterEvent::Created(cid));
+            }
+            _ => {
+                // Merge into the largest component; the surviving cluster id is the oldest.
+                let target = comps
+                    .iter()
+                    .copied()
+                    .max_by_key(|&c| self.comps[c as usize].as_ref().map_or(0, |k| k.members.len()))
+                    .unwrap_or(comps[0]);
+                let oldest = comps
+                    .iter()
+                    .filter_map(|&c| self.comps[c as usize].as_ref().map(|k| k.cluster_id))
+                    .min()
+                    .unwrap_or(0);
+                for &c in &comps {
+                    if c == target {
+                        continue;
+                    }
+                    let Some(absorbed) = self.comps[c as usize].take() else { continue };
+                    self.free_comps.push(c);
+                    for &m in &absorbed.members {
+                        if let Some(p) = self.point_mut(m)
+                            && p.comp == Some(c)
+                        {
+                            p.comp = Some(target);
+                        }
+                    }
+                    if let Some(t) = self.comps[target as usize].as_mut() {
+                        t.members.extend(absorbed.members);
+                    }
+                    self.dirty.remove(&absorbed.cluster_id);
+                    let into = oldest;
+                    if absorbed.cluster_id != into {
+                        self.push_event(ClusterEvent::Merged { absorbed: absorbed.cluster_id, into });
+                    }
+                }
+                let mut renamed = None;
+                if let Some(t) = self.comps[target as usize].as_mut() {
+                    if t.cluster_id != oldest {
+                        renamed = Some(t.cluster_id);
+                        t.cluster_id = oldest;
+                    }
+                    t.members.push(id);
+                }
+                if let Some(absorbed) = renamed {
+                    self.dirty.remove(&absorbed);
+                    self.push_event(ClusterEvent::Merged { absorbed, into: oldest });
+                }
+                if let Some(p) = self.point_mut(id) {
+                    p.comp = Some(target);
+                }
+                self.dirty.insert(oldest);
+            }
+        }
+    }
+
+    /// Removes a point. Neighbours may lose core status and clusters may split.
+    pub fn remove(&mut self, id: PointId) -> bool {
+        let Some(p) = self.points.get_mut(id as usize).and_then(Option::take) else { return false };
+        self.free_points.push(id);
+        self.live -= 1;
+        if let Some(cell) = self.grid.get_mut(&p.cell) {
+            cell.retain(|&q| q != id);
+            if cell.is_empty() {
+                self.grid.remove(&p.cell);
+            }
+        }
+        let mut affected: Vec<u32> = p.comp.into_iter().collect();
+        let mut nbrs = Vec::new();
+        self.neighbours(&p.pos, None, &mut nbrs);
+        let min = self.params.min_points;
+        for &q in &nbrs {
+            if let Some(qp) = self.point_mut(q) {
+                let was_core = qp.count >= min;
+                qp.count -= 1;
+                if was_core && qp.count < min {
+                    if let Some(c) = qp.comp.take() {
+                        affected.push(c);
+                    }
+                } else if let Some(c) = qp.comp {
+                    // Border points of this component may have changed.
+                    affected.push(c);
+                }
+            }
+        }
+        affected.sort_unstable();
+        affected.dedup();
+        for c in affected {
+            self.rebuild(c);
+        }
+        true
+    }
+
+    /// Recomputes one component after removals: its remaining core points may now form several
+    /// connected parts.
+    fn rebuild(&mut self, c: u32) {
+        let Some(comp) = self.comps[c as usize].take() else { return };
+        let min = self.params.min_points;
+        let mut alive: Vec<PointId> = comp
+            .members
+            .iter()
+            .copied()
+            .filter(|&m| self.point(m).is_some_and(|p| p.count >= min && p.comp == Some(c)))
+            .collect();
+        alive.sort_unstable();
+        alive.dedup();
+        if alive.is_empty() {
+            self.free_comps.push(c);
+            self.push_event(ClusterEvent::Dissolved(comp.cluster_id));
+            self.dirty.insert(comp.cluster_id);
+            return;
+        }
+        // Connected parts by breadth-first search among this component's core points.
+        let in_comp: HashSet<PointId> = alive.iter().copied().collect();
+        let mut seen: HashSet<PointId> = HashSet::new();
+        let mut parts: Vec<Vec<PointId>> = Vec::new();
+        let mut nbrs = Vec::new();
+        for &start in &alive {
+            if !seen.insert(start) {
+                continue;
+            }
+            let mut part = vec![start];
+            let mut queue = VecDeque::from([start]);
+            while let Some(u) = queue.pop_front() {
+                let Some(pos) = self.point(u).map(|p| p.pos) else { continue };
+                self.neighbours(&pos, Some(u), &mut nbrs);
+                for &v in &nbrs {
+                    if in_comp.contains(&v) && seen.insert(v) {
+                        part.push(v);
+                        queue.push_back(v);
+                    }
+                }
+            }
+            parts.push(part);
+        }
+        parts.sort_by_key(|p| std::cmp::Reverse(p.len()));
+        let mut parts = parts.into_iter();
+        if let Some(first) = parts.next() {
+            // The largest part keeps the slot and the id.
+            self.comps[c as usize] = Some(Component { cluster_id: comp.cluster_id, members: first });
+            self.dirty.insert(comp.cluster_id);
+        }
+        for part in parts {
+            let new = self.fresh_cluster_id();
+            self.new_comp(part, new);
+            self.push_event(ClusterEvent::Split { from: comp.cluster_id, new });
+        }
+    }
+
+    /// The cluster id of a point: its component's for a core point, the smallest bordering
+    /// cluster's for a border point, `None` for noise.
+    pub fn label(&self, id: PointId) -> Option<u64> {
+        let p = self.point(id)?;
+        if let Some(c) = p.comp {
+            return self.comps[c as usize].as_ref().map(|k| k.cluster_id);
+        }
+        let mut nbrs = Vec::new();
+        self.neighbours(&p.pos, Some(id), &mut nbrs);
+        nbrs.iter()
+            .filter_map(|&q| self.point(q).and_then(|qp| qp.comp))
+            .filter_map(|c| self.comps[c as usize].as_ref().map(|k| k.cluster_id))
+            .min()
+    }
+
+    /// Whether a point is core.
+    pub fn is_core(&self, id: PointId) -> bool {
+        self.point(id).is_some_and(|p| p.comp.is_some())
+    }
+
+    /// Every live point id.
+    pub fn point_ids(&self) -> impl Iterator<Item = PointId> + '_ {
+        self.points.iter().enumerate().filter(|(_, p)| p.is_some()).map(|(i, _)| i as PointId)
+    }
+
+    /// Live cluster ids.
+    pub fn cluster_ids(&self) -> Vec<u64> {
+        let mut v: Vec<u64> = self.comps.iter().flatten().map(|c| c.cluster_id).collect();
+        v.sort_unstable();
+        v
+    }
+
+    /// The points of one cluster: its core points and the border points assigned to it.
+    /// Cost: the cluster's points and their neighbourhoods.
+    pub fn cluster(&self, cluster_id: u64) -> Option<ClusterPoints> {
+        let (ci, comp) =
+            self.comps.iter().enumerate().find_map(|(i, c)| {
+                c.as_ref().filter(|c| c.cluster_id == cluster_id).map(|c| (i as u32, c))
+            })?;
+        let mut core: Vec<PointId> = comp
+            .members
+            .iter()
+            .copied()
+            .filter(|&m| self.point(m).is_some_and(|p| p.comp == Some(ci)))
+            .collect();
+        core.sort_unstable();
+        core.dedup();
+        let mut border = Vec::new();
+        let mut seen = HashSet::new();
+        let mut nbrs = Vec::new();
+        for &m in &core {
+            let Some(pos) = self.point(m).map(|p| p.pos) else { continue };
+            self.neighbours(&pos, Some(m), &mut nbrs);
+            for &q in &nbrs {
+                if self.point(q).is_some_and(|p| p.comp.is_none())
+                    && seen.insert(q)
+                    && self.label(q) == Some(cluster_id)
+                {
+                    border.push(q);
+                }
+            }
+        }
+        border.sort_unstable();
+        Some(ClusterPoints { cluster_id, core, border })
+    }
+}
+
+/// Batch DBSCAN by brute force: the reference the incremental structure must equal. Returns,
+/// per point, `Some(label)` (labels 0.. in order of discovery) or `None` for noise, and whether
+/// each point is core.
+pub fn batch_dbscan(points: &[[f64; 3]], params: DbscanParams) -> (Vec<Option<usize>>, Vec<bool>) {
+    let eps2 = params.eps_m * params.eps_m;
+    let n = points.len();
+    let near = |i: usize, j: usize| {
+        let d = [points[i][0] - points[j][0], points[i][1] - points[j][1], points[i][2] - points[j][2]];
+        d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= eps2
+    };
+    let nbrs: Vec<Vec<usize>> = (0..n).map(|i| (0..n).filter(|&j| near(i, j)).collect()).collect();
+    let core: Vec<bool> = nbrs.iter().map(|v| v.len() as u32 >= params.min_points).collect();
+    let mut label: Vec<Option<usize>> = vec![None; n];
+    let mut next = 0;
+    for s in 0..n {
+        if !core[s] || label[s].is_some() {
+            continue;
+        }
+        let mut queue = VecDeque::from([s]);
+        label[s] = Some(next);
+        while let Some(u) = queue.pop_front() {
+            for &v in &nbrs[u] {
+                if label[v].is_none() {
+                    label[v] = Some(next);
+                    if core[v] {
+                        queue.push_back(v);
+                    }
+                }
+            }
+        }
+        next += 1;
+    }
+    (label, core)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use std::collections::BTreeSet;
+
+    const P: DbscanParams = DbscanParams { eps_m: 0.1, min_points: 4 };
+
+    /// Checks `inc` against batch DBSCAN on its live points: same core points, same partition
+    /// of the core points, border points in a cluster they border, same noise.
+    fn assert_matches_batch(inc: &IncrementalDbscan) {
+        let ids: Vec<PointId> = inc.point_ids().collect();
+        let pts: Vec<[f64; 3]> = ids.iter().map(|&i| inc.position(i).unwrap()).collect();
+        let (labels, core) = batch_dbscan(&pts, inc.params());
+        for (k, &id) in ids.iter().enumerate() {
+            assert_eq!(inc.is_core(id), core[k], "core status of point {id}");
+        }
+        // Partition of core points.
+        let mut ours: HashMap<u64, BTreeSet<PointId>> = HashMap::new();
+        let mut theirs: HashMap<usize, BTreeSet<PointId>> = HashMap::new();
+        for (k, &id) in ids.iter().enumerate() {
+            if core[k] {
+                ours.entry(inc.label(id).unwrap()).or_default().insert(id);
+                theirs.entry(labels[k].unwrap()).or_default().insert(id);
+            }
+        }
+        let a: BTreeSet<BTreeSet<PointId>> = ours.values().cloned().collect();
+        let b: BTreeSet<BTreeSet<PointId>> = theirs.values().cloned().collect();
+        assert_eq!(a, b, "partition of core points");
+        // Border and noise points.
+        let cluster_of_core: HashMap<PointId, u64> =
+            ours.iter().flat_map(|(l, s)| s.iter().map(move |&i| (i, *l))).collect();
+        for (k, &id) in ids.iter().enumerate() {
+            if core[k] {
+                continue;
+            }
+            let bordering: BTreeSet<u64> = ids
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| core[*j])
+                .filter(|(j, _)| {
+                    let (p, q) = (pts[k], pts[*j]);
+                    let d = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
+                    d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= P.eps_m * P.eps_m
+                })
+                .map(|(_, c)| cluster_of_core[c])
+                .collect();
+            match inc.label(id) {
+                None => assert!(bordering.is_empty() && labels[k].is_none(), "noise point {id}"),
+                Some(l) => assert!(bordering.contains(&l), "border point {id} in a cluster it borders"),
+            }
+        }
+        // Extraction agrees with labels.
+        for cid in inc.cluster_ids() {
+            let c = inc.cluster(cid).unwrap();
+            for &i in c.core.iter().chain(&c.border) {
+                assert_eq!(inc.label(i), Some(cid));
+            }
+        }
+    }
+
+    #[test]
+    fn chain_merges_keep_the_older_id_and_removal_splits() {
+        let mut inc = IncrementalDbscan::new(P, 100);
+        // Two blobs far apart, then a bridge.
+        let blob = |x: f64| (0..6).map(move |i| [x + 0.01 * i as f64, 0.0, 0.0]);
+        for p in blob(0.0) {
+            inc.insert(p);
+        }
+        for p in blob(1.0) {
+            inc.insert(p);
+        }
+        assert_eq!(inc.cluster_ids(), vec![1, 2]);
+        // Spacing 0.04 m: every bridge point has two neighbours on each side within eps
+        // (0.05 spacing would put the second neighbour a rounding error beyond 0.1 m).
+        let mut bridge = Vec::new();
+        for i in 1..24 {
+            bridge.push(inc.insert([0.05 + 0.04 * i as f64, 0.0, 0.0]));
+        }
+        assert_matches_batch(&inc);
+        assert_eq!(inc.cluster_ids(), vec![1], "merged into the oldest id");
+        assert!(inc.drain_events().contains(&ClusterEvent::Merged { absorbed: 2, into: 1 }));
+        // Cut the bridge in the middle: a split.
+        for &b in &bridge[10..14] {
+            inc.remove(b);
+        }
+        assert_matches_batch(&inc);
+        assert_eq!(inc.cluster_ids().len(), 2);
+        assert!(inc.drain_events().iter().any(|e| matches!(e, ClusterEvent::Split { from: 1, .. })));
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+        #[test]
+        fn equals_batch_after_any_insertions_and_evictions(
+            ops in proptest::collection::vec((any::<bool>(), 0.0f64..0.6, 0.0f64..0.6, 0.0f64..0.15, any::<u16>()), 1..220)
+        ) {
+            let mut inc = IncrementalDbscan::new(P, 1000);
+            let mut live: Vec<PointId> = Vec::new();
+            for (i, (remove, x, y, z, pick)) in ops.into_iter().enumerate() {
+                if remove && !live.is_empty() {
+                    let k = pick as usize % live.len();
+                    let id = live.swap_remove(k);
+                    prop_assert!(inc.remove(id));
+                } else {
+                    // Snap some coordinates to a grid so that exact-eps distances occur.
+                    let snap = |v: f64| if i % 3 == 0 { (v * 20.0).round() / 20.0 } else { v };
+                    live.push(inc.insert([snap(x), snap(y), snap(z)]));
+                }
+            }
+            prop_assert_eq!(inc.len(), live.len());
+            assert_matches_batch(&inc);
+        }
+    }
+}

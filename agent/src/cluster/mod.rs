@@ -1,0 +1,6 @@
+//! Clustering of the fused voxel map into object hypotheses (paper §3.1: DBSCAN over the
+//! voxel-downsampled cloud), maintained incrementally.
+
+pub mod dbscan;
+
+pub use dbscan::{ClusterEvent, ClusterPoints, DbscanParams, IncrementalDbscan, PointId, batch_dbscan};
