@@ -12,6 +12,7 @@ pub mod client;
 pub mod cluster;
 pub mod config;
 pub mod control;
+pub mod fusion;
 pub mod geometry;
 pub mod ingest;
 pub mod keyframe;

@@ -351,30 +351,45 @@ impl IncrementalDbscan {
 
     /// Removes a point. Neighbours may lose core status and clusters may split.
     pub fn remove(&mut self, id: PointId) -> bool {
-        let Some(p) = self.points.get_mut(id as usize).and_then(Option::take) else { return false };
-        self.free_points.push(id);
-        self.live -= 1;
-        if let Some(cell) = self.grid.get_mut(&p.cell) {
-            cell.retain(|&q| q != id);
-            if cell.is_empty() {
-                self.grid.remove(&p.cell);
-            }
-        }
-        let mut affected: Vec<u32> = p.comp.into_iter().collect();
+        self.remove_many(&[id]) == 1
+    }
+
+    /// Removes several points, then rebuilds each affected component once (evicting a whole
+    /// region costs one rebuild, not one per point). Returns how many were present.
+    pub fn remove_many(&mut self, ids: &[PointId]) -> usize {
+        let mut affected: Vec<u32> = Vec::new();
+        let mut removed = 0;
         let mut nbrs = Vec::new();
-        self.neighbours(&p.pos, None, &mut nbrs);
         let min = self.params.min_points;
-        for &q in &nbrs {
-            if let Some(qp) = self.point_mut(q) {
-                let was_core = qp.count >= min;
-                qp.count -= 1;
-                if was_core && qp.count < min {
-                    if let Some(c) = qp.comp.take() {
-                        affected.push(c);
+        for &id in ids {
+            let Some(p) = self.points.get_mut(id as usize).and_then(Option::take) else { continue };
+            removed += 1;
+            self.free_points.push(id);
+            self.live -= 1;
+            if let Some(cell) = self.grid.get_mut(&p.cell) {
+                cell.retain(|&q| q != id);
+                if cell.is_empty() {
+                    self.grid.remove(&p.cell);
+                }
+            }
+            affected.extend(p.comp);
+            self.neighbours(&p.pos, None, &mut nbrs);
+            for &q in &nbrs {
+                if let Some(qp) = self.point_mut(q) {
+                    let was_core = qp.count >= min;
+                    qp.count -= 1;
+                    if was_core && qp.count < min {
+                        // Demoted: leaves its component (the rebuild drops it from members).
+                        if let Some(c) = qp.comp.take() {
+                            affected.push(c);
+                        }
+                    } else if let Some(c) = qp.comp {
+                        // Still core, but its component may have lost a border point.
+                        if let Some(comp) = self.comps[c as usize].as_ref() {
+                            let cid = comp.cluster_id;
+                            self.dirty.insert(cid);
+                        }
                     }
-                } else if let Some(c) = qp.comp {
-                    // Border points of this component may have changed.
-                    affected.push(c);
                 }
             }
         }
@@ -383,7 +398,7 @@ impl IncrementalDbscan {
         for c in affected {
             self.rebuild(c);
         }
-        true
+        removed
     }
 
     /// Recomputes one component after removals: its remaining core points may now form several

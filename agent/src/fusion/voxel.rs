@@ -1,0 +1,395 @@
+//! The per-query voxel map (paper §3.1: back-projected detections, voxel-downsampled) and its
+//! incremental clustering, under a hard memory bound.
+//!
+//! Each voxel accumulates the points that fell into it: their sum (→ centroid), count,
+//! likelihood sum and the keyframes that saw it. [`IncrementalDbscan`] clusters the voxels at
+//! their cell centres, which never move: were it to follow the centroids, every update of a
+//! voxel would become a DBSCAN deletion plus insertion, and a deletion inside a large cluster
+//! costs a rebuild of that cluster. With cell centres a keyframe costs one insertion per *new*
+//! voxel and nothing for the rest; the summaries (centroid, box) use the true centroids. The
+//! batch comparison (tests, benchmark) clusters the same cell centres.
+//!
+//! Memory bound (`max_voxels`, derived from a byte budget by the caller). Policy when an
+//! insertion would exceed it, in order:
+//! 1. evict *noise* voxels (in no cluster), least recently updated first;
+//! 2. evict whole *finished* clusters (least recently updated first), after persisting their
+//!    summaries in `retired`, so a cluster once reported is never lost;
+//! 3. if neither frees room, refuse the new voxel (counted).
+//!
+//! Eviction works in batches (a fraction of the bound) so its scan is amortised.
+
+use std::collections::HashMap;
+
+use crate::cluster::{ClusterEvent, DbscanParams, IncrementalDbscan, PointId};
+
+/// Configuration of one voxel map.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VoxelConfig {
+    /// Voxel edge, metres.
+    pub voxel_m: f64,
+    /// Most voxels held.
+    pub max_voxels: usize,
+    /// DBSCAN parameters.
+    pub dbscan: DbscanParams,
+    /// Observing keyframes remembered per voxel (first ones kept, later ones counted).
+    pub max_observers: usize,
+}
+
+impl Default for VoxelConfig {
+    fn default() -> Self {
+        Self {
+            voxel_m: 0.025,
+            max_voxels: 200_000,
+            dbscan: DbscanParams { eps_m: 0.06, min_points: 5 },
+            max_observers: 8,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Voxel {
+    sum: [f64; 3],
+    count: u32,
+    likelihood_sum: f32,
+    observers: Vec<u32>,
+    point: PointId,
+    last_update: u64,
+}
+
+impl Voxel {
+    fn centroid(&self) -> [f64; 3] {
+        let n = f64::from(self.count.max(1));
+        [self.sum[0] / n, self.sum[1] / n, self.sum[2] / n]
+    }
+}
+
+/// Summary of one cluster, what the later stages and status see.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClusterSummary {
+    /// Stable cluster id.
+    pub cluster_id: u64,
+    /// Voxels in the cluster.
+    pub voxels: usize,
+    /// Points accumulated over those voxels.
+    pub points: u64,
+    /// Mean likelihood of the accumulated points, 0..=1.
+    pub mean_likelihood: f32,
+    /// Mean of the voxel centroids, world metres.
+    pub centroid_m: [f64; 3],
+    /// Axis-aligned box, world metres.
+    pub min_m: [f64; 3],
+    /// Axis-aligned box, world metres.
+    pub max_m: [f64; 3],
+    /// Keyframes that observed it (sorted, deduplicated).
+    pub keyframes: Vec<u32>,
+    /// Sequence number of the last update.
+    pub last_update: u64,
+}
+
+/// Counters of one map.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct VoxelCounters {
+    /// Points accumulated.
+    pub points_added: u64,
+    /// Voxels created.
+    pub voxels_created: u64,
+    /// Noise voxels evicted at the bound.
+    pub evicted_noise: u64,
+    /// Voxels evicted with their retired cluster.
+    pub evicted_with_cluster: u64,
+    /// Clusters retired (summary kept) at the bound.
+    pub clusters_retired: u64,
+    /// New voxels refused because nothing could be evicted.
+    pub refused: u64,
+}
+
+/// One query's voxel map.
+#[derive(Debug)]
+pub struct VoxelMap {
+    cfg: VoxelConfig,
+    voxels: HashMap<[i64; 3], Voxel>,
+    key_of_point: HashMap<PointId, [i64; 3]>,
+    dbscan: IncrementalDbscan,
+    seq: u64,
+    /// Summaries of clusters evicted at the bound (kept; reported like live ones).
+    pub retired: Vec<ClusterSummary>,
+    /// Counters.
+    pub counters: VoxelCounters,
+}
+
+impl VoxelMap {
+    /// An empty map.
+    pub fn new(cfg: VoxelConfig) -> Self {
+        Self {
+            dbscan: IncrementalDbscan::new(cfg.dbscan, 4096),
+            cfg,
+            voxels: HashMap::new(),
+            key_of_point: HashMap::new(),
+            seq: 0,
+            retired: Vec::new(),
+            counters: VoxelCounters::default(),
+        }
+    }
+
+    /// Voxels held.
+    pub fn len(&self) -> usize {
+        self.voxels.len()
+    }
+
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.voxels.is_empty()
+    }
+
+    /// The bound.
+    pub fn capacity(&self) -> usize {
+        self.cfg.max_voxels
+    }
+
+    /// Approximate bytes per voxel including the clustering structure and hash overheads, used
+    /// to turn a byte budget into `max_voxels`.
+    pub fn bytes_per_voxel(max_observers: usize) -> usize {
+        let voxel = std::mem::size_of::<Voxel>() + 4 * max_observers;
+        // Voxel map entry + key, point → key map entry, DBSCAN point + grid slot, ~1.5× for
+        // hash tables' spare capacity.
+        (voxel + 24 + 8 + 24 + 48 + 8) * 3 / 2
+    }
+
+    fn key(&self, p: &[f64; 3]) -> [i64; 3] {
+        p.map(|v| (v / self.cfg.voxel_m).floor() as i64)
+    }
+
+    fn centre(&self, key: &[i64; 3]) -> [f64; 3] {
+        key.map(|k| (k as f64 + 0.5) * self.cfg.voxel_m)
+    }
+
+    /// Adds the points of one keyframe (world metres, likelihood 0..=1). Returns the ids of the
+    /// clusters touched.
+    pub fn add_keyframe(&mut self, keyframe: u32, points: &[([f64; 3], f32)]) -> Vec<u64> {
+        self.seq += 1;
+        let seq = self.seq;
+        for (p, l) in points {
+            if !p.iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            let key = self.key(p);
+            if !self.voxels.contains_key(&key) {
+                if self.voxels.len() >= self.cfg.max_voxels {
+                    self.make_room();
+                }
+                if self.voxels.len() >= self.cfg.max_voxels {
+                    self.counters.refused += 1;
+                    continue;
+                }
+                let point = self.dbscan.insert(self.centre(&key));
+                self.key_of_point.insert(point, key);
+                self.voxels.insert(
+                    key,
+                    Voxel {
+                        sum: [0.0; 3],
+                        count: 0,
+                        likelihood_sum: 0.0,
+                        observers: Vec::new(),
+                        point,
+                        last_update: seq,
+                    },
+                );
+                self.counters.voxels_created += 1;
+            }
+            let Some(v) = self.voxels.get_mut(&key) else { continue };
+            for (s, x) in v.sum.iter_mut().zip(p) {
+                *s += x;
+            }
+            v.count += 1;
+            v.likelihood_sum += l.clamp(0.0, 1.0);
+            v.last_update = seq;
+            if v.observers.last() != Some(&keyframe) && v.observers.len() < self.cfg.max_observers {
+                v.observers.push(keyframe);
+            }
+            self.counters.points_added += 1;
+        }
+        self.dbscan.take_dirty()
+    }
+
+    /// Evicts voxels; the clustering rebuilds each affected cluster once.
+    fn evict(&mut self, keys: &[[i64; 3]]) {
+        let mut points = Vec::with_capacity(keys.len());
+        for key in keys {
+            if let Some(v) = self.voxels.remove(key) {
+                self.key_of_point.remove(&v.point);
+                points.push(v.point);
+            }
+        }
+        self.dbscan.remove_many(&points);
+    }
+
+    /// Frees about 5% of the bound by the documented policy.
+    fn make_room(&mut self) {
+        let target = (self.cfg.max_voxels / 20).max(1);
+        // 1. Noise voxels, least recently updated first.
+        let mut noise: Vec<(u64, [i64; 3])> = self
+            .voxels
+            .iter()
+            .filter(|(_, v)| self.dbscan.label(v.point).is_none())
+            .map(|(k, v)| (v.last_update, *k))
+            .collect();
+        noise.sort_unstable();
+        let keys: Vec<[i64; 3]> = noise.into_iter().take(target).map(|(_, k)| k).collect();
+        self.evict(&keys);
+        self.counters.evicted_noise += keys.len() as u64;
+        let mut freed = keys.len();
+        // 2. Whole finished clusters, least recently updated first, summaries retired.
+        let current = self.seq;
+        while freed < target {
+            let mut oldest: Option<ClusterSummary> = None;
+            for id in self.dbscan.cluster_ids() {
+                if let Some(s) = self.summary(id)
+                    && s.last_update < current
+                    && oldest.as_ref().is_none_or(|o| s.last_update < o.last_update)
+                {
+                    oldest = Some(s);
+                }
+            }
+            let Some(summary) = oldest else { break };
+            let Some(points) = self.dbscan.cluster(summary.cluster_id) else { break };
+            let keys: Vec<[i64; 3]> = points
+                .core
+                .iter()
+                .chain(&points.border)
+                .filter_map(|p| self.key_of_point.get(p).copied())
+                .collect();
+            self.evict(&keys);
+            self.counters.evicted_with_cluster += keys.len() as u64;
+            freed += keys.len();
+            self.counters.clusters_retired += 1;
+            self.retired.push(summary);
+        }
+    }
+
+    /// Summary of one live cluster.
+    pub fn summary(&self, cluster_id: u64) -> Option<ClusterSummary> {
+        let pts = self.dbscan.cluster(cluster_id)?;
+        let mut s = ClusterSummary {
+            cluster_id,
+            voxels: 0,
+            points: 0,
+            mean_likelihood: 0.0,
+            centroid_m: [0.0; 3],
+            min_m: [f64::INFINITY; 3],
+            max_m: [f64::NEG_INFINITY; 3],
+            keyframes: Vec::new(),
+            last_update: 0,
+        };
+        let mut lsum = 0.0f64;
+        for p in pts.core.iter().chain(&pts.border) {
+            let Some(v) = self.key_of_point.get(p).and_then(|k| self.voxels.get(k)) else { continue };
+            let c = v.centroid();
+            s.voxels += 1;
+            s.points += u64::from(v.count);
+            lsum += f64::from(v.likelihood_sum);
+            for (i, ci) in c.iter().enumerate() {
+                s.centroid_m[i] += ci;
+                s.min_m[i] = s.min_m[i].min(*ci);
+                s.max_m[i] = s.max_m[i].max(*ci);
+            }
+            s.keyframes.extend(&v.observers);
+            s.last_update = s.last_update.max(v.last_update);
+        }
+        if s.voxels == 0 {
+            return None;
+        }
+        for c in &mut s.centroid_m {
+            *c /= s.voxels as f64;
+        }
+        s.mean_likelihood = (lsum / s.points.max(1) as f64) as f32;
+        // The box spans voxel centroids; widen by half a voxel so it covers the surfaces.
+        let h = self.cfg.voxel_m / 2.0;
+        s.min_m.iter_mut().for_each(|v| *v -= h);
+        s.max_m.iter_mut().for_each(|v| *v += h);
+        s.keyframes.sort_unstable();
+        s.keyframes.dedup();
+        Some(s)
+    }
+
+    /// Every live cluster's summary, by id.
+    pub fn summaries(&self) -> Vec<ClusterSummary> {
+        self.dbscan.cluster_ids().into_iter().filter_map(|id| self.summary(id)).collect()
+    }
+
+    /// Cluster events since the last call.
+    pub fn drain_events(&mut self) -> Vec<ClusterEvent> {
+        self.dbscan.drain_events()
+    }
+
+    /// Clustering positions (cell centres) and labels of every voxel (checks, benchmarks).
+    pub fn clustered_points(&self) -> Vec<([f64; 3], Option<u64>)> {
+        self.voxels.iter().map(|(k, v)| (self.centre(k), self.dbscan.label(v.point))).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn blob(c: [f64; 3], n: usize, spread: f64, seed: u64) -> Vec<([f64; 3], f32)> {
+        let mut s = seed;
+        let mut r = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        (0..n).map(|_| ([c[0] + r() * spread, c[1] + r() * spread, c[2] + r() * spread], 0.8)).collect()
+    }
+
+    #[test]
+    fn blobs_become_clusters_with_summaries() {
+        let mut m = VoxelMap::new(VoxelConfig::default());
+        m.add_keyframe(0, &blob([0.0, 0.0, 0.5], 3000, 0.2, 1));
+        m.add_keyframe(1, &blob([2.0, 0.0, 0.5], 3000, 0.2, 2));
+        let s = m.summaries();
+        assert_eq!(s.len(), 2, "{s:?}");
+        for c in &s {
+            assert!(c.voxels > 50);
+            assert!((c.mean_likelihood - 0.8).abs() < 1e-3);
+            assert!(c.max_m[0] - c.min_m[0] < 0.35);
+        }
+        assert!(s.iter().any(|c| c.keyframes == vec![0]) && s.iter().any(|c| c.keyframes == vec![1]));
+    }
+
+    #[test]
+    fn bound_evicts_noise_then_retires_old_clusters_never_exceeding_it() {
+        let cfg = VoxelConfig { max_voxels: 400, ..VoxelConfig::default() };
+        let mut m = VoxelMap::new(cfg);
+        // Sparse noise, then several blobs in sequence.
+        let noise: Vec<([f64; 3], f32)> = (0..60).map(|i| ([10.0 + i as f64 * 0.5, 5.0, 0.0], 0.6)).collect();
+        m.add_keyframe(0, &noise);
+        for k in 1..8u32 {
+            m.add_keyframe(k, &blob([k as f64 * 3.0, 0.0, 0.5], 2000, 0.15, u64::from(k)));
+            assert!(m.len() <= 400);
+        }
+        assert!(m.counters.evicted_noise >= 60, "{:?}", m.counters);
+        assert!(m.counters.clusters_retired > 0);
+        assert_eq!(m.retired.len() as u64, m.counters.clusters_retired);
+        // Every cluster ever formed is either live or retired.
+        let live = m.summaries().len();
+        assert!(live + m.retired.len() >= 7, "live {live} retired {}", m.retired.len());
+    }
+
+    #[test]
+    fn clustering_matches_batch_on_held_positions() {
+        let mut m = VoxelMap::new(VoxelConfig::default());
+        for k in 0..5u32 {
+            m.add_keyframe(k, &blob([k as f64 * 0.15, 0.0, 0.5], 800, 0.2, u64::from(k) + 10));
+        }
+        let pts = m.clustered_points();
+        let pos: Vec<[f64; 3]> = pts.iter().map(|p| p.0).collect();
+        let (labels, _) = crate::cluster::batch_dbscan(&pos, VoxelConfig::default().dbscan);
+        // Same noise set and same number of clusters.
+        assert_eq!(
+            pts.iter().filter(|p| p.1.is_none()).count(),
+            labels.iter().filter(|l| l.is_none()).count()
+        );
+        let ours: std::collections::BTreeSet<u64> = pts.iter().filter_map(|p| p.1).collect();
+        let theirs: std::collections::BTreeSet<usize> = labels.iter().flatten().copied().collect();
+        assert_eq!(ours.len(), theirs.len());
+    }
+}
