@@ -1,6 +1,10 @@
-//! Fusion (paper §3.1): keyframe detections back-projected into world points and accumulated
-//! per query in a bounded voxel map, clustered incrementally.
+//! Fusion (paper §3.1): keyframe detections joined with their keyframes, back-projected into
+//! world points and accumulated per query in a bounded voxel map, clustered incrementally.
 
+pub mod backproject;
+pub mod join;
 pub mod voxel;
 
+pub use backproject::{BackprojectConfig, KeyframeGeometry, backproject};
+pub use join::{Join, JoinConfig, JoinCounters, JoinReject, Joined};
 pub use voxel::{ClusterSummary, VoxelConfig, VoxelCounters, VoxelMap};

@@ -1,0 +1,154 @@
+//! Back-projection (paper §3.1): pixels whose detection likelihood exceeds the threshold and
+//! whose depth is valid become world points, using the keyframe's intrinsics and pose.
+//!
+//! Masks may be at a reduced resolution: each mask pixel is mapped to the frame pixel under
+//! its centre, so a half-resolution mask costs a quarter of the work.
+
+use crate::geometry::Pose;
+use crate::ingest::Intrinsics;
+
+/// What back-projection needs of a keyframe (its depth is owned: the frame's shared-memory
+/// sample is released long before the detections arrive).
+#[derive(Debug, Clone)]
+pub struct KeyframeGeometry {
+    /// Image width, pixels.
+    pub width_px: u32,
+    /// Image height, pixels.
+    pub height_px: u32,
+    /// Camera model.
+    pub intrinsics: Intrinsics,
+    /// `world_from_camera`.
+    pub world_from_camera: Pose,
+    /// Metres per depth unit.
+    pub depth_m_per_unit: f64,
+    /// Depth units, row-major (0 = none).
+    pub depth: Vec<u16>,
+}
+
+/// Back-projection limits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BackprojectConfig {
+    /// Likelihood above which a pixel is a detection (paper: 0.5).
+    pub likelihood_threshold: f32,
+    /// Nearest valid depth, metres.
+    pub min_depth_m: f64,
+    /// Farthest valid depth, metres.
+    pub max_depth_m: f64,
+}
+
+impl Default for BackprojectConfig {
+    fn default() -> Self {
+        Self { likelihood_threshold: 0.5, min_depth_m: 0.3, max_depth_m: 5.0 }
+    }
+}
+
+/// Rotation matrix of a unit quaternion `x, y, z, w`.
+pub fn rotation_matrix(q: &[f64; 4]) -> [[f64; 3]; 3] {
+    let [x, y, z, w] = *q;
+    [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+    ]
+}
+
+/// World points (with their likelihood) of one mask of `mask_w × mask_h` bytes.
+/// Returns nothing when the mask is larger than the frame or its length is wrong.
+pub fn backproject(
+    kf: &KeyframeGeometry,
+    mask: &[u8],
+    mask_w: u32,
+    mask_h: u32,
+    cfg: &BackprojectConfig,
+    out: &mut Vec<([f64; 3], f32)>,
+) {
+    let (w, h) = (kf.width_px as usize, kf.height_px as usize);
+    let (mw, mh) = (mask_w as usize, mask_h as usize);
+    if mw == 0 || mh == 0 || mw > w || mh > h || mask.len() != mw * mh || kf.depth.len() != w * h {
+        return;
+    }
+    // Likelihood byte b means b / 255; "above the threshold" as bytes.
+    let threshold = (cfg.likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8;
+    let r = rotation_matrix(&kf.world_from_camera.quat_xyzw);
+    let t = kf.world_from_camera.translation_m;
+    let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.intrinsics;
+    for mv in 0..mh {
+        let v = (2 * mv + 1) * h / (2 * mh);
+        let row = &mask[mv * mw..(mv + 1) * mw];
+        for (mu, &b) in row.iter().enumerate() {
+            if b <= threshold {
+                continue;
+            }
+            let u = (2 * mu + 1) * w / (2 * mw);
+            let d = kf.depth[v * w + u];
+            if d == 0 {
+                continue;
+            }
+            let z = f64::from(d) * kf.depth_m_per_unit;
+            if z < cfg.min_depth_m || z > cfg.max_depth_m {
+                continue;
+            }
+            let x = (u as f64 - cx_px) / fx_px * z;
+            let y = (v as f64 - cy_px) / fy_px * z;
+            let p = [
+                r[0][0] * x + r[0][1] * y + r[0][2] * z + t[0],
+                r[1][0] * x + r[1][1] * y + r[1][2] * z + t[1],
+                r[2][0] * x + r[2][1] * y + r[2][2] * z + t[2],
+            ];
+            out.push((p, f32::from(b) / 255.0));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kf(depth_mm: u16) -> KeyframeGeometry {
+        KeyframeGeometry {
+            width_px: 64,
+            height_px: 48,
+            intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },
+            // Camera at (1, 2, 1) looking along world +x: optical z → world x, x → -y, y → -z.
+            world_from_camera: Pose { translation_m: [1.0, 2.0, 1.0], quat_xyzw: [-0.5, 0.5, -0.5, 0.5] },
+            depth_m_per_unit: 0.001,
+            depth: vec![depth_mm; 64 * 48],
+        }
+    }
+
+    #[test]
+    fn centre_pixel_lands_on_the_optical_axis() {
+        let k = kf(2000);
+        let mut mask = vec![0u8; 64 * 48];
+        mask[23 * 64 + 31] = 200;
+        let mut out = Vec::new();
+        backproject(&k, &mask, 64, 48, &BackprojectConfig::default(), &mut out);
+        assert_eq!(out.len(), 1);
+        let (p, l) = out[0];
+        assert!((p[0] - 3.0).abs() < 1e-9, "{p:?}");
+        assert!((p[1] - 2.02).abs() < 1e-9, "{p:?}");
+        assert!((p[2] - 1.02).abs() < 1e-9, "{p:?}");
+        assert!((l - 200.0 / 255.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn threshold_depth_range_and_reduced_masks() {
+        let cfg = BackprojectConfig::default();
+        let mut out = Vec::new();
+        // 127 is below 0.5, 128 above.
+        let mask = vec![127u8; 32 * 24];
+        backproject(&kf(2000), &mask, 32, 24, &cfg, &mut out);
+        assert!(out.is_empty());
+        let mask = vec![128u8; 32 * 24];
+        backproject(&kf(2000), &mask, 32, 24, &cfg, &mut out);
+        assert_eq!(out.len(), 32 * 24);
+        out.clear();
+        backproject(&kf(0), &mask, 32, 24, &cfg, &mut out);
+        backproject(&kf(9000), &mask, 32, 24, &cfg, &mut out);
+        assert!(out.is_empty(), "no depth and beyond range give nothing");
+        // Wrong sizes give nothing rather than a panic.
+        backproject(&kf(2000), &mask, 33, 24, &cfg, &mut out);
+        backproject(&kf(2000), &mask, 128, 96, &cfg, &mut out);
+        assert!(out.is_empty());
+    }
+}
