@@ -41,6 +41,8 @@ pub struct AgentConfig {
     pub ingest: IngestConfig,
     /// Keyframe selection.
     pub keyframes: KeyframeConfig,
+    /// Fusion: join, back-projection, voxel maps, clustering, hypothesis filter.
+    pub fusion: FusionConfig,
     /// Status reporting.
     pub status: StatusConfig,
 }
@@ -113,6 +115,55 @@ impl Default for KeyframeConfig {
     }
 }
 
+/// Fusion (paper §3.1) and its memory bound.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FusionConfig {
+    /// Detection likelihood above which a pixel is back-projected (paper: 0.5).
+    pub likelihood_threshold: f32,
+    /// Nearest depth used, metres.
+    pub min_depth_m: f64,
+    /// Farthest depth used, metres (depth noise grows with range).
+    pub max_depth_m: f64,
+    /// Voxel edge, metres.
+    pub voxel_m: f64,
+    /// DBSCAN neighbourhood radius over voxel positions, metres.
+    pub dbscan_eps_m: f64,
+    /// DBSCAN minimum neighbourhood size (the voxel itself included).
+    pub dbscan_min_points: u32,
+    /// Memory budget of all voxel maps together, bytes (split evenly between queries).
+    pub max_bytes: u64,
+    /// Keyframes waiting for their detection at most (each holds a copy of its depth).
+    pub join_max_pending: usize,
+    /// Longest wait for a keyframe's detection, seconds.
+    pub join_max_wait_s: f64,
+    /// Hypothesis filter: fewest voxels.
+    pub min_cluster_voxels: usize,
+    /// Hypothesis filter: largest box edge, metres.
+    pub max_cluster_extent_m: f64,
+    /// Hypothesis filter: lowest mean likelihood.
+    pub min_mean_likelihood: f32,
+}
+
+impl Default for FusionConfig {
+    fn default() -> Self {
+        Self {
+            likelihood_threshold: 0.5,
+            min_depth_m: 0.3,
+            max_depth_m: 5.0,
+            voxel_m: 0.025,
+            dbscan_eps_m: 0.06,
+            dbscan_min_points: 5,
+            max_bytes: 256 * 1024 * 1024,
+            join_max_pending: 32,
+            join_max_wait_s: 5.0,
+            min_cluster_voxels: 10,
+            max_cluster_extent_m: 1.5,
+            min_mean_likelihood: 0.55,
+        }
+    }
+}
+
 /// Status reporting.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -177,6 +228,28 @@ impl AgentConfig {
         }
         if k.max_per_run == 0 {
             return bad("keyframes.max_per_run must be > 0");
+        }
+        let f = &self.fusion;
+        if !(f.likelihood_threshold > 0.0 && f.likelihood_threshold < 1.0) {
+            return bad("fusion.likelihood_threshold must be in (0, 1)");
+        }
+        if !(f.min_depth_m >= 0.0 && f.max_depth_m > f.min_depth_m && f.max_depth_m.is_finite()) {
+            return bad("fusion.min_depth_m must be >= 0 and below a finite max_depth_m");
+        }
+        if !(f.voxel_m >= 0.001 && f.voxel_m <= 1.0) {
+            return bad("fusion.voxel_m must be in [0.001, 1]");
+        }
+        if !(f.dbscan_eps_m >= f.voxel_m && f.dbscan_eps_m <= 10.0 * f.voxel_m) {
+            return bad("fusion.dbscan_eps_m must be between voxel_m and 10 × voxel_m");
+        }
+        if f.dbscan_min_points == 0 || f.max_bytes < 1024 * 1024 || f.join_max_pending == 0 {
+            return bad("fusion.dbscan_min_points and join_max_pending must be > 0, max_bytes >= 1 MiB");
+        }
+        if !(f.join_max_wait_s > 0.0 && f.join_max_wait_s.is_finite()) {
+            return bad("fusion.join_max_wait_s must be positive");
+        }
+        if !(f.max_cluster_extent_m > 0.0 && (0.0..=1.0).contains(&f.min_mean_likelihood)) {
+            return bad("fusion.max_cluster_extent_m must be > 0 and min_mean_likelihood in [0, 1]");
         }
         if !(self.status.interval_s >= 0.0 && self.status.interval_s.is_finite()) {
             return bad("status.interval_s must be >= 0");

@@ -25,13 +25,14 @@ use iceoryx2::waitset::WaitSetRunResult;
 use ipc_types::control::{decode, encode};
 use ipc_types::services::{self, FRAMES_SUBSCRIBER_BUFFER, Ipc, ServiceError};
 use ipc_types::{
-    AgentStatus, ControlError, ControlRequest, ControlResponse, FrameHeader, KeyframeNotice, QuerySet,
-    QueueFill, ServiceNames,
+    AgentStatus, ControlError, ControlRequest, ControlResponse, CounterEntry, DetectionHeader, FrameHeader,
+    KeyframeNotice, QuerySet, QueueFill, ServiceNames,
 };
 use tracing::{debug, error, info, warn};
 
 use crate::config::AgentConfig;
 use crate::control::{RunRegistry, next_query_set};
+use crate::fusion::{FusionStage, KeyframeGeometry};
 use crate::ingest::{RejectReason, Sequence, StreamTracker, ValidFrame, payload_crc, validate_frame};
 use crate::keyframe::{Decision, KeyframeSelector};
 use crate::ratelog::RateLimiter;
@@ -97,6 +98,7 @@ struct State {
     reject_log: RateLimiter<RejectReason>,
     runs: RunRegistry,
     queries: QuerySet,
+    fusion: FusionStage,
     last_status_line: Instant,
 }
 
@@ -109,6 +111,7 @@ impl State {
             reject_log: RateLimiter::new(Duration::from_secs_f64(cfg.ingest.reject_log_interval_s)),
             runs: RunRegistry::new(RUN_HISTORY, now_ms),
             queries: QuerySet::default(),
+            fusion: FusionStage::new(cfg.fusion.clone()),
             counters: Counters::default(),
             last_status_line: Instant::now(),
             cfg,
@@ -189,6 +192,24 @@ impl State {
                     payload_crc(frame, payload)
                 };
                 debug!(frame_id = frame.frame_id, index, "keyframe");
+                if !self.queries.is_empty() {
+                    // The frame's sample is released right after this call; the keyframe's
+                    // depth waits for its detection as a copy (bounded by the join).
+                    let depth = payload[frame.depth.clone()]
+                        .chunks_exact(2)
+                        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                        .collect();
+                    let geometry = KeyframeGeometry {
+                        keyframe_index: u32::try_from(index).unwrap_or(u32::MAX),
+                        width_px: frame.width_px,
+                        height_px: frame.height_px,
+                        intrinsics: frame.intrinsics,
+                        world_from_camera: frame.world_from_camera,
+                        depth_m_per_unit: frame.depth_m_per_unit,
+                        depth,
+                    };
+                    self.fusion.on_keyframe(frame.stream_id, frame.frame_id, geometry, Instant::now());
+                }
                 Some(KeyframeNotice {
                     payload_crc32: crc,
                     frame_id: frame.frame_id,
@@ -225,6 +246,29 @@ impl State {
                 dropped: self.runs.evicted,
             },
         ];
+        let (join_len, join_cap) = self.fusion.join_fill();
+        let mut bounded = bounded;
+        bounded.push(QueueFill {
+            name: "join_pending_keyframes".into(),
+            len: join_len as u64,
+            capacity: join_cap as u64,
+            dropped: self
+                .fusion
+                .counters()
+                .iter()
+                .filter(|c| c.name == "join_evicted")
+                .map(|c| c.count)
+                .sum(),
+        });
+        let run_id = self.runs.active().map_or(0, |r| r.run_id);
+        let (clusters, clusters_total) = self.fusion.cluster_status(run_id);
+        let mut counters = self.fusion.counters();
+        counters.push(CounterEntry {
+            name: "keyframe_notice_publish_failures".into(),
+            count: self.counters.notice_publish_failures,
+        });
+        counters
+            .push(CounterEntry { name: "frame_receive_errors".into(), count: self.counters.receive_errors });
         snapshot(
             &self.counters,
             Extra {
@@ -234,6 +278,10 @@ impl State {
                 queries: (self.queries.version, self.queries.to_vec()),
                 run: self.runs.current_or_last().cloned(),
                 bounded,
+                counters,
+                fusion: self.fusion.query_fill(),
+                clusters,
+                clusters_total,
             },
         )
     }
@@ -247,8 +295,9 @@ impl State {
             ControlRequest::StartRun { kind, site, baseline } => match self.runs.start(kind, &site, baseline)
             {
                 Ok(run) => {
-                    // Keyframes are per run: a fresh index, so the new run keeps its own views.
+                    // Keyframes and maps are per run: the new run keeps its own views.
                     self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
+                    self.fusion.reset();
                     info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, "run started");
                     (ControlResponse::Ok { message: format!("started {}", run.name), run: Some(run) }, None)
                 }
@@ -265,6 +314,7 @@ impl State {
             ControlRequest::SetQueries { texts } => match next_query_set(&self.queries, &texts) {
                 Ok(set) => {
                     self.queries = set;
+                    self.fusion.set_queries(&set);
                     info!(version = set.version, queries = ?set.to_vec(), "query set changed");
                     (
                         ControlResponse::Ok {
@@ -297,6 +347,7 @@ struct Ports {
     frames_ready: Listener<Ipc>,
     keyframes: Publisher<Ipc, KeyframeNotice, ()>,
     queries: Publisher<Ipc, QuerySet, ()>,
+    detections: Subscriber<Ipc, [u8], DetectionHeader>,
     control: Server<Ipc, [u8], (), [u8], ()>,
 }
 
@@ -325,13 +376,18 @@ fn open_ports(node: &Node<Ipc>, names: &ServiceNames) -> Result<Ports, MissionEr
         .publisher_builder()
         .create()
         .map_err(iox("queries publisher"))?;
+    let detections = services::detections_service(node, names)?
+        .subscriber_builder()
+        .buffer_size(services::DETECTIONS_SUBSCRIBER_BUFFER)
+        .create()
+        .map_err(iox("detections subscriber"))?;
     let control = services::control_service(node, names)?
         .server_builder()
         .initial_max_slice_len(4096)
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .create()
         .map_err(iox("control server"))?;
-    Ok(Ports { frames, frames_ready, keyframes, queries, control })
+    Ok(Ports { frames, frames_ready, keyframes, queries, detections, control })
 }
 
 impl Ports {
@@ -356,6 +412,29 @@ impl Ports {
                     if state.counters.receive_errors.is_power_of_two() {
                         error!(count = state.counters.receive_errors, "frame receive failed: {e:?}");
                     }
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Takes every waiting detection message and fuses the valid ones.
+    fn drain_detections(&self, state: &mut State) {
+        loop {
+            match self.detections.receive() {
+                Ok(Some(sample)) => {
+                    let header = *sample.user_header();
+                    let now = Instant::now();
+                    match state.fusion.on_detection(&header, sample.payload(), &state.queries, now) {
+                        Ok(points) => debug!(frame_id = header.frame_id, points, "detection fused"),
+                        Err(reason) => {
+                            debug!(frame_id = header.frame_id, reason = reason.name(), "detection refused")
+                        }
+                    }
+                }
+                Ok(None) => return,
+                Err(e) => {
+                    warn!("detection receive failed: {e:?}");
                     return;
                 }
             }
@@ -434,6 +513,8 @@ pub fn run(
         }
         if id.has_event_from(&tick_guard) {
             ports.drain_frames(&mut state);
+            ports.drain_detections(&mut state);
+            state.fusion.tick(Instant::now());
             ports.serve_control(&mut state);
             let now = Instant::now();
             state.maybe_status_line(now);

@@ -101,6 +101,14 @@ pub struct Extra {
     pub run: Option<RunStatus>,
     /// Bounded structures.
     pub bounded: Vec<QueueFill>,
+    /// Named counters of later stages.
+    pub counters: Vec<CounterEntry>,
+    /// Per-query voxel maps.
+    pub fusion: Vec<ipc_types::QueryFill>,
+    /// Object hypotheses (bounded list).
+    pub clusters: Vec<ipc_types::ClusterStatus>,
+    /// All hypotheses.
+    pub clusters_total: u64,
 }
 
 /// Builds the wire snapshot.
@@ -121,6 +129,10 @@ pub fn snapshot(c: &Counters, extra: Extra) -> AgentStatus {
         queries: extra.queries,
         run: extra.run,
         bounded: extra.bounded,
+        counters: extra.counters,
+        fusion: extra.fusion,
+        clusters: extra.clusters,
+        clusters_total: extra.clusters_total,
     }
 }
 
@@ -133,7 +145,7 @@ pub fn status_line(s: &AgentStatus) -> String {
         |r| format!("{}({:?},{})", r.name, r.kind, if r.active { "active" } else { "stopped" }),
     );
     format!(
-        "received={} accepted={} rejected={}{} lost={} streams={} keyframes={} rate={:.1}Hz keyframe_rate={:.1}Hz run={}",
+        "received={} accepted={} rejected={}{} lost={} streams={} keyframes={} rate={:.1}Hz keyframe_rate={:.1}Hz detections={} clusters={} run={}",
         s.frames_received,
         s.frames_accepted,
         s.rejected_total(),
@@ -143,6 +155,8 @@ pub fn status_line(s: &AgentStatus) -> String {
         s.keyframes,
         s.frame_rate_hz,
         s.keyframe_rate_hz,
+        s.counter("join_joined"),
+        s.clusters_total,
         run
     )
 }

@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Version of the control message encoding.
-pub const CONTROL_PROTOCOL_VERSION: u16 = 1;
+pub const CONTROL_PROTOCOL_VERSION: u16 = 2;
 
 /// Kind of a mission run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -113,6 +113,56 @@ pub struct RunStatus {
     pub keyframes: u64,
 }
 
+/// Fusion fill of one query's voxel map.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct QueryFill {
+    /// Query text.
+    pub query: String,
+    /// Voxels held.
+    pub voxels: u64,
+    /// Voxel bound of this map.
+    pub voxel_capacity: u64,
+    /// Live clusters (before the hypothesis filter).
+    pub clusters: u64,
+    /// Clusters retired at the bound (summary kept).
+    pub retired_clusters: u64,
+    /// Noise voxels evicted at the bound.
+    pub evicted_noise_voxels: u64,
+    /// Voxels refused at the bound.
+    pub refused_voxels: u64,
+    /// Estimated bytes used.
+    pub bytes: u64,
+}
+
+/// One object hypothesis (a cluster that passed the filter).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClusterStatus {
+    /// Stable cluster id (unique per query within a run).
+    pub cluster_id: u64,
+    /// Run id.
+    pub run_id: u64,
+    /// Query the cluster answers.
+    pub query: String,
+    /// Voxels.
+    pub voxels: u64,
+    /// Points accumulated.
+    pub points: u64,
+    /// Mean detection likelihood, 0..=1.
+    pub mean_likelihood: f32,
+    /// Centroid, world metres.
+    pub centroid_m: [f64; 3],
+    /// Box minimum corner, world metres.
+    pub min_m: [f64; 3],
+    /// Box maximum corner, world metres.
+    pub max_m: [f64; 3],
+    /// Keyframes that observed it.
+    pub keyframes: u64,
+    /// Verification state.
+    pub state: crate::ChangeState,
+    /// Evicted from the map at the memory bound; its summary is kept.
+    pub retired: bool,
+}
+
 /// Snapshot of the agent's counters and state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AgentStatus {
@@ -146,12 +196,24 @@ pub struct AgentStatus {
     pub run: Option<RunStatus>,
     /// Fill levels of every bounded structure.
     pub bounded: Vec<QueueFill>,
+    /// Further named counters (join, fusion).
+    pub counters: Vec<CounterEntry>,
+    /// Per-query voxel maps.
+    pub fusion: Vec<QueryFill>,
+    /// Object hypotheses, largest first (at most a bounded number; see `clusters_total`).
+    pub clusters: Vec<ClusterStatus>,
+    /// Number of hypotheses in total.
+    pub clusters_total: u64,
 }
 
 impl AgentStatus {
     /// The count of one rejection reason, 0 when unknown.
     pub fn rejected(&self, reason: &str) -> u64 {
         self.frames_rejected.iter().find(|c| c.name == reason).map_or(0, |c| c.count)
+    }
+    /// A named counter, 0 when unknown.
+    pub fn counter(&self, name: &str) -> u64 {
+        self.counters.iter().find(|c| c.name == name).map_or(0, |c| c.count)
     }
     /// Total rejected frames.
     pub fn rejected_total(&self) -> u64 {
@@ -235,6 +297,32 @@ mod tests {
                 keyframes: 3,
             }),
             bounded: vec![QueueFill { name: "keyframe_index".into(), len: 3, capacity: 100, dropped: 0 }],
+            counters: vec![CounterEntry { name: "join_joined".into(), count: 2 }],
+            fusion: vec![QueryFill {
+                query: "trash".into(),
+                voxels: 10,
+                voxel_capacity: 100,
+                clusters: 1,
+                retired_clusters: 0,
+                evicted_noise_voxels: 0,
+                refused_voxels: 0,
+                bytes: 2000,
+            }],
+            clusters: vec![ClusterStatus {
+                cluster_id: 1,
+                run_id: 1,
+                query: "trash".into(),
+                voxels: 10,
+                points: 100,
+                mean_likelihood: 0.7,
+                centroid_m: [1.0, 2.0, 0.5],
+                min_m: [0.9, 1.9, 0.4],
+                max_m: [1.1, 2.1, 0.6],
+                keyframes: 3,
+                state: crate::ChangeState::Candidate,
+                retired: false,
+            }],
+            clusters_total: 1,
         }
     }
 

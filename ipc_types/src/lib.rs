@@ -20,7 +20,8 @@ pub mod services;
 pub mod text;
 
 pub use control::{
-    AgentStatus, ControlError, ControlRequest, ControlResponse, CounterEntry, QueueFill, RunKind, RunStatus,
+    AgentStatus, ClusterStatus, ControlError, ControlRequest, ControlResponse, CounterEntry, QueryFill,
+    QueueFill, RunKind, RunStatus,
 };
 pub use detection::{DetectionHeader, MASK_FORMAT_U8_LIKELIHOOD};
 pub use events::{ChangeEvent, ChangeState};

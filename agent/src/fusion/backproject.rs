@@ -11,6 +11,8 @@ use crate::ingest::Intrinsics;
 /// sample is released long before the detections arrive).
 #[derive(Debug, Clone)]
 pub struct KeyframeGeometry {
+    /// Index of the keyframe in its run.
+    pub keyframe_index: u32,
     /// Image width, pixels.
     pub width_px: u32,
     /// Image height, pixels.
@@ -106,6 +108,7 @@ mod tests {
 
     fn kf(depth_mm: u16) -> KeyframeGeometry {
         KeyframeGeometry {
+            keyframe_index: 0,
             width_px: 64,
             height_px: 48,
             intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },

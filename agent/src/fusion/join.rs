@@ -206,6 +206,7 @@ mod tests {
 
     fn geom() -> KeyframeGeometry {
         KeyframeGeometry {
+            keyframe_index: 0,
             width_px: 64,
             height_px: 48,
             intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },

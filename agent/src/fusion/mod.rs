@@ -3,8 +3,10 @@
 
 pub mod backproject;
 pub mod join;
+pub mod stage;
 pub mod voxel;
 
 pub use backproject::{BackprojectConfig, KeyframeGeometry, backproject};
 pub use join::{Join, JoinConfig, JoinCounters, JoinReject, Joined};
+pub use stage::FusionStage;
 pub use voxel::{ClusterSummary, VoxelConfig, VoxelCounters, VoxelMap};

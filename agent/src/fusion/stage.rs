@@ -1,0 +1,284 @@
+//! The fusion stage as the mission runs it: keyframes wait in the [`Join`], detections are
+//! checked and back-projected, each query's points go into its own [`VoxelMap`], and the
+//! clusters that pass the filter (size, extent, mean likelihood) become object hypotheses.
+//!
+//! Memory: the configured byte budget is split evenly between the active queries' maps (each
+//! map's voxel bound derives from it); the join holds at most `max_pending` keyframe depth
+//! copies. Both fill levels are in status.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use ipc_types::{ClusterStatus, CounterEntry, DetectionHeader, QueryFill, QuerySet};
+use tracing::debug;
+
+use super::backproject::{BackprojectConfig, KeyframeGeometry, backproject};
+use super::join::{Join, JoinConfig, JoinReject};
+use super::voxel::{ClusterSummary, VoxelConfig, VoxelMap};
+use crate::cluster::DbscanParams;
+use crate::config::FusionConfig;
+
+/// Most clusters listed in one status message (the control message is bounded); the rest are
+/// counted in `clusters_total`.
+pub const STATUS_MAX_CLUSTERS: usize = 200;
+
+/// The stage.
+pub struct FusionStage {
+    cfg: FusionConfig,
+    join: Join,
+    maps: HashMap<String, VoxelMap>,
+    query_order: Vec<String>,
+    scratch: Vec<([f64; 3], f32)>,
+    /// Detections fused.
+    pub detections_fused: u64,
+}
+
+impl FusionStage {
+    /// A stage with no active query.
+    pub fn new(cfg: FusionConfig) -> Self {
+        let join = Join::new(JoinConfig {
+            max_pending: cfg.join_max_pending,
+            max_wait: std::time::Duration::from_secs_f64(cfg.join_max_wait_s),
+            remember_joined: 256,
+        });
+        Self {
+            cfg,
+            join,
+            maps: HashMap::new(),
+            query_order: Vec::new(),
+            scratch: Vec::new(),
+            detections_fused: 0,
+        }
+    }
+
+    fn voxel_config(&self, queries: usize) -> VoxelConfig {
+        let per_map = self.cfg.max_bytes / queries.max(1) as u64;
+        VoxelConfig {
+            voxel_m: self.cfg.voxel_m,
+            max_voxels: (per_map / VoxelMap::bytes_per_voxel(8) as u64).max(1) as usize,
+            dbscan: DbscanParams { eps_m: self.cfg.dbscan_eps_m, min_points: self.cfg.dbscan_min_points },
+            max_observers: 8,
+        }
+    }
+
+    /// Adopts a new query set: maps of queries still active are kept, others dropped.
+    pub fn set_queries(&mut self, set: &QuerySet) {
+        let texts = set.to_vec();
+        let vc = self.voxel_config(texts.len());
+        self.maps.retain(|k, _| texts.contains(k));
+        for t in &texts {
+            self.maps.entry(t.clone()).or_insert_with(|| VoxelMap::new(vc));
+        }
+        self.query_order = texts;
+    }
+
+    /// Starts a fresh run: every map is emptied.
+    pub fn reset(&mut self) {
+        let vc = self.voxel_config(self.query_order.len());
+        for m in self.maps.values_mut() {
+            *m = VoxelMap::new(vc);
+        }
+    }
+
+    /// A keyframe waits for its detection (only while queries are active: otherwise no
+    /// detector answers).
+    pub fn on_keyframe(&mut self, stream_id: u64, frame_id: u64, geometry: KeyframeGeometry, now: Instant) {
+        if !self.query_order.is_empty() {
+            self.join.add_keyframe(stream_id, frame_id, geometry, now);
+        }
+    }
+
+    /// Drops keyframes that waited too long.
+    pub fn tick(&mut self, now: Instant) {
+        self.join.expire(now);
+    }
+
+    /// Fuses one detection message; returns why it was refused.
+    pub fn on_detection(
+        &mut self,
+        header: &DetectionHeader,
+        payload: &[u8],
+        queries: &QuerySet,
+        now: Instant,
+    ) -> Result<usize, JoinReject> {
+        let joined = self.join.on_detection(header, payload.len(), queries.version, queries.len(), now)?;
+        let (mw, mh) = (header.mask_width_px, header.mask_height_px);
+        let mask_len = mw as usize * mh as usize;
+        let bp = BackprojectConfig {
+            likelihood_threshold: self.cfg.likelihood_threshold,
+            min_depth_m: self.cfg.min_depth_m,
+            max_depth_m: self.cfg.max_depth_m,
+        };
+        let kf = joined.keyframe.keyframe_index;
+        let mut points = 0;
+        for (i, text) in self.query_order.iter().enumerate() {
+            let Some(mask) = payload.get(i * mask_len..(i + 1) * mask_len) else { break };
+            self.scratch.clear();
+            backproject(&joined.keyframe, mask, mw, mh, &bp, &mut self.scratch);
+            points += self.scratch.len();
+            if let Some(map) = self.maps.get_mut(text) {
+                let touched = map.add_keyframe(kf, &self.scratch);
+                debug!(query = %text, points = self.scratch.len(), clusters_touched = touched.len(), "fused");
+            }
+        }
+        self.detections_fused += 1;
+        Ok(points)
+    }
+
+    /// Whether a cluster passes the hypothesis filter.
+    pub fn passes_filter(&self, s: &ClusterSummary) -> bool {
+        let extent = (0..3).map(|i| s.max_m[i] - s.min_m[i]).fold(0.0, f64::max);
+        s.voxels >= self.cfg.min_cluster_voxels
+            && extent <= self.cfg.max_cluster_extent_m
+            && s.mean_likelihood >= self.cfg.min_mean_likelihood
+    }
+
+    /// The object hypotheses: live and retired clusters of every query that pass the filter.
+    pub fn hypotheses(&self) -> Vec<(String, ClusterSummary, bool)> {
+        let mut out = Vec::new();
+        for q in &self.query_order {
+            let Some(m) = self.maps.get(q) else { continue };
+            for s in m.summaries() {
+                if self.passes_filter(&s) {
+                    out.push((q.clone(), s, false));
+                }
+            }
+            for s in &m.retired {
+                if self.passes_filter(s) {
+                    out.push((q.clone(), s.clone(), true));
+                }
+            }
+        }
+        out
+    }
+
+    /// Join counters as named entries.
+    pub fn counters(&self) -> Vec<CounterEntry> {
+        let c = &self.join.counters;
+        let mut v = vec![
+            CounterEntry { name: "join_keyframes".into(), count: c.keyframes },
+            CounterEntry { name: "join_joined".into(), count: c.joined },
+            CounterEntry { name: "join_expired".into(), count: c.expired },
+            CounterEntry { name: "join_evicted".into(), count: c.evicted },
+            CounterEntry { name: "detections_fused".into(), count: self.detections_fused },
+        ];
+        for (k, r) in JoinReject::ALL.iter().enumerate() {
+            v.push(CounterEntry { name: format!("detection_rejected_{}", r.name()), count: c.rejected[k] });
+        }
+        v
+    }
+
+    /// Fill of the join buffer.
+    pub fn join_fill(&self) -> (usize, usize) {
+        (self.join.len(), self.join.capacity())
+    }
+
+    /// Per-query fill levels.
+    pub fn query_fill(&self) -> Vec<QueryFill> {
+        self.query_order
+            .iter()
+            .filter_map(|q| {
+                let m = self.maps.get(q)?;
+                Some(QueryFill {
+                    query: q.clone(),
+                    voxels: m.len() as u64,
+                    voxel_capacity: m.capacity() as u64,
+                    clusters: m.summaries().len() as u64,
+                    retired_clusters: m.retired.len() as u64,
+                    evicted_noise_voxels: m.counters.evicted_noise,
+                    refused_voxels: m.counters.refused,
+                    bytes: (m.len() * VoxelMap::bytes_per_voxel(8)) as u64,
+                })
+            })
+            .collect()
+    }
+
+    /// Hypotheses as status entries (largest first, at most [`STATUS_MAX_CLUSTERS`]) and the
+    /// total count.
+    pub fn cluster_status(&self, run_id: u64) -> (Vec<ClusterStatus>, u64) {
+        let mut all: Vec<ClusterStatus> = self
+            .hypotheses()
+            .into_iter()
+            .map(|(query, s, retired)| ClusterStatus {
+                cluster_id: s.cluster_id,
+                run_id,
+                query,
+                voxels: s.voxels as u64,
+                points: s.points,
+                mean_likelihood: s.mean_likelihood,
+                centroid_m: s.centroid_m,
+                min_m: s.min_m,
+                max_m: s.max_m,
+                keyframes: s.keyframes.len() as u64,
+                state: ipc_types::ChangeState::Candidate,
+                retired,
+            })
+            .collect();
+        let total = all.len() as u64;
+        all.sort_by(|a, b| b.voxels.cmp(&a.voxels).then(a.cluster_id.cmp(&b.cluster_id)));
+        all.truncate(STATUS_MAX_CLUSTERS);
+        (all, total)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Pose;
+    use crate::ingest::Intrinsics;
+
+    fn keyframe(index: u32) -> KeyframeGeometry {
+        KeyframeGeometry {
+            keyframe_index: index,
+            width_px: 160,
+            height_px: 120,
+            intrinsics: Intrinsics { fx_px: 131.25, fy_px: 131.25, cx_px: 79.5, cy_px: 59.5 },
+            world_from_camera: Pose { translation_m: [0.0, 0.0, 0.0], quat_xyzw: [0.0, 0.0, 0.0, 1.0] },
+            depth_m_per_unit: 0.001,
+            depth: vec![1500; 160 * 120],
+        }
+    }
+
+    #[test]
+    fn a_detected_patch_becomes_a_hypothesis_and_garbage_is_refused() {
+        let mut stage = FusionStage::new(FusionConfig::default());
+        let queries = QuerySet::new(1, &["trash", "dishes"]).unwrap();
+        stage.set_queries(&queries);
+        let t0 = Instant::now();
+        stage.on_keyframe(7, 1, keyframe(0), t0);
+        // Query 0: a 20×20 px patch at 0.9 likelihood; query 1: nothing above threshold.
+        let (mw, mh) = (80u32, 60u32);
+        let mut payload = vec![0u8; (mw * mh * 2) as usize];
+        for v in 20..30 {
+            for u in 30..40 {
+                payload[(v * mw + u) as usize] = 230;
+            }
+        }
+        let header = DetectionHeader {
+            frame_id: 1,
+            stream_id: 7,
+            query_set_version: 1,
+            mask_width_px: mw,
+            mask_height_px: mh,
+            mask_count: 2,
+            ..DetectionHeader::default()
+        };
+        let points = stage.on_detection(&header, &payload, &queries, t0).unwrap();
+        assert_eq!(points, 100);
+        let hyps = stage.hypotheses();
+        assert_eq!(hyps.len(), 1, "{hyps:?}");
+        let (q, s, retired) = &hyps[0];
+        assert_eq!(q, "trash");
+        assert!(!retired);
+        assert!((s.centroid_m[2] - 1.5).abs() < 0.03, "{s:?}");
+        assert!((s.mean_likelihood - 230.0 / 255.0).abs() < 1e-3);
+        // The same detection again is a duplicate; one for an unknown frame is unmatched.
+        assert_eq!(stage.on_detection(&header, &payload, &queries, t0), Err(JoinReject::Duplicate));
+        let other = DetectionHeader { frame_id: 99, ..header };
+        assert_eq!(stage.on_detection(&other, &payload, &queries, t0), Err(JoinReject::Unmatched));
+        let (status, total) = stage.cluster_status(5);
+        assert_eq!(total, 1);
+        assert_eq!(status[0].run_id, 5);
+        assert_eq!(stage.query_fill().len(), 2);
+    }
+}
