@@ -8,6 +8,7 @@
 //! frame's render time plus [`IDLE_WAKE`].
 
 use std::fmt;
+use std::path::PathBuf;
 use std::str::FromStr;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -21,6 +22,7 @@ use crate::publish::{FramePublisher, PublishError};
 use crate::rng::mix64;
 use crate::simple::{SimpleConfig, SimpleSource};
 use crate::source::{FrameSource, SourceError};
+use crate::tum::TumSource;
 
 /// Name of the iceoryx2 node, as listed by `iox2 node list`.
 pub const NODE_NAME: &str = "vigil-sensor";
@@ -29,18 +31,21 @@ pub const NOMINAL_FPS_UNPACED: f64 = 30.0;
 /// Lateness after which pacing re-anchors on the current time instead of catching up.
 pub const REANCHOR_AFTER: Duration = Duration::from_secs(1);
 
-/// Where frames come from. Parsed from `simple` (later also `tum:DIR`, `mcap:FILE`).
+/// Where frames come from. Parsed from `simple` or `tum:DIR` (later also `mcap:FILE`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum SourceSpec {
     /// The ray-cast room of [`crate::simple`].
     Simple,
+    /// A TUM RGB-D sequence directory, read by [`crate::tum::TumSource`].
+    Tum(PathBuf),
 }
 
 impl fmt::Display for SourceSpec {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             SourceSpec::Simple => f.write_str("simple"),
+            SourceSpec::Tum(dir) => write!(f, "tum:{}", dir.display()),
         }
     }
 }
@@ -51,10 +56,14 @@ impl FromStr for SourceSpec {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "simple" => Ok(SourceSpec::Simple),
-            _ if s.starts_with("tum:") || s.starts_with("mcap:") => {
-                Err(format!("source {s:?} is not supported yet; available: simple"))
+            _ if s.starts_with("tum:") => match &s["tum:".len()..] {
+                "" => Err("source \"tum:\" needs a directory: tum:DIR".into()),
+                dir => Ok(SourceSpec::Tum(PathBuf::from(dir))),
+            },
+            _ if s.starts_with("mcap:") => {
+                Err(format!("source {s:?} is not supported yet; available: simple, tum:DIR"))
             }
-            _ => Err(format!("unknown source {s:?}; available: simple")),
+            _ => Err(format!("unknown source {s:?}; available: simple, tum:DIR")),
         }
     }
 }
@@ -190,19 +199,25 @@ pub fn new_stream_id() -> u64 {
     id.max(1)
 }
 
-fn make_source(cfg: &DriverConfig) -> Result<Box<dyn FrameSource>, DriverError> {
-    match cfg.source {
+/// Builds the source a spec names; shared by the publishing loop and `vigil-sensor
+/// export-tum`. Synthetic sources use the size, the seed, `frames` (0 = endless) and `fps`
+/// (the nominal rate of their stamps; 0 = [`NOMINAL_FPS_UNPACED`]); recorded sources have
+/// their own size and stamps and ignore them (the caller stops after `frames`).
+pub fn open_source(
+    spec: &SourceSpec,
+    width_px: u32,
+    height_px: u32,
+    seed: u64,
+    frames: u64,
+    fps: f64,
+) -> Result<Box<dyn FrameSource>, SourceError> {
+    match spec {
         SourceSpec::Simple => {
-            let nominal = if cfg.fps > 0.0 { cfg.fps } else { NOMINAL_FPS_UNPACED };
-            let simple = SimpleConfig {
-                width_px: cfg.width_px,
-                height_px: cfg.height_px,
-                frames: cfg.frames,
-                seed: cfg.seed,
-                fps: nominal,
-            };
+            let nominal = if fps > 0.0 { fps } else { NOMINAL_FPS_UNPACED };
+            let simple = SimpleConfig { width_px, height_px, frames, seed, fps: nominal };
             Ok(Box::new(SimpleSource::new(simple)?))
         }
+        SourceSpec::Tum(dir) => Ok(Box::new(TumSource::open(dir)?)),
     }
 }
 
@@ -282,7 +297,7 @@ pub fn run(cfg: DriverConfig) -> Result<RunSummary, DriverError> {
 
     // After the node: generating a synthetic world takes a moment, and a signal meanwhile
     // should be captured, not kill the process.
-    let mut source = make_source(&cfg)?;
+    let mut source = open_source(&cfg.source, cfg.width_px, cfg.height_px, cfg.seed, cfg.frames, cfg.fps)?;
     let layout = source.layout();
     let stream_id = new_stream_id();
     let mut publisher = FramePublisher::new(&node, &names, layout, stream_id, cfg.run_id)?;
@@ -404,7 +419,11 @@ mod tests {
     #[test]
     fn source_spec_parsing() {
         assert_eq!("simple".parse::<SourceSpec>(), Ok(SourceSpec::Simple));
-        assert!("tum:/data/fr1".parse::<SourceSpec>().unwrap_err().contains("not supported yet"));
+        let tum = "tum:/data/fr1".parse::<SourceSpec>().unwrap();
+        assert_eq!(tum, SourceSpec::Tum(PathBuf::from("/data/fr1")));
+        assert_eq!(tum.to_string(), "tum:/data/fr1");
+        assert!("tum:".parse::<SourceSpec>().is_err());
+        assert!("mcap:/x.mcap".parse::<SourceSpec>().unwrap_err().contains("not supported yet"));
         assert!("camera".parse::<SourceSpec>().is_err());
         assert_eq!(SourceSpec::Simple.to_string(), "simple");
     }

@@ -1,20 +1,23 @@
 //! Frame sources and the `vigil-sensor` driver that publishes RGB-D frames over shared memory.
 //!
 //! Everything upstream of the agent lives here: the [`FrameSource`] trait, the sources (today
-//! the ray-cast room of [`simple`]; later the full synthetic world, TUM RGB-D and MCAP
-//! replay), the zero-copy [`FramePublisher`], and the [`driver`] loop behind the thin
+//! the ray-cast room of [`simple`] and TUM RGB-D sequences, read and written by [`tum`];
+//! later the full synthetic world and MCAP replay), the zero-copy [`FramePublisher`], and the [`driver`] loop behind the thin
 //! `vigil-sensor` binary. Sources are deterministic where they can be, so tests can recompute
 //! any frame a running sensor published.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod classes;
+pub mod detector;
 pub mod driver;
 pub mod publish;
 pub mod rng;
 pub mod simple;
 pub mod source;
 pub mod truth_channel;
+pub mod tum;
 
 pub use publish::{FramePublisher, PublishError, Published};
 pub use simple::{SimpleConfig, SimpleSource};
 pub use source::{FrameMeta, FrameSource, FrameTruth, Intrinsics, Pose, SourceError};
+pub use tum::{TumError, TumSource};

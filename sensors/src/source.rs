@@ -116,6 +116,11 @@ pub enum SourceError {
         /// Bytes given.
         actual: usize,
     },
+    /// A recorded dataset is missing, malformed or inconsistent. The inner error says which
+    /// file (and line); for TUM RGB-D sequences it is a [`crate::tum::TumError`], which callers
+    /// can get back with `downcast_ref`.
+    #[error(transparent)]
+    Dataset(Box<dyn std::error::Error + Send + Sync + 'static>),
 }
 
 /// A producer of RGB-D frames with a fixed resolution.
