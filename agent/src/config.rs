@@ -143,6 +143,12 @@ pub struct FusionConfig {
     pub max_cluster_extent_m: f64,
     /// Hypothesis filter: lowest mean likelihood.
     pub min_mean_likelihood: f32,
+    /// Keyframes whose (decimated) depth is kept for the clusters' views.
+    pub views_max_keyframes: usize,
+    /// Depth decimation of stored keyframes (block minimum over d × d pixels).
+    pub views_depth_decimation: u32,
+    /// Slack of the occlusion check, metres.
+    pub views_occlusion_margin_m: f64,
 }
 
 impl Default for FusionConfig {
@@ -160,6 +166,9 @@ impl Default for FusionConfig {
             min_cluster_voxels: 10,
             max_cluster_extent_m: 1.5,
             min_mean_likelihood: 0.55,
+            views_max_keyframes: 1000,
+            views_depth_decimation: 8,
+            views_occlusion_margin_m: 0.1,
         }
     }
 }
@@ -250,6 +259,12 @@ impl AgentConfig {
         }
         if !(f.max_cluster_extent_m > 0.0 && (0.0..=1.0).contains(&f.min_mean_likelihood)) {
             return bad("fusion.max_cluster_extent_m must be > 0 and min_mean_likelihood in [0, 1]");
+        }
+        if f.views_max_keyframes == 0 || f.views_depth_decimation == 0 || f.views_depth_decimation > 64 {
+            return bad("fusion.views_max_keyframes must be > 0 and views_depth_decimation in 1..=64");
+        }
+        if !(f.views_occlusion_margin_m >= 0.0 && f.views_occlusion_margin_m.is_finite()) {
+            return bad("fusion.views_occlusion_margin_m must be >= 0");
         }
         if !(self.status.interval_s >= 0.0 && self.status.interval_s.is_finite()) {
             return bad("status.interval_s must be >= 0");

@@ -260,6 +260,13 @@ impl State {
                 .map(|c| c.count)
                 .sum(),
         });
+        let (store_len, store_cap, store_evicted) = self.fusion.store_fill();
+        bounded.push(QueueFill {
+            name: "view_keyframe_store".into(),
+            len: store_len as u64,
+            capacity: store_cap as u64,
+            dropped: store_evicted,
+        });
         let run_id = self.runs.active().map_or(0, |r| r.run_id);
         let (clusters, clusters_total) = self.fusion.cluster_status(run_id);
         let mut counters = self.fusion.counters();

@@ -4,9 +4,11 @@
 pub mod backproject;
 pub mod join;
 pub mod stage;
+pub mod views;
 pub mod voxel;
 
 pub use backproject::{BackprojectConfig, KeyframeGeometry, backproject};
 pub use join::{Join, JoinConfig, JoinCounters, JoinReject, Joined};
 pub use stage::FusionStage;
+pub use views::{KeyframeStore, StoredKeyframe, View};
 pub use voxel::{ClusterSummary, VoxelConfig, VoxelCounters, VoxelMap};

@@ -14,6 +14,7 @@ use tracing::debug;
 
 use super::backproject::{BackprojectConfig, KeyframeGeometry, backproject};
 use super::join::{Join, JoinConfig, JoinReject};
+use super::views::{KeyframeStore, View};
 use super::voxel::{ClusterSummary, VoxelConfig, VoxelMap};
 use crate::cluster::DbscanParams;
 use crate::config::FusionConfig;
@@ -29,6 +30,7 @@ pub struct FusionStage {
     maps: HashMap<String, VoxelMap>,
     query_order: Vec<String>,
     scratch: Vec<([f64; 3], f32)>,
+    store: KeyframeStore,
     /// Detections fused.
     pub detections_fused: u64,
 }
@@ -41,12 +43,14 @@ impl FusionStage {
             max_wait: std::time::Duration::from_secs_f64(cfg.join_max_wait_s),
             remember_joined: 256,
         });
+        let store = KeyframeStore::new(cfg.views_max_keyframes, cfg.views_depth_decimation);
         Self {
             cfg,
             join,
             maps: HashMap::new(),
             query_order: Vec::new(),
             scratch: Vec::new(),
+            store,
             detections_fused: 0,
         }
     }
@@ -78,6 +82,7 @@ impl FusionStage {
         for m in self.maps.values_mut() {
             *m = VoxelMap::new(vc);
         }
+        self.store.clear();
     }
 
     /// A keyframe waits for its detection (only while queries are active: otherwise no
@@ -121,6 +126,8 @@ impl FusionStage {
                 debug!(query = %text, points = self.scratch.len(), clusters_touched = touched.len(), "fused");
             }
         }
+        // The keyframe observed something: keep what its views need.
+        self.store.add(&joined.keyframe);
         self.detections_fused += 1;
         Ok(points)
     }
@@ -166,6 +173,17 @@ impl FusionStage {
             v.push(CounterEntry { name: format!("detection_rejected_{}", r.name()), count: c.rejected[k] });
         }
         v
+    }
+
+    /// The views of one hypothesis (keyframes still in the store that observed it, with its
+    /// occlusion-checked box in each).
+    pub fn views(&self, summary: &ClusterSummary) -> Vec<View> {
+        self.store.views(summary, self.cfg.views_occlusion_margin_m, 0.5)
+    }
+
+    /// Fill of the keyframe store: held, bound, evicted.
+    pub fn store_fill(&self) -> (usize, usize, u64) {
+        (self.store.len(), self.store.capacity(), self.store.evicted)
     }
 
     /// Fill of the join buffer.
@@ -276,6 +294,9 @@ mod tests {
         assert_eq!(stage.on_detection(&header, &payload, &queries, t0), Err(JoinReject::Duplicate));
         let other = DetectionHeader { frame_id: 99, ..header };
         assert_eq!(stage.on_detection(&other, &payload, &queries, t0), Err(JoinReject::Unmatched));
+        let views = stage.views(s);
+        assert_eq!(views.len(), 1, "{views:?}");
+        assert_eq!(views[0].keyframe_index, 0);
         let (status, total) = stage.cluster_status(5);
         assert_eq!(total, 1);
         assert_eq!(status[0].run_id, 5);
