@@ -151,11 +151,12 @@ pub struct ObjectInfo {
     pub class: ObjectClass,
     /// For posters: the class of thing the picture shows (fools the detector).
     pub depicts: Option<ObjectClass>,
-    /// Centre of the axis-aligned box in the world frame, metres.
+    /// Centre of the object's box in the world frame, metres.
     pub centre_world_m: [f64; 3],
-    /// Size of the box along world x, y, z, metres.
+    /// Size of the box along its own axes (world x, y, z turned by `yaw_rad` about z), metres;
+    /// `yaw_rad == 0` makes it axis-aligned.
     pub extent_m: [f64; 3],
-    /// Rotation about world z, radians.
+    /// Rotation of the box about world z, radians.
     pub yaw_rad: f64,
     /// Relation to the baseline.
     pub change: ChangeKind,

@@ -18,11 +18,14 @@ use ipc_types::services::{IDLE_WAKE, Ipc};
 use ipc_types::{ServiceNameError, ServiceNames};
 use tracing::{debug, info, trace, warn};
 
+use crate::classes::ObjectTable;
 use crate::publish::{FramePublisher, PublishError};
 use crate::rng::mix64;
 use crate::simple::{SimpleConfig, SimpleSource};
 use crate::source::{FrameSource, SourceError};
+use crate::truth_channel::{TruthError, TruthPublisher};
 use crate::tum::TumSource;
+use crate::world::{Environment, PathKind, RunSpec, WorldConfig, WorldSource};
 
 /// Name of the iceoryx2 node, as listed by `iox2 node list`.
 pub const NODE_NAME: &str = "vigil-sensor";
@@ -31,7 +34,8 @@ pub const NOMINAL_FPS_UNPACED: f64 = 30.0;
 /// Lateness after which pacing re-anchors on the current time instead of catching up.
 pub const REANCHOR_AFTER: Duration = Duration::from_secs(1);
 
-/// Where frames come from. Parsed from `simple` or `tum:DIR` (later also `mcap:FILE`).
+/// Where frames come from. Parsed from `simple`, `tum:DIR` or
+/// `world:ENV:RUN[:robot|:handheld][:pose-noise]` (later also `mcap:FILE`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum SourceSpec {
@@ -39,6 +43,34 @@ pub enum SourceSpec {
     Simple,
     /// A TUM RGB-D sequence directory, read by [`crate::tum::TumSource`].
     Tum(PathBuf),
+    /// A run of the synthetic world ([`crate::world`]), e.g. `world:office:change2`.
+    World {
+        /// The site.
+        env: Environment,
+        /// The run of the site.
+        run: RunSpec,
+        /// Robot (default) or handheld camera.
+        path: PathKind,
+        /// Simulated odometry error on the header poses (`:pose-noise`).
+        pose_noise: bool,
+    },
+}
+
+impl SourceSpec {
+    fn parse_world(rest: &str) -> Result<Self, String> {
+        let usage = "expected world:ENV:RUN[:robot|:handheld][:pose-noise], e.g. world:office:change2";
+        let mut parts = rest.split(':');
+        let env = parts.next().filter(|p| !p.is_empty()).ok_or_else(|| usage.to_owned())?.parse()?;
+        let run = parts.next().map_or(Ok(RunSpec::Baseline), str::parse)?;
+        let (mut path, mut pose_noise) = (PathKind::Robot, false);
+        for p in parts {
+            match p {
+                "pose-noise" => pose_noise = true,
+                _ => path = p.parse().map_err(|e| format!("{e}; {usage}"))?,
+            }
+        }
+        Ok(SourceSpec::World { env, run, path, pose_noise })
+    }
 }
 
 impl fmt::Display for SourceSpec {
@@ -46,6 +78,16 @@ impl fmt::Display for SourceSpec {
         match self {
             SourceSpec::Simple => f.write_str("simple"),
             SourceSpec::Tum(dir) => write!(f, "tum:{}", dir.display()),
+            SourceSpec::World { env, run, path, pose_noise } => {
+                write!(f, "world:{env}:{run}")?;
+                if *path != PathKind::Robot {
+                    write!(f, ":{path}")?;
+                }
+                if *pose_noise {
+                    f.write_str(":pose-noise")?;
+                }
+                Ok(())
+            }
         }
     }
 }
@@ -60,10 +102,11 @@ impl FromStr for SourceSpec {
                 "" => Err("source \"tum:\" needs a directory: tum:DIR".into()),
                 dir => Ok(SourceSpec::Tum(PathBuf::from(dir))),
             },
+            _ if s.starts_with("world:") => SourceSpec::parse_world(&s["world:".len()..]),
             _ if s.starts_with("mcap:") => {
-                Err(format!("source {s:?} is not supported yet; available: simple, tum:DIR"))
+                Err(format!("source {s:?} is not supported yet; available: simple, tum:DIR, world:ENV:RUN"))
             }
-            _ => Err(format!("unknown source {s:?}; available: simple, tum:DIR")),
+            _ => Err(format!("unknown source {s:?}; available: simple, tum:DIR, world:ENV:RUN")),
         }
     }
 }
@@ -181,6 +224,9 @@ pub enum DriverError {
     /// Publishing failed.
     #[error(transparent)]
     Publish(#[from] PublishError),
+    /// Publishing the simulation ground truth (ids, true poses, object table) failed.
+    #[error(transparent)]
+    Truth(#[from] TruthError),
     /// Nobody subscribed to the frames within the allowed time.
     #[error("no subscriber on {service} after waiting {waited_s:.1} s")]
     NoSubscriber {
@@ -200,9 +246,10 @@ pub fn new_stream_id() -> u64 {
 }
 
 /// Builds the source a spec names; shared by the publishing loop and `vigil-sensor
-/// export-tum`. Synthetic sources use the size, the seed, `frames` (0 = endless) and `fps`
-/// (the nominal rate of their stamps; 0 = [`NOMINAL_FPS_UNPACED`]); recorded sources have
-/// their own size and stamps and ignore them (the caller stops after `frames`).
+/// export-tum`. Synthetic sources use the size, the seed, `frames` (0 = endless for
+/// `simple`, one patrol lap for `world`) and `fps` (the nominal rate of their stamps; 0 =
+/// [`NOMINAL_FPS_UNPACED`]); recorded sources have their own size and stamps and ignore them
+/// (the caller stops after `frames`).
 pub fn open_source(
     spec: &SourceSpec,
     width_px: u32,
@@ -211,13 +258,43 @@ pub fn open_source(
     frames: u64,
     fps: f64,
 ) -> Result<Box<dyn FrameSource>, SourceError> {
+    open_source_with_objects(spec, width_px, height_px, seed, frames, fps).map(|(source, _)| source)
+}
+
+/// [`open_source`], plus the object table of simulated sources (the synthetic world), which
+/// the driver publishes on the simulation side channel next to each frame's ground truth.
+pub fn open_source_with_objects(
+    spec: &SourceSpec,
+    width_px: u32,
+    height_px: u32,
+    seed: u64,
+    frames: u64,
+    fps: f64,
+) -> Result<(Box<dyn FrameSource>, Option<ObjectTable>), SourceError> {
+    let nominal = if fps > 0.0 { fps } else { NOMINAL_FPS_UNPACED };
     match spec {
         SourceSpec::Simple => {
-            let nominal = if fps > 0.0 { fps } else { NOMINAL_FPS_UNPACED };
             let simple = SimpleConfig { width_px, height_px, frames, seed, fps: nominal };
-            Ok(Box::new(SimpleSource::new(simple)?))
+            Ok((Box::new(SimpleSource::new(simple)?), None))
         }
-        SourceSpec::Tum(dir) => Ok(Box::new(TumSource::open(dir)?)),
+        SourceSpec::Tum(dir) => Ok((Box::new(TumSource::open(dir)?), None)),
+        SourceSpec::World { env, run, path, pose_noise } => {
+            let cfg = WorldConfig {
+                env: *env,
+                run: *run,
+                width_px,
+                height_px,
+                seed,
+                path: *path,
+                frames,
+                fps: nominal,
+                pose_noise: *pose_noise,
+                intrinsics: None,
+            };
+            let source = WorldSource::new(cfg)?;
+            let objects = source.world().objects().clone();
+            Ok((Box::new(source), Some(objects)))
+        }
     }
 }
 
@@ -297,10 +374,22 @@ pub fn run(cfg: DriverConfig) -> Result<RunSummary, DriverError> {
 
     // After the node: generating a synthetic world takes a moment, and a signal meanwhile
     // should be captured, not kill the process.
-    let mut source = open_source(&cfg.source, cfg.width_px, cfg.height_px, cfg.seed, cfg.frames, cfg.fps)?;
+    let (mut source, objects) =
+        open_source_with_objects(&cfg.source, cfg.width_px, cfg.height_px, cfg.seed, cfg.frames, cfg.fps)?;
     let layout = source.layout();
     let stream_id = new_stream_id();
     let mut publisher = FramePublisher::new(&node, &names, layout, stream_id, cfg.run_id)?;
+    // Simulated sources also publish what each pixel shows, for the simulated detector; the
+    // object table once (history 1: a late detector still gets it).
+    let mut truth = match objects {
+        Some(table) => {
+            let mut t = TruthPublisher::new(&node, &names, layout)?;
+            let version = t.publish_objects(&table)?;
+            info!(objects = table.objects.len(), version, "published the object table");
+            Some(t)
+        }
+        None => None,
+    };
     info!(
         source = %cfg.source,
         service = %names.frames()?,
@@ -367,6 +456,10 @@ pub fn run(cfg: DriverConfig) -> Result<RunSummary, DriverError> {
         }
         match publisher.publish_from(source.as_mut())? {
             Some(p) => {
+                // Right after the frame, under the same frame and stream id.
+                if let (Some(t), Some(frame_truth)) = (truth.as_mut(), source.truth()) {
+                    t.publish(p.frame_id, publisher.stream_id(), &frame_truth)?;
+                }
                 published += 1;
                 last_frame_id = Some(p.frame_id);
                 trace!(
@@ -426,6 +519,75 @@ mod tests {
         assert!("mcap:/x.mcap".parse::<SourceSpec>().unwrap_err().contains("not supported yet"));
         assert!("camera".parse::<SourceSpec>().is_err());
         assert_eq!(SourceSpec::Simple.to_string(), "simple");
+    }
+
+    #[test]
+    fn world_spec_parsing() {
+        let w = "world:office:change2".parse::<SourceSpec>().unwrap();
+        assert_eq!(
+            w,
+            SourceSpec::World {
+                env: Environment::Office,
+                run: RunSpec::Change(2),
+                path: PathKind::Robot,
+                pose_noise: false
+            }
+        );
+        assert_eq!(w.to_string(), "world:office:change2");
+        let h = "world:home:baseline:handheld:pose-noise".parse::<SourceSpec>().unwrap();
+        assert_eq!(h.to_string(), "world:home:baseline:handheld:pose-noise");
+        assert_eq!(h.to_string().parse::<SourceSpec>(), Ok(h));
+        assert_eq!(
+            "world:presentation".parse::<SourceSpec>().map(|s| s.to_string()),
+            Ok("world:presentation:baseline".to_owned())
+        );
+        for bad in ["world:", "world:kitchen:baseline", "world:home:change0", "world:home:baseline:drone"] {
+            assert!(bad.parse::<SourceSpec>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn world_source_publishes_ground_truth_next_to_each_frame() {
+        use crate::truth_channel::TruthSubscriber;
+        let prefix = format!("vigil/test-sensors-driver-world-{}", std::process::id());
+        let node =
+            NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Ipc>().unwrap();
+        let names = ServiceNames::new(&prefix).unwrap();
+        let sub = TruthSubscriber::new(&node, &names).unwrap();
+        let cfg = DriverConfig {
+            source: "world:office:change1".parse().unwrap(),
+            fps: 20.0,
+            frames: 3,
+            width_px: 32,
+            height_px: 24,
+            prefix,
+            log_every: Duration::ZERO,
+            ..DriverConfig::default()
+        };
+        // Receive while the sensor runs: its ports (and their samples) go when it ends.
+        let sensor = std::thread::spawn(move || run(cfg));
+        let (mut table, mut truths) = (None, Vec::new());
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while (table.is_none() || truths.len() < 3) && Instant::now() < deadline {
+            if let Some(t) = sub.receive_objects().unwrap() {
+                table = Some(t);
+            }
+            while let Some(t) = sub.receive().unwrap() {
+                truths.push(t);
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let s = sensor.join().unwrap().unwrap();
+        assert_eq!((s.frames_published, s.stop), (3, StopReason::EndOfSource));
+        let (version, table) = table.unwrap();
+        assert_eq!(version, 1);
+        assert!(table.objects.iter().any(|o| o.change == crate::classes::ChangeKind::Added));
+        assert_eq!(truths.len(), 3);
+        for (frame_id, t) in truths.iter().enumerate() {
+            assert_eq!((t.header.frame_id, t.header.stream_id), (frame_id as u64, s.stream_id));
+            assert_eq!(t.object_ids.len(), 32 * 24);
+            assert!(t.object_ids.iter().all(|&id| table.get(id).is_some()));
+        }
     }
 
     #[test]

@@ -1,9 +1,10 @@
 //! Frame sources and the `vigil-sensor` driver that publishes RGB-D frames over shared memory.
 //!
 //! Everything upstream of the agent lives here: the [`FrameSource`] trait, the sources (today
-//! the ray-cast room of [`simple`] and TUM RGB-D sequences, read and written by [`tum`];
-//! later the full synthetic world and MCAP replay), the zero-copy [`FramePublisher`], and the [`driver`] loop behind the thin
-//! `vigil-sensor` binary. Sources are deterministic where they can be, so tests can recompute
+//! the ray-cast room of [`simple`], the synthetic world of the paper's three sites in
+//! [`world`], and TUM RGB-D sequences, read and written by [`tum`]; later MCAP replay), the
+//! zero-copy [`FramePublisher`], and the [`driver`] loop behind the thin `vigil-sensor`
+//! binary. Sources are deterministic where they can be, so tests can recompute
 //! any frame a running sensor published.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
@@ -16,6 +17,7 @@ pub mod simple;
 pub mod source;
 pub mod truth_channel;
 pub mod tum;
+pub mod world;
 
 pub use publish::{FramePublisher, PublishError, Published};
 pub use simple::{SimpleConfig, SimpleSource};

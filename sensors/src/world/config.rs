@@ -1,0 +1,313 @@
+//! What one synthetic-world run is: which site, which run of it, how the camera moves, and the
+//! camera model. Parsed from command lines (`home`, `change2`, `handheld`), so every name here
+//! has a stable spelling that round-trips through `FromStr` and `Display`.
+
+use std::fmt;
+use std::str::FromStr;
+
+use ipc_types::FrameLayout;
+use serde::{Deserialize, Serialize};
+
+use crate::source::{Intrinsics, SourceError};
+
+/// Smallest accepted image side, pixels.
+pub const MIN_SIDE_PX: u32 = 8;
+/// Largest accepted image side, pixels.
+pub const MAX_SIDE_PX: u32 = 4096;
+/// Largest accepted image, pixels (4096 × 3072): bounds the shared-memory segment.
+pub const MAX_PIXELS: u64 = 4096 * 3072;
+/// Highest change-run number accepted (`change1` ..= `change99`).
+pub const MAX_CHANGE_RUN: u32 = 99;
+
+/// The three sites of the paper's evaluation (§4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Environment {
+    /// A ~5 × 4 m living room: sofa, coffee table, TV, shelf; clothing, dishes, toys, books.
+    Home,
+    /// A ~4 × 4 m lecture space with posters on every wall, a table and chairs.
+    Presentation,
+    /// A ~6.5 × 2.5 m office: desks with monitors, shelves, people at work.
+    Office,
+}
+
+impl Environment {
+    /// Every environment, in a fixed order.
+    pub const ALL: [Environment; 3] = [Environment::Home, Environment::Presentation, Environment::Office];
+
+    /// Stable lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Environment::Home => "home",
+            Environment::Presentation => "presentation",
+            Environment::Office => "office",
+        }
+    }
+
+    /// A small number distinguishing the environments in seeds.
+    pub(crate) fn code(self) -> u64 {
+        match self {
+            Environment::Home => 1,
+            Environment::Presentation => 2,
+            Environment::Office => 3,
+        }
+    }
+}
+
+impl fmt::Display for Environment {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Environment {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Environment::ALL
+            .into_iter()
+            .find(|e| e.name() == s)
+            .ok_or_else(|| format!("unknown environment {s:?}; available: home, presentation, office"))
+    }
+}
+
+/// Which run of a site: the cleared baseline, or a numbered change run compared against it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(into = "String", try_from = "String")]
+pub enum RunSpec {
+    /// The baseline ("cleared") run: nothing added, removed or moved.
+    Baseline,
+    /// Change run `n` (1..=[`MAX_CHANGE_RUN`]).
+    Change(u32),
+}
+
+impl RunSpec {
+    /// The change-run number; 0 for the baseline.
+    pub fn number(self) -> u32 {
+        match self {
+            RunSpec::Baseline => 0,
+            RunSpec::Change(n) => n,
+        }
+    }
+}
+
+impl fmt::Display for RunSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            RunSpec::Baseline => f.write_str("baseline"),
+            RunSpec::Change(n) => write!(f, "change{n}"),
+        }
+    }
+}
+
+impl FromStr for RunSpec {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "baseline" {
+            return Ok(RunSpec::Baseline);
+        }
+        let n = s
+            .strip_prefix("change")
+            .and_then(|n| n.parse::<u32>().ok())
+            .filter(|n| (1..=MAX_CHANGE_RUN).contains(n) && !s.contains('+'));
+        n.map(RunSpec::Change).ok_or_else(|| {
+            format!("unknown run {s:?}; expected \"baseline\" or \"change1\" ..= \"change{MAX_CHANGE_RUN}\"")
+        })
+    }
+}
+
+impl From<RunSpec> for String {
+    fn from(r: RunSpec) -> String {
+        r.to_string()
+    }
+}
+
+impl TryFrom<String> for RunSpec {
+    type Error = String;
+
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        s.parse()
+    }
+}
+
+/// How the camera is carried along the patrol path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PathKind {
+    /// On a robot: low (0.9 m), steady, pitched slightly down.
+    Robot,
+    /// Held by a walking person: 1.5 m, pitched down more, swaying with the steps.
+    Handheld,
+}
+
+impl PathKind {
+    /// Stable lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            PathKind::Robot => "robot",
+            PathKind::Handheld => "handheld",
+        }
+    }
+}
+
+impl fmt::Display for PathKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for PathKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "robot" => Ok(PathKind::Robot),
+            "handheld" => Ok(PathKind::Handheld),
+            _ => Err(format!("unknown camera path {s:?}; available: robot, handheld")),
+        }
+    }
+}
+
+/// Settings of one synthetic-world run. Everything rendered is a pure function of these.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorldConfig {
+    /// The site.
+    pub env: Environment,
+    /// The run of the site.
+    pub run: RunSpec,
+    /// Image width, pixels.
+    pub width_px: u32,
+    /// Image height, pixels.
+    pub height_px: u32,
+    /// Seed of the site layout, its change runs, textures, lighting and noise.
+    pub seed: u64,
+    /// How the camera is carried.
+    pub path: PathKind,
+    /// Frames before the end of the source; 0 = one patrol lap.
+    pub frames: u64,
+    /// Nominal frame rate, used for stamps and people's motion (pacing is the driver's job).
+    pub fps: f64,
+    /// Simulated odometry error: the header pose gets per-frame jitter plus slow drift, the
+    /// true pose goes to [`crate::FrameTruth`]. Off: header pose = true pose.
+    pub pose_noise: bool,
+    /// Camera model; `None` = Kinect-like: fx = fy = 525 px at 640 px width (scaled with the
+    /// width), principal point in the image centre.
+    pub intrinsics: Option<Intrinsics>,
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        Self {
+            env: Environment::Office,
+            run: RunSpec::Baseline,
+            width_px: 640,
+            height_px: 480,
+            seed: 1,
+            path: PathKind::Robot,
+            frames: 0,
+            fps: 30.0,
+            pose_noise: false,
+            intrinsics: None,
+        }
+    }
+}
+
+impl WorldConfig {
+    /// The camera model of every frame.
+    pub fn intrinsics(&self) -> Intrinsics {
+        self.intrinsics.unwrap_or_else(|| {
+            let f = 525.0 * f64::from(self.width_px) / 640.0;
+            Intrinsics {
+                fx_px: f,
+                fy_px: f,
+                cx_px: (f64::from(self.width_px) - 1.0) / 2.0,
+                cy_px: (f64::from(self.height_px) - 1.0) / 2.0,
+            }
+        })
+    }
+
+    /// The payload layout of this resolution.
+    pub fn layout(&self) -> FrameLayout {
+        FrameLayout { width_px: self.width_px, height_px: self.height_px }
+    }
+
+    /// Pixels per frame.
+    pub fn pixels(&self) -> usize {
+        self.width_px as usize * self.height_px as usize
+    }
+
+    /// Checks sizes, rate, run number and camera model.
+    pub fn validate(&self) -> Result<(), SourceError> {
+        let side_ok = |v: u32| (MIN_SIDE_PX..=MAX_SIDE_PX).contains(&v);
+        if !side_ok(self.width_px) || !side_ok(self.height_px) {
+            return Err(SourceError::InvalidConfig(format!(
+                "image size {}x{}: each side must be within {MIN_SIDE_PX}..={MAX_SIDE_PX} px",
+                self.width_px, self.height_px
+            )));
+        }
+        if u64::from(self.width_px) * u64::from(self.height_px) > MAX_PIXELS {
+            return Err(SourceError::InvalidConfig(format!(
+                "image size {}x{} exceeds {MAX_PIXELS} pixels",
+                self.width_px, self.height_px
+            )));
+        }
+        if !(self.fps.is_finite() && self.fps > 0.0) {
+            return Err(SourceError::InvalidConfig(format!("nominal fps {} must be positive", self.fps)));
+        }
+        if let RunSpec::Change(n) = self.run
+            && !(1..=MAX_CHANGE_RUN).contains(&n)
+        {
+            return Err(SourceError::InvalidConfig(format!("change run {n} outside 1..={MAX_CHANGE_RUN}")));
+        }
+        let k = self.intrinsics();
+        let finite = [k.fx_px, k.fy_px, k.cx_px, k.cy_px].iter().all(|v| v.is_finite());
+        if !finite || k.fx_px <= 0.0 || k.fy_px <= 0.0 {
+            return Err(SourceError::InvalidConfig(format!("intrinsics {k:?} must be finite, focal > 0")));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip() {
+        for e in Environment::ALL {
+            assert_eq!(e.name().parse::<Environment>(), Ok(e));
+            assert_eq!(e.to_string(), e.name());
+        }
+        assert!("kitchen".parse::<Environment>().is_err());
+        for r in [RunSpec::Baseline, RunSpec::Change(1), RunSpec::Change(3), RunSpec::Change(99)] {
+            assert_eq!(r.to_string().parse::<RunSpec>(), Ok(r));
+            let json = serde_json::to_string(&r).unwrap();
+            assert_eq!(serde_json::from_str::<RunSpec>(&json).unwrap(), r);
+        }
+        for bad in ["change0", "change", "change100", "change+1", "Baseline", "change-1"] {
+            assert!(bad.parse::<RunSpec>().is_err(), "{bad}");
+        }
+        assert_eq!("handheld".parse::<PathKind>(), Ok(PathKind::Handheld));
+        assert!("drone".parse::<PathKind>().is_err());
+    }
+
+    #[test]
+    fn default_intrinsics_and_validation() {
+        let c = WorldConfig::default();
+        assert_eq!(c.intrinsics(), Intrinsics { fx_px: 525.0, fy_px: 525.0, cx_px: 319.5, cy_px: 239.5 });
+        assert!(c.validate().is_ok());
+        for bad in [
+            WorldConfig { width_px: 0, ..c },
+            WorldConfig { height_px: 5000, ..c },
+            WorldConfig { fps: 0.0, ..c },
+            WorldConfig { run: RunSpec::Change(0), ..c },
+            WorldConfig {
+                intrinsics: Some(Intrinsics { fx_px: 0.0, fy_px: 1.0, cx_px: 0.0, cy_px: 0.0 }),
+                ..c
+            },
+        ] {
+            assert!(matches!(bad.validate(), Err(SourceError::InvalidConfig(_))), "{bad:?}");
+        }
+    }
+}

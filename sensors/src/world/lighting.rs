@@ -1,0 +1,198 @@
+//! Lights and Lambert shading, and how the light of a room changes from run to run.
+//!
+//! Change runs are recorded on other days at other times: lamps dimmed or off, a warmer or
+//! colder tint, sunlight from another angle. The change filter must not mistake a darker
+//! picture of the same mug for a new mug, so every change run gets its own lighting.
+//! No shadows: one primary ray per pixel keeps the renderer at frame rate.
+
+use serde::{Deserialize, Serialize};
+
+use super::config::RunSpec;
+use super::geometry::{V3, dot, normalize, sub};
+use crate::rng::{self, SplitMix64};
+
+/// One light source.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Light {
+    /// A lamp at a point, falling off softly with distance: `k / (k + d²)`.
+    Point {
+        /// Position in the world, metres.
+        position_m: [f32; 3],
+        /// Colour (linear, ~1 = white).
+        colour: [f32; 3],
+        /// Brightness factor (0 = off).
+        intensity: f32,
+        /// The `k` of the falloff, square metres.
+        falloff_m2: f32,
+    },
+    /// Distant light (sun through a window).
+    Directional {
+        /// Unit vector pointing towards the light.
+        towards: [f32; 3],
+        /// Colour.
+        colour: [f32; 3],
+        /// Brightness factor.
+        intensity: f32,
+    },
+}
+
+/// The lighting of one run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Lighting {
+    /// Light reaching every surface regardless of orientation.
+    pub ambient: [f32; 3],
+    /// The sources.
+    pub lights: Vec<Light>,
+    /// Human-readable account of how this run's light differs from the baseline's.
+    pub summary: String,
+}
+
+/// A light flattened for the shading loop.
+#[derive(Debug, Clone, Copy)]
+struct Flat {
+    point: bool,
+    v: V3,
+    colour: V3,
+    falloff: f32,
+}
+
+/// Shading-ready form of a [`Lighting`].
+#[derive(Debug, Clone)]
+pub struct Shader {
+    ambient: V3,
+    lights: Vec<Flat>,
+}
+
+impl Shader {
+    /// Irradiance at point `p` with unit normal `n`: ambient plus Lambert's cosine law.
+    #[inline]
+    pub fn irradiance(&self, p: V3, n: V3) -> V3 {
+        let mut e = self.ambient;
+        for l in &self.lights {
+            let (cos, atten) = if l.point {
+                let d = sub(l.v, p);
+                let d2 = dot(d, d);
+                let inv = 1.0 / d2.sqrt();
+                (dot(n, d) * inv, l.falloff / (l.falloff + d2))
+            } else {
+                (dot(n, l.v), 1.0)
+            };
+            if cos > 0.0 {
+                let k = cos * atten;
+                e = [e[0] + k * l.colour[0], e[1] + k * l.colour[1], e[2] + k * l.colour[2]];
+            }
+        }
+        e
+    }
+}
+
+impl Lighting {
+    /// The shading-ready form (lights that are off are dropped).
+    pub fn shader(&self) -> Shader {
+        let lights = self
+            .lights
+            .iter()
+            .filter_map(|l| match *l {
+                Light::Point { position_m, colour, intensity, falloff_m2 } => {
+                    (intensity > 0.0).then(|| Flat {
+                        point: true,
+                        v: position_m,
+                        colour: colour.map(|c| c * intensity),
+                        falloff: falloff_m2,
+                    })
+                }
+                Light::Directional { towards, colour, intensity } => (intensity > 0.0).then(|| Flat {
+                    point: false,
+                    v: normalize(towards),
+                    colour: colour.map(|c| c * intensity),
+                    falloff: 0.0,
+                }),
+            })
+            .collect();
+        Shader { ambient: self.ambient, lights }
+    }
+
+    /// The lighting of `run` in a room lit by ceiling lamps at `lamps` and, when
+    /// `window_towards` is given, by daylight through a window in that direction.
+    pub fn for_run(lamps: &[V3], window_towards: Option<V3>, seed: u64, run: RunSpec) -> Self {
+        let neutral = [1.0, 0.97, 0.92];
+        let mut lights: Vec<Light> = lamps
+            .iter()
+            .map(|&p| Light::Point { position_m: p, colour: neutral, intensity: 0.75, falloff_m2: 6.0 })
+            .collect();
+        let mut ambient = [0.33, 0.33, 0.34];
+        if let Some(w) = window_towards {
+            lights.push(Light::Directional {
+                towards: normalize(w),
+                colour: [0.95, 0.97, 1.0],
+                intensity: 0.25,
+            });
+        }
+        let RunSpec::Change(n) = run else {
+            return Self { ambient, lights, summary: "baseline lighting".into() };
+        };
+        let mut r = SplitMix64::new(rng::hash(&[seed, 0x11647, u64::from(n)]));
+        let mut uniform = |lo: f64, hi: f64| (lo + (hi - lo) * r.next_f64()) as f32;
+        let dim = uniform(0.7, 1.25);
+        let tint = uniform(-1.0, 1.0);
+        let colour = [1.0 + 0.12 * tint, 0.97, 0.92 - 0.14 * tint];
+        ambient = ambient.map(|a| a * dim);
+        let off = if lamps.len() > 1 && uniform(0.0, 1.0) < 0.4 {
+            Some((uniform(0.0, lamps.len() as f64) as usize).min(lamps.len() - 1))
+        } else {
+            None
+        };
+        let mut sun = String::new();
+        for (k, l) in lights.iter_mut().enumerate() {
+            match l {
+                Light::Point { colour: c, intensity, .. } => {
+                    *c = colour;
+                    *intensity = if off == Some(k) { 0.0 } else { 0.75 * dim * uniform(0.8, 1.2) };
+                }
+                Light::Directional { towards, intensity, .. } => {
+                    // Another time of day: the sun turns and changes strength.
+                    let a = uniform(-0.6, 0.6);
+                    let (s, c) = a.sin_cos();
+                    *towards = normalize([
+                        c * towards[0] - s * towards[1],
+                        s * towards[0] + c * towards[1],
+                        towards[2],
+                    ]);
+                    *intensity = uniform(0.0, 0.5);
+                    sun = format!(", daylight {:.2}", *intensity);
+                }
+            }
+        }
+        let summary = format!(
+            "brightness x{dim:.2}, tint {}{:.2}{}{sun}",
+            if tint >= 0.0 { "warm " } else { "cold " },
+            tint.abs(),
+            off.map(|k| format!(", lamp {k} off")).unwrap_or_default()
+        );
+        Self { ambient, lights, summary }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lambert_and_run_variation() {
+        let lamps = [[1.0, 1.0, 2.5], [3.0, 1.0, 2.5]];
+        let base = Lighting::for_run(&lamps, Some([1.0, 0.0, 0.5]), 1, RunSpec::Baseline);
+        let s = base.shader();
+        // A floor point under a lamp is lit more than one facing away.
+        let up = s.irradiance([1.0, 1.0, 0.0], [0.0, 0.0, 1.0]);
+        let down = s.irradiance([1.0, 1.0, 0.0], [0.0, 0.0, -1.0]);
+        assert!(up[0] > down[0] + 0.3, "{up:?} {down:?}");
+        assert_eq!(down, base.ambient);
+        let c1 = Lighting::for_run(&lamps, Some([1.0, 0.0, 0.5]), 1, RunSpec::Change(1));
+        let c2 = Lighting::for_run(&lamps, Some([1.0, 0.0, 0.5]), 1, RunSpec::Change(2));
+        assert_ne!(c1, base);
+        assert_ne!(c1, c2);
+        assert_eq!(c1, Lighting::for_run(&lamps, Some([1.0, 0.0, 0.5]), 1, RunSpec::Change(1)));
+        assert!(c1.summary.contains("brightness"));
+    }
+}

@@ -1,0 +1,476 @@
+//! The ray caster: one primary ray per pixel through a room of boxes and cylinders, writing
+//! colour (Lambert-shaded albedo), depth (Kinect-like sensor model) and the object id.
+//!
+//! Acceleration is a per-frame uniform grid in image space: every part's bounding box is
+//! projected once per frame (clipped by the near plane, so furniture reaching behind the
+//! camera does not cover the whole image), and each 8 × 8 pixel tile lists the parts that can
+//! cover it, sorted by their nearest depth. A ray tests its tile's parts front to back and
+//! stops at the first part that starts behind the hit so far. For primary rays from one
+//! pinhole this is exact, costs a few hundred projections per frame to build, and leaves a
+//! pixel testing one or two parts on average. The room itself (walls, floor, ceiling) is the inside of a box, hit
+//! analytically. Tile rows are shared between threads through an atomic counter; every pixel
+//! is a pure function of its coordinates, so the image does not depend on the thread count.
+//!
+//! Sensor model ([`DepthModel`]): z-depth in millimetres with Gaussian-like noise
+//! σ = 1.5 mm · (z / 1 m)², drawn from a hash of (frame, pixel); 0 below 0.4 m, beyond 6 m
+//! and where the ray meets the surface at more than 75° from its normal. Colour and ids are
+//! exact.
+
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use super::geometry::{Part, Prepared, Shape, V3, add, dot, nudge, scale};
+use super::lighting::Shader;
+use super::texture::{FACE_FRONT, Material, TextureBank};
+use crate::rng::mix64;
+use crate::source::{Intrinsics, Pose};
+
+/// Side of an image tile, pixels.
+const TILE: usize = 8;
+/// Corners closer to the camera plane than this make a part's projection unbounded.
+const NEAR_M: f32 = 0.01;
+/// Exposure applied to albedo × irradiance before quantising.
+const EXPOSURE: f32 = 1.15;
+
+/// The depth sensor's limits and noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DepthModel {
+    /// Closer than this reads 0, metres.
+    pub min_m: f32,
+    /// Farther than this reads 0, metres.
+    pub max_m: f32,
+    /// Noise σ at 1 m, metres (grows with the square of the depth).
+    pub sigma_at_1m_m: f32,
+    /// Incidence angles (ray vs. normal) above this read 0, radians.
+    pub max_incidence_rad: f32,
+}
+
+impl Default for DepthModel {
+    fn default() -> Self {
+        Self { min_m: 0.4, max_m: 6.0, sigma_at_1m_m: 0.0015, max_incidence_rad: 75f32.to_radians() }
+    }
+}
+
+/// Output buffers of one frame: RGB8, u16-LE depth (millimetres), u16 object ids.
+pub struct Targets<'a> {
+    /// `width*height*3` bytes.
+    pub color: &'a mut [u8],
+    /// `width*height*2` bytes.
+    pub depth: &'a mut [u8],
+    /// `width*height` ids.
+    pub ids: &'a mut [u16],
+}
+
+/// Everything that stays fixed for a run: image size, camera model, room, textures, lights,
+/// the static parts.
+pub struct Renderer {
+    width: usize,
+    height: usize,
+    /// fx, fy, cx, cy.
+    k: [f32; 4],
+    room: V3,
+    room_materials: [Material; 6],
+    bank: TextureBank,
+    shader: Shader,
+    parts: Vec<Part>,
+    depth: DepthModel,
+    threads: usize,
+}
+
+impl std::fmt::Debug for Renderer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Renderer")
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("parts", &self.parts.len())
+            .field("threads", &self.threads)
+            .finish_non_exhaustive()
+    }
+}
+
+/// One frame's camera in `f32`: rotation (world_from_camera, row-major) and centre.
+#[derive(Debug, Clone, Copy)]
+struct Cam {
+    r: [[f32; 3]; 3],
+    o: V3,
+}
+
+/// The per-frame tile grid: for tile `t`, `entries[start[t]..start[t + 1]]` are
+/// `(nearest depth, prepared part)` sorted by depth.
+struct Bins {
+    tiles_x: usize,
+    start: Vec<u32>,
+    entries: Vec<(f32, u32)>,
+}
+
+/// One tile row of the output: its index and its colour, depth and id rows.
+type Band<'a> = (usize, &'a mut [u8], &'a mut [u8], &'a mut [u16]);
+
+/// What a ray hit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    /// Ray parameter (z-depth for camera rays), metres.
+    pub t: f32,
+    /// Object id.
+    pub id: u16,
+}
+
+/// Default worker threads: the machine's parallelism, at most 4.
+pub fn default_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 4)
+}
+
+impl Renderer {
+    /// A renderer of `width × height` images.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        width: usize,
+        height: usize,
+        k: Intrinsics,
+        room: V3,
+        room_materials: [Material; 6],
+        bank: TextureBank,
+        shader: Shader,
+        parts: Vec<Part>,
+    ) -> Self {
+        Self {
+            width,
+            height,
+            k: [k.fx_px as f32, k.fy_px as f32, k.cx_px as f32, k.cy_px as f32],
+            room,
+            room_materials,
+            bank,
+            shader,
+            parts,
+            depth: DepthModel::default(),
+            threads: default_threads(),
+        }
+    }
+
+    /// Worker threads per frame (1 = render on the calling thread only).
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
+    }
+
+    /// Worker threads per frame.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// The static parts.
+    pub fn parts(&self) -> &[Part] {
+        &self.parts
+    }
+
+    /// The sensor model.
+    pub fn depth_model(&self) -> DepthModel {
+        self.depth
+    }
+
+    fn cam(pose: &Pose) -> Cam {
+        let m = pose.rotation_matrix();
+        Cam { r: m.map(|row| row.map(|v| v as f32)), o: pose.translation_m.map(|v| v as f32) }
+    }
+
+    /// Renders the view from `pose` with the static parts plus `dynamic` ones (people);
+    /// `noise_key` seeds the depth noise of this frame. Buffers must match the image size.
+    pub fn render(&self, pose: &Pose, dynamic: &[Part], noise_key: u64, out: Targets<'_>) {
+        let cam = Self::cam(pose);
+        let total = self.parts.len() + dynamic.len();
+        let mut prepared = Vec::with_capacity(total);
+        let mut rects = Vec::with_capacity(total);
+        for i in 0..total as u32 {
+            let part = part_at(&self.parts, dynamic, i);
+            if let Some((rect, zmin)) = self.project(&cam, part) {
+                rects.push((rect, zmin, prepared.len() as u32));
+                prepared.push(Prepared::new(i, part, cam.o));
+            }
+        }
+        let bins = self.bin(&rects);
+
+        let (w, h) = (self.width, self.height);
+        let n = (w * h).min(out.color.len() / 3).min(out.depth.len() / 2).min(out.ids.len());
+        let rows = n / w.max(1);
+        let bands: Vec<Mutex<Option<Band<'_>>>> = out.color[..rows * w * 3]
+            .chunks_mut(TILE * w * 3)
+            .zip(out.depth[..rows * w * 2].chunks_mut(TILE * w * 2))
+            .zip(out.ids[..rows * w].chunks_mut(TILE * w))
+            .enumerate()
+            .map(|(ty, ((c, d), i))| Mutex::new(Some((ty, c, d, i))))
+            .collect();
+        let next = AtomicUsize::new(0);
+        let work = || {
+            loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let Some(slot) = bands.get(k) else { break };
+                let job = slot.lock().ok().and_then(|mut g| g.take());
+                if let Some((ty, c, d, i)) = job {
+                    self.band(ty, &cam, &prepared, dynamic, &bins, noise_key, c, d, i);
+                }
+            }
+        };
+        let helpers = self.threads.min(bands.len()).saturating_sub(1);
+        std::thread::scope(|s| {
+            for _ in 0..helpers {
+                // A thread that cannot start only leaves more bands for the others.
+                let _ = std::thread::Builder::new().name("vigil-render".into()).spawn_scoped(s, work);
+            }
+            work();
+        });
+    }
+
+    /// Screen rectangle `[u0, v0, u1, v1]` (pixels, inclusive) and nearest camera depth of a
+    /// part, or `None` when it lies behind the camera or outside the image.
+    fn project(&self, cam: &Cam, part: &Part) -> Option<([usize; 4], f32)> {
+        let [fx, fy, cx, cy] = self.k;
+        let r = &cam.r;
+        let mut zmin = f32::INFINITY;
+        let mut behind = 0;
+        let mut camera = [[0.0f32; 3]; 8];
+        for (k, c) in part.corners().iter().enumerate() {
+            let w = [c[0] - cam.o[0], c[1] - cam.o[1], c[2] - cam.o[2]];
+            let p = [
+                r[0][0] * w[0] + r[1][0] * w[1] + r[2][0] * w[2],
+                r[0][1] * w[0] + r[1][1] * w[1] + r[2][1] * w[2],
+                r[0][2] * w[0] + r[1][2] * w[1] + r[2][2] * w[2],
+            ];
+            zmin = zmin.min(p[2]);
+            behind += usize::from(p[2] <= NEAR_M);
+            camera[k] = p;
+        }
+        if behind == 8 {
+            return None;
+        }
+        let mut box2 = [f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
+        let mut include = |p: [f32; 3]| {
+            let (u, v) = (fx * p[0] / p[2] + cx, fy * p[1] / p[2] + cy);
+            box2 = [box2[0].min(u), box2[1].min(v), box2[2].max(u), box2[3].max(v)];
+        };
+        for p in camera.iter().filter(|p| p[2] > NEAR_M) {
+            include(*p);
+        }
+        if behind > 0 {
+            // The visible part is the box clipped by the near plane: its projection is bounded
+            // by the corners in front and by where the 12 edges cross the plane.
+            for a in 0..8usize {
+                for bit in [1usize, 2, 4] {
+                    let b = a | bit;
+                    if b == a {
+                        continue;
+                    }
+                    let (pa, pb) = (camera[a], camera[b]);
+                    if (pa[2] > NEAR_M) != (pb[2] > NEAR_M) {
+                        let t = (NEAR_M - pa[2]) / (pb[2] - pa[2]);
+                        include([pa[0] + t * (pb[0] - pa[0]), pa[1] + t * (pb[1] - pa[1]), NEAR_M]);
+                    }
+                }
+            }
+            zmin = zmin.max(0.0);
+        }
+        let (wmax, hmax) = (self.width as f32 - 1.0, self.height as f32 - 1.0);
+        // One pixel of margin covers rounding between this projection and the rays.
+        let b = [box2[0] - 1.0, box2[1] - 1.0, box2[2] + 1.0, box2[3] + 1.0];
+        if !(b[2] >= 0.0 && b[3] >= 0.0 && b[0] <= wmax && b[1] <= hmax) {
+            return None;
+        }
+        let clamp = |v: f32, hi: f32| v.clamp(0.0, hi) as usize;
+        Some((
+            [
+                clamp(b[0].floor(), wmax),
+                clamp(b[1].floor(), hmax),
+                clamp(b[2].ceil(), wmax),
+                clamp(b[3].ceil(), hmax),
+            ],
+            zmin,
+        ))
+    }
+
+    fn bin(&self, rects: &[([usize; 4], f32, u32)]) -> Bins {
+        let tiles_x = self.width.div_ceil(TILE);
+        let tiles_y = self.height.div_ceil(TILE);
+        let mut count = vec![0u32; tiles_x * tiles_y + 1];
+        let tile_range = |r: &[usize; 4]| (r[0] / TILE, r[1] / TILE, r[2] / TILE, r[3] / TILE);
+        for (r, _, _) in rects {
+            let (x0, y0, x1, y1) = tile_range(r);
+            for ty in y0..=y1 {
+                for tx in x0..=x1 {
+                    count[ty * tiles_x + tx] += 1;
+                }
+            }
+        }
+        let mut start = vec![0u32; tiles_x * tiles_y + 1];
+        for t in 0..tiles_x * tiles_y {
+            start[t + 1] = start[t] + count[t];
+        }
+        let mut fill = start.clone();
+        let mut entries = vec![(0.0f32, 0u32); start[tiles_x * tiles_y] as usize];
+        for (r, zmin, idx) in rects {
+            let (x0, y0, x1, y1) = tile_range(r);
+            for ty in y0..=y1 {
+                for tx in x0..=x1 {
+                    let t = ty * tiles_x + tx;
+                    entries[fill[t] as usize] = (*zmin, *idx);
+                    fill[t] += 1;
+                }
+            }
+        }
+        for t in 0..tiles_x * tiles_y {
+            entries[start[t] as usize..start[t + 1] as usize].sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        }
+        Bins { tiles_x, start, entries }
+    }
+
+    /// The room's exit point along `d` from inside: `(t, face)`, faces 0..6 = west, east,
+    /// south, north walls, floor, ceiling.
+    #[inline]
+    fn room_exit(&self, o: V3, d: V3) -> (f32, usize) {
+        let room = self.room;
+        let (gx, ax) = if d[0] > 0.0 { (room[0] - o[0], d[0]) } else { (o[0], -d[0]) };
+        let (gy, ay) = if d[1] > 0.0 { (room[1] - o[1], d[1]) } else { (o[1], -d[1]) };
+        let (gz, az) = if d[2] > 0.0 { (room[2] - o[2], d[2]) } else { (o[2], -d[2]) };
+        // Distances along each axis are gap / |d|: compare cross-multiplied, divide once.
+        let (mut axis, mut gap, mut ad) = (0usize, gx, ax);
+        if gy * ad < gap * ay {
+            (axis, gap, ad) = (1, gy, ay);
+        }
+        if gz * ad < gap * az {
+            (axis, gap, ad) = (2, gz, az);
+        }
+        (gap / ad, 2 * axis + usize::from(d[axis] > 0.0))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn band(
+        &self,
+        ty: usize,
+        cam: &Cam,
+        prepared: &[Prepared],
+        dynamic: &[Part],
+        bins: &Bins,
+        noise_key: u64,
+        color: &mut [u8],
+        depth: &mut [u8],
+        ids: &mut [u16],
+    ) {
+        let (w, [fx, fy, cx, cy]) = (self.width, self.k);
+        let r = &cam.r;
+        let rows = ids.len() / w.max(1);
+        let cos2_max = self.depth.max_incidence_rad.cos().powi(2);
+        for row in 0..rows {
+            let v = ty * TILE + row;
+            let yn = (v as f32 - cy) / fy;
+            // Direction = R · (xn, yn, 1): the part not depending on xn, once per row.
+            let base = [r[0][1] * yn + r[0][2], r[1][1] * yn + r[1][2], r[2][1] * yn + r[2][2]];
+            for tx in 0..bins.tiles_x {
+                let t = ty * bins.tiles_x + tx;
+                let list = &bins.entries[bins.start[t] as usize..bins.start[t + 1] as usize];
+                for u in tx * TILE..((tx + 1) * TILE).min(w) {
+                    let xn = (u as f32 - cx) / fx;
+                    let d = [
+                        nudge(r[0][0] * xn + base[0]),
+                        nudge(r[1][0] * xn + base[1]),
+                        nudge(r[2][0] * xn + base[2]),
+                    ];
+                    let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
+                    let (mut best_t, face) = self.room_exit(cam.o, d);
+                    let mut best = u32::MAX;
+                    for &(zmin, k) in list {
+                        if zmin >= best_t {
+                            break;
+                        }
+                        let t = prepared[k as usize].hit(d, inv);
+                        if t < best_t {
+                            best_t = t;
+                            best = k;
+                        }
+                    }
+                    let p = add(cam.o, scale(d, best_t));
+                    let (n, albedo, id) = if best == u32::MAX {
+                        self.room_surface(face, p)
+                    } else {
+                        let pr = &prepared[best as usize];
+                        let part = part_at(&self.parts, dynamic, pr.index);
+                        let q = add(pr.origin, scale(pr.to_local(d), best_t));
+                        let (nl, uv, f) = pr.surface(q);
+                        let size = face_size(part, f);
+                        (pr.to_world(nl), self.bank.albedo(&part.material, f, uv, size), part.object)
+                    };
+                    let e = self.shader.irradiance(p, n);
+                    let i = row * w + u;
+                    color[3 * i] = (albedo[0] * e[0] * EXPOSURE * 255.0) as u8;
+                    color[3 * i + 1] = (albedo[1] * e[1] * EXPOSURE * 255.0) as u8;
+                    color[3 * i + 2] = (albedo[2] * e[2] * EXPOSURE * 255.0) as u8;
+                    ids[i] = id;
+                    let dn = dot(d, n);
+                    let grazing = dn * dn < cos2_max * dot(d, d);
+                    let units = if grazing || best_t < self.depth.min_m || best_t > self.depth.max_m {
+                        0
+                    } else {
+                        let h = mix64(noise_key ^ ((v * w + u) as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+                        // Irwin-Hall of four 16-bit uniforms, scaled to unit variance.
+                        let s =
+                            ((h & 0xffff) + ((h >> 16) & 0xffff) + ((h >> 32) & 0xffff) + (h >> 48)) as f32;
+                        let g = (s / 65536.0 - 2.0) * 1.732_050_8;
+                        let z = best_t + self.depth.sigma_at_1m_m * best_t * best_t * g;
+                        (z * 1000.0).round().clamp(1.0, 65535.0) as u16
+                    };
+                    let le = units.to_le_bytes();
+                    depth[2 * i] = le[0];
+                    depth[2 * i + 1] = le[1];
+                }
+            }
+        }
+    }
+
+    /// Normal, albedo and id of room face `face` at `p`.
+    #[inline]
+    fn room_surface(&self, face: usize, p: V3) -> (V3, [f32; 3], u16) {
+        let axis = face / 2;
+        let mut n = [0.0; 3];
+        n[axis] = if face % 2 == 1 { -1.0 } else { 1.0 };
+        let room = self.room;
+        let (uv, size) = match axis {
+            0 => ([p[1], p[2]], [room[1], room[2]]),
+            1 => ([p[0], p[2]], [room[0], room[2]]),
+            _ => ([p[0], p[1]], [room[0], room[1]]),
+        };
+        let albedo = self.bank.albedo(&self.room_materials[face], FACE_FRONT, uv, size);
+        (n, albedo, face as u16 + 1)
+    }
+
+    /// The first hit along `o + t d` by testing every part (no acceleration): the reference
+    /// the binned caster is tested against.
+    pub fn cast_brute(&self, o: V3, d: V3, dynamic: &[Part]) -> Hit {
+        let d = [nudge(d[0]), nudge(d[1]), nudge(d[2])];
+        let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
+        let (mut t, face) = self.room_exit(o, d);
+        let mut id = face as u16 + 1;
+        for (i, p) in self.parts.iter().chain(dynamic).enumerate() {
+            let th = Prepared::new(i as u32, p, o).hit(d, inv);
+            if th < t {
+                t = th;
+                id = p.object;
+            }
+        }
+        Hit { t, id }
+    }
+}
+
+/// Part `i` of the frame: the static parts, then the dynamic ones.
+#[inline]
+fn part_at<'a>(statics: &'a [Part], dynamic: &'a [Part], i: u32) -> &'a Part {
+    let i = i as usize;
+    if i < statics.len() { &statics[i] } else { &dynamic[i - statics.len()] }
+}
+
+/// Size `(width, height)` of face `f` of `part`, metres, matching `Prepared::surface`'s uv.
+fn face_size(part: &Part, f: u8) -> [f32; 2] {
+    let h = part.half;
+    match (part.shape, f / 2) {
+        (Shape::Box, 0) => [2.0 * h[1], 2.0 * h[2]],
+        (Shape::Box, 1) => [2.0 * h[0], 2.0 * h[2]],
+        (Shape::Box, _) => [2.0 * h[0], 2.0 * h[1]],
+        (Shape::Cylinder, 2) => [2.0 * h[0], 2.0 * h[1]],
+        (Shape::Cylinder, _) => [std::f32::consts::TAU * h[0], 2.0 * h[2]],
+    }
+}
