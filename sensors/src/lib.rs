@@ -14,6 +14,7 @@ pub mod driver;
 pub mod publish;
 pub mod rng;
 pub mod simple;
+pub mod simreport;
 pub mod source;
 pub mod truth_channel;
 pub mod tum;

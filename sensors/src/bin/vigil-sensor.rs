@@ -32,11 +32,105 @@ enum Command {
     /// Write frames of a source as a TUM RGB-D sequence directory (rgb/, depth/, rgb.txt,
     /// depth.txt, groundtruth.txt, camera.txt).
     ExportTum(ExportArgs),
+    /// Write PNGs of one frame of the synthetic world: colour, depth (false colour), object
+    /// ids, and the simulated detector's mask for each of the paper's six queries.
+    Snapshot(SnapshotArgs),
+    /// Per environment and run: objects, changes, posters, and the pixels the simulated
+    /// detector flags per query on changes versus static scenery, posters and people.
+    Stats(StatsArgs),
+    /// Write a run's ground truth (objects, changes, optionally the true poses) as JSON.
+    Truth(TruthArgs),
+}
+
+#[derive(Debug, Args)]
+struct WorldArgs {
+    /// Environment: home, presentation or office.
+    #[arg(long, default_value = "office")]
+    env: sensors::world::Environment,
+    /// Run: baseline or changeN.
+    #[arg(long, default_value = "change1")]
+    run: sensors::world::RunSpec,
+    /// Camera path: robot or handheld.
+    #[arg(long, default_value = "robot")]
+    path: sensors::world::PathKind,
+    /// Image width, pixels.
+    #[arg(long, default_value_t = 640)]
+    width: u32,
+    /// Image height, pixels.
+    #[arg(long, default_value_t = 480)]
+    height: u32,
+    /// World seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+impl WorldArgs {
+    fn config(&self) -> sensors::world::WorldConfig {
+        sensors::world::WorldConfig {
+            env: self.env,
+            run: self.run,
+            path: self.path,
+            width_px: self.width,
+            height_px: self.height,
+            seed: self.seed,
+            ..sensors::world::WorldConfig::default()
+        }
+    }
+}
+
+#[derive(Debug, Args)]
+struct SnapshotArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    /// Frame of the patrol lap.
+    #[arg(long, default_value_t = 300)]
+    frame: u64,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct StatsArgs {
+    /// Environments (default: all three).
+    #[arg(long, value_delimiter = ',')]
+    env: Vec<sensors::world::Environment>,
+    /// Runs (default: baseline and change1..change3).
+    #[arg(long, value_delimiter = ',')]
+    run: Vec<sensors::world::RunSpec>,
+    /// Sample every N-th frame of the lap.
+    #[arg(long, default_value_t = 10)]
+    step: u64,
+    /// Image width, pixels.
+    #[arg(long, default_value_t = 640)]
+    width: u32,
+    /// Image height, pixels.
+    #[arg(long, default_value_t = 480)]
+    height: u32,
+    /// World seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Args)]
+struct TruthArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    /// Include the true camera pose of every frame of the lap.
+    #[arg(long)]
+    poses: bool,
+    /// Output file.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// Frame source: `simple` (synthetic room) or `tum:DIR` (a TUM RGB-D sequence).
+    /// Frame source: `simple` (synthetic room), `world:ENV:RUN[:robot|:handheld][:pose-noise]`
+    /// (the synthetic world, e.g. `world:office:change2`) or `tum:DIR` (a TUM RGB-D sequence).
     #[arg(long, default_value = "simple")]
     source: SourceSpec,
     /// Frames per second; 0 = as fast as possible.
@@ -70,7 +164,7 @@ struct RunArgs {
 
 #[derive(Debug, Args)]
 struct ExportArgs {
-    /// Frame source: `simple` (synthetic room) or `tum:DIR` (a TUM RGB-D sequence).
+    /// Frame source: `simple`, `world:ENV:RUN[...]` or `tum:DIR` (see `run --help`).
     #[arg(long)]
     source: SourceSpec,
     /// Frames to write (fewer if the source ends first).
@@ -124,6 +218,80 @@ fn export_tum(args: ExportArgs) -> anyhow::Result<String> {
     Ok(summary.to_json())
 }
 
+fn snapshot(args: SnapshotArgs) -> anyhow::Result<String> {
+    let files = sensors::simreport::write_snapshot_with_masks(
+        &args.world.config(),
+        args.frame,
+        &args.out,
+        &sensors::detector::DetectorConfig::default(),
+    )
+    .context("writing the snapshot")?;
+    let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
+    Ok(serde_json::json!({ "files": names }).to_string())
+}
+
+fn stats(args: StatsArgs) -> anyhow::Result<String> {
+    use sensors::world::{Environment, RunSpec, WorldConfig};
+    let envs = if args.env.is_empty() { Environment::ALL.to_vec() } else { args.env.clone() };
+    let runs = if args.run.is_empty() {
+        vec![RunSpec::Baseline, RunSpec::Change(1), RunSpec::Change(2), RunSpec::Change(3)]
+    } else {
+        args.run.clone()
+    };
+    let detector = sensors::detector::DetectorConfig::default();
+    let mut reports = Vec::new();
+    for env in &envs {
+        for run in &runs {
+            let cfg = WorldConfig {
+                env: *env,
+                run: *run,
+                width_px: args.width,
+                height_px: args.height,
+                seed: args.seed,
+                ..WorldConfig::default()
+            };
+            let r = sensors::simreport::run_report(&cfg, args.step, &detector)
+                .with_context(|| format!("statistics of {env} {run}"))?;
+            if !args.json {
+                let w = &r.world;
+                eprintln!(
+                    "{env} {run}: {} objects ({} things, {} furniture), added {} (seen {}), removed {}, moved {}, shifted {}, people {}, posters {}; {} frames sampled",
+                    w.objects,
+                    w.things,
+                    w.furniture,
+                    w.added,
+                    w.added_seen,
+                    w.removed,
+                    w.moved,
+                    w.shifted,
+                    w.transient,
+                    w.posters,
+                    w.frames_sampled
+                );
+                eprintln!(
+                    "  {:<16} {:>10} {:>10} {:>10} {:>10} {:>10}",
+                    "query (px>0.5)", "changed", "static", "posters", "people", "void"
+                );
+                for q in &r.queries {
+                    eprintln!(
+                        "  {:<16} {:>10} {:>10} {:>10} {:>10} {:>10}",
+                        q.query, q.changed_px, q.static_px, q.poster_px, q.person_px, q.background_px
+                    );
+                }
+            }
+            reports.push(r);
+        }
+    }
+    Ok(serde_json::to_string(&reports)?)
+}
+
+fn truth(args: TruthArgs) -> anyhow::Result<String> {
+    let world = sensors::world::World::new(&args.world.config()).context("building the world")?;
+    world.write_truth_json(&args.out, args.poses).context("writing the ground truth")?;
+    Ok(serde_json::json!({ "file": args.out.display().to_string(), "objects": world.objects().objects.len() })
+        .to_string())
+}
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
@@ -136,6 +304,9 @@ fn main() -> anyhow::Result<()> {
         None => run(cli.run)?,
         Some(Command::Run(args)) => run(args)?,
         Some(Command::ExportTum(args)) => export_tum(args)?,
+        Some(Command::Snapshot(args)) => snapshot(args)?,
+        Some(Command::Stats(args)) => stats(args)?,
+        Some(Command::Truth(args)) => truth(args)?,
     };
     println!("{summary}");
     Ok(())
