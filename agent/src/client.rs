@@ -100,7 +100,34 @@ impl ControlClient {
         match self.request(&ControlRequest::GetStatus, timeout)? {
             ControlResponse::Status(s) => Ok(*s),
             ControlResponse::Error(e) => Err(ClientError::Refused(e)),
-            ControlResponse::Ok { .. } => Err(ClientError::Unexpected),
+            ControlResponse::Ok { .. } | ControlResponse::Clusters { .. } => Err(ClientError::Unexpected),
+        }
+    }
+
+    /// Every object hypothesis (all pages), optionally of one query.
+    pub fn clusters(
+        &self,
+        query: Option<&str>,
+        timeout: Duration,
+    ) -> Result<Vec<ipc_types::ClusterStatus>, ClientError> {
+        let mut out = Vec::new();
+        loop {
+            let request = ControlRequest::ListClusters {
+                query: query.map(str::to_owned),
+                offset: u32::try_from(out.len()).unwrap_or(u32::MAX),
+                limit: ipc_types::control::MAX_CLUSTERS_PER_PAGE,
+            };
+            match self.request(&request, timeout)? {
+                ControlResponse::Clusters { total, clusters } => {
+                    let done = clusters.is_empty() || out.len() + clusters.len() >= total as usize;
+                    out.extend(clusters);
+                    if done {
+                        return Ok(out);
+                    }
+                }
+                ControlResponse::Error(e) => return Err(ClientError::Refused(e)),
+                _ => return Err(ClientError::Unexpected),
+            }
         }
     }
 

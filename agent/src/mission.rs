@@ -20,6 +20,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use ipc_types::control::{decode, encode};
@@ -318,6 +319,13 @@ impl State {
                 }
                 Err(e) => fail(e),
             },
+            ControlRequest::ListClusters { query, offset, limit } => {
+                let run_id = self.runs.active().map_or(0, |r| r.run_id);
+                let limit = limit.min(ipc_types::control::MAX_CLUSTERS_PER_PAGE) as usize;
+                let (clusters, total) =
+                    self.fusion.cluster_page(run_id, query.as_deref(), offset as usize, limit);
+                (ControlResponse::Clusters { total, clusters }, None)
+            }
             ControlRequest::SetQueries { texts } => match next_query_set(&self.queries, &texts) {
                 Ok(set) => {
                     self.queries = set;
@@ -521,6 +529,12 @@ pub fn run(
         if id.has_event_from(&tick_guard) {
             ports.drain_frames(&mut state);
             ports.drain_detections(&mut state);
+            // iceoryx2 hands a late subscriber the history (the current query set) only when the
+            // publisher next updates its connections; a detector that starts after the last
+            // SetQueries would otherwise never get the queries.
+            if let Err(e) = ports.queries.update_connections() {
+                debug!("query publisher connection update failed: {e:?}");
+            }
             state.fusion.tick(Instant::now());
             ports.serve_control(&mut state);
             let now = Instant::now();

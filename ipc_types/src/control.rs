@@ -40,7 +40,20 @@ pub enum ControlRequest {
         /// Query texts, at most [`crate::MAX_QUERIES`].
         texts: Vec<String>,
     },
+    /// List object hypotheses, largest first, one page at a time.
+    ListClusters {
+        /// Only clusters of this query.
+        query: Option<String>,
+        /// Entries to skip.
+        offset: u32,
+        /// Entries at most (capped at [`MAX_CLUSTERS_PER_PAGE`]).
+        limit: u32,
+    },
 }
+
+/// Most clusters in one [`ControlResponse::Clusters`] page (keeps a page well inside the
+/// control service's message bound).
+pub const MAX_CLUSTERS_PER_PAGE: u32 = 200;
 
 /// A typed failure answer.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, thiserror::Error)]
@@ -67,6 +80,13 @@ pub enum ControlResponse {
         message: String,
         /// The run affected, if any.
         run: Option<RunStatus>,
+    },
+    /// Answer to [`ControlRequest::ListClusters`].
+    Clusters {
+        /// Hypotheses matching the filter, in total.
+        total: u64,
+        /// This page.
+        clusters: Vec<ClusterStatus>,
     },
     /// The request failed.
     Error(ControlError),
@@ -338,6 +358,7 @@ mod tests {
             },
             ControlRequest::StopRun,
             ControlRequest::SetQueries { texts: vec!["trash".into(), "dishes".into()] },
+            ControlRequest::ListClusters { query: Some("trash".into()), offset: 10, limit: 5 },
         ];
         for r in reqs {
             let back: ControlRequest = decode(&encode(&r).unwrap()).unwrap();
@@ -347,6 +368,7 @@ mod tests {
             ControlResponse::Status(Box::new(status())),
             ControlResponse::Ok { message: "ok".into(), run: None },
             ControlResponse::Error(ControlError::Conflict("no run".into())),
+            ControlResponse::Clusters { total: 0, clusters: vec![] },
         ];
         for r in resps {
             let back: ControlResponse = decode(&encode(&r).unwrap()).unwrap();

@@ -159,6 +159,11 @@ impl FusionStage {
         out
     }
 
+    /// The voxel map of an active query (benchmarks and checks read its clustering).
+    pub fn map(&self, query: &str) -> Option<&VoxelMap> {
+        self.maps.get(query)
+    }
+
     /// Join counters as named entries.
     pub fn counters(&self) -> Vec<CounterEntry> {
         let c = &self.join.counters;
@@ -214,9 +219,21 @@ impl FusionStage {
     /// Hypotheses as status entries (largest first, at most [`STATUS_MAX_CLUSTERS`]) and the
     /// total count.
     pub fn cluster_status(&self, run_id: u64) -> (Vec<ClusterStatus>, u64) {
+        self.cluster_page(run_id, None, 0, STATUS_MAX_CLUSTERS)
+    }
+
+    /// One page of hypotheses (largest first), optionally of one query, and the total.
+    pub fn cluster_page(
+        &self,
+        run_id: u64,
+        query: Option<&str>,
+        offset: usize,
+        limit: usize,
+    ) -> (Vec<ClusterStatus>, u64) {
         let mut all: Vec<ClusterStatus> = self
             .hypotheses()
             .into_iter()
+            .filter(|(q, _, _)| query.is_none_or(|want| want == q))
             .map(|(query, s, retired)| ClusterStatus {
                 cluster_id: s.cluster_id,
                 run_id,
@@ -234,8 +251,8 @@ impl FusionStage {
             .collect();
         let total = all.len() as u64;
         all.sort_by(|a, b| b.voxels.cmp(&a.voxels).then(a.cluster_id.cmp(&b.cluster_id)));
-        all.truncate(STATUS_MAX_CLUSTERS);
-        (all, total)
+        let page = all.into_iter().skip(offset).take(limit).collect();
+        (page, total)
     }
 }
 
