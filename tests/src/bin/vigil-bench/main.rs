@@ -2,12 +2,14 @@
 //! they are measured against, in the same run (human table, or one JSON object with `--json`).
 //!
 //! One subcommand per benchmark, each in its own module with a `run(args)` entry point:
-//! `ipc` (iceoryx2 shared memory against a Unix domain socket). Hidden subcommands are the
-//! helper roles a benchmark spawns as separate processes (e.g. `ipc-receiver`).
+//! `ipc` (iceoryx2 shared memory against a Unix domain socket), `render` (the synthetic
+//! world's frame time against the simple source's). Hidden subcommands are the helper roles
+//! a benchmark spawns as separate processes (e.g. `ipc-receiver`).
 
 mod clock;
 mod host;
 mod ipc;
+mod render;
 mod sched;
 mod stats;
 
@@ -35,6 +37,9 @@ enum Command {
     /// Receiver role of `ipc`, spawned by it as a separate process (not for direct use).
     #[command(name = "ipc-receiver", hide = true)]
     IpcReceiver(ipc::ReceiverArgs),
+    /// Frame time of the synthetic world (colour + depth + ids) per environment at 640×480,
+    /// against the simple source's room in the same run.
+    Render(render::RenderArgs),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +47,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Ipc(args) => ipc::run(&args),
         Command::IpcReceiver(args) => ipc::run_receiver(&args),
+        Command::Render(args) => render::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
