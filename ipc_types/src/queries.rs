@@ -123,11 +123,12 @@ mod tests {
 
     proptest! {
         #[test]
-        fn round_trip(texts in proptest::collection::btree_set("[a-z ]{1,20}[a-z]", 0..MAX_QUERIES), version in any::<u64>()) {
-            let texts: Vec<String> = texts.into_iter().map(|t| t.trim().to_owned()).collect();
-            let mut uniq = texts.clone();
-            uniq.dedup();
-            prop_assume!(uniq.len() == texts.len());
+        fn round_trip(
+            texts in proptest::collection::btree_set("[a-z][a-z ]{0,20}[a-z]", 0..MAX_QUERIES),
+            version in any::<u64>(),
+        ) {
+            // Letters at both ends: already trimmed, and the set makes them unique.
+            let texts: Vec<String> = texts.into_iter().collect();
             let set = QuerySet::new(version, &texts).unwrap();
             let copy = set;
             prop_assert_eq!(copy.version, version);
