@@ -21,7 +21,17 @@
 //! keeps the id on the largest part and gives the others new ids. [`ClusterEvent`]s say what
 //! happened since the caller last drained them.
 
-use std::collections::{HashMap, HashSet, VecDeque};
+use std::collections::VecDeque;
+
+use super::hash::{CellMap, FastSet};
+
+/// `x.floor() as i64`, saturating, NaN → 0, without a libm call (x86-64's baseline has no
+/// rounding instruction, and this runs once per coordinate of every fused point).
+#[inline]
+pub fn floor_to_i64(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x { t.saturating_sub(1) } else { t }
+}
 
 /// Index of a point in the structure (stable while the point exists).
 pub type PointId = u32;
@@ -61,7 +71,6 @@ pub enum ClusterEvent {
 #[derive(Debug, Clone)]
 struct Point {
     pos: [f64; 3],
-    cell: [i64; 3],
     /// Points within eps, itself included.
     count: u32,
     /// Component, for core points.
@@ -82,7 +91,9 @@ pub struct IncrementalDbscan {
     eps2: f64,
     points: Vec<Option<Point>>,
     free_points: Vec<PointId>,
-    grid: HashMap<[i64; 3], Vec<PointId>>,
+    /// Points per cell, with their positions so that a neighbourhood query reads contiguous
+    /// memory and touches only the points actually within eps.
+    grid: CellMap<Vec<(PointId, [f64; 3])>>,
     comps: Vec<Option<Component>>,
     free_comps: Vec<u32>,
     next_cluster_id: u64,
@@ -91,7 +102,12 @@ pub struct IncrementalDbscan {
     max_events: usize,
     /// Events dropped because the caller did not drain them (bounded log).
     pub events_dropped: u64,
-    dirty: HashSet<u64>,
+    dirty: FastSet<u64>,
+    /// Reused buffers of `insert` and `make_core` (no allocation per insertion).
+    scratch_nbrs: Vec<PointId>,
+    scratch_cores: Vec<PointId>,
+    scratch_core_nbrs: Vec<PointId>,
+    scratch_comps: Vec<u32>,
 }
 
 /// A cluster as extracted: its id and its points (core first, then border).
@@ -113,7 +129,7 @@ impl IncrementalDbscan {
             eps2: params.eps_m * params.eps_m,
             points: Vec::new(),
             free_points: Vec::new(),
-            grid: HashMap::new(),
+            grid: CellMap::default(),
             comps: Vec::new(),
             free_comps: Vec::new(),
             next_cluster_id: 1,
@@ -121,7 +137,11 @@ impl IncrementalDbscan {
             events: VecDeque::new(),
             max_events: max_events.max(1),
             events_dropped: 0,
-            dirty: HashSet::new(),
+            dirty: FastSet::default(),
+            scratch_nbrs: Vec::new(),
+            scratch_cores: Vec::new(),
+            scratch_core_nbrs: Vec::new(),
+            scratch_comps: Vec::new(),
         }
     }
 
@@ -154,28 +174,50 @@ impl IncrementalDbscan {
     }
 
     fn cell_of(&self, pos: &[f64; 3]) -> [i64; 3] {
-        pos.map(|v| (v / self.params.eps_m).floor() as i64)
+        pos.map(|v| floor_to_i64(v / self.params.eps_m))
     }
 
-    /// Points within eps of `pos` (inclusive), excluding `skip`.
+    /// Points within eps of `pos` (inclusive), excluding `skip`. Cells are visited in a fixed
+    /// order and each cell's points in insertion order, so the order of the result (which
+    /// decides the order of merges and cluster ids) depends only on the operations so far.
+    /// A neighbouring cell whose box lies beyond eps is skipped without a lookup; its distance
+    /// is underestimated by a margin far above rounding error, so no point within eps is missed.
     fn neighbours(&self, pos: &[f64; 3], skip: Option<PointId>, out: &mut Vec<PointId>) {
         out.clear();
+        let eps = self.params.eps_m;
         let c = self.cell_of(pos);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let Some(ids) = self.grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
+        // gap2[a][d + 1]: squared distance along axis `a` from `pos` to cell `c[a] + d`.
+        let mut gap2 = [[0.0f64; 3]; 3];
+        for (a, g) in gap2.iter_mut().enumerate() {
+            let slack = 1e-9 * (pos[a].abs() + eps);
+            let below = (pos[a] - c[a] as f64 * eps - slack).max(0.0);
+            let above = ((c[a] + 1) as f64 * eps - pos[a] - slack).max(0.0);
+            *g = [below * below, 0.0, above * above];
+        }
+        for dx in -1..=1i64 {
+            let gx = gap2[0][(dx + 1) as usize];
+            if gx > self.eps2 {
+                continue;
+            }
+            for dy in -1..=1i64 {
+                let gxy = gx + gap2[1][(dy + 1) as usize];
+                if gxy > self.eps2 {
+                    continue;
+                }
+                for dz in -1..=1i64 {
+                    if gxy + gap2[2][(dz + 1) as usize] > self.eps2 {
+                        continue;
+                    }
+                    let Some(entries) = self.grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
                         continue;
                     };
-                    for &id in ids {
+                    for &(id, q) in entries {
                         if Some(id) == skip {
                             continue;
                         }
-                        if let Some(q) = self.point(id) {
-                            let d = [q.pos[0] - pos[0], q.pos[1] - pos[1], q.pos[2] - pos[2]];
-                            if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= self.eps2 {
-                                out.push(id);
-                            }
+                        let d = [q[0] - pos[0], q[1] - pos[1], q[2] - pos[2]];
+                        if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= self.eps2 {
+                            out.push(id);
                         }
                     }
                 }
@@ -237,10 +279,10 @@ impl IncrementalDbscan {
 
     /// Inserts a point; returns its id.
     pub fn insert(&mut self, pos: [f64; 3]) -> PointId {
-        let mut nbrs = Vec::new();
+        let mut nbrs = std::mem::take(&mut self.scratch_nbrs);
         self.neighbours(&pos, None, &mut nbrs);
         let cell = self.cell_of(&pos);
-        let point = Point { pos, cell, count: nbrs.len() as u32 + 1, comp: None };
+        let point = Point { pos, count: nbrs.len() as u32 + 1, comp: None };
         let id = match self.free_points.pop() {
             Some(i) => {
                 self.points[i as usize] = Some(point);
@@ -251,42 +293,55 @@ impl IncrementalDbscan {
                 (self.points.len() - 1) as PointId
             }
         };
-        self.grid.entry(cell).or_default().push(id);
+        self.grid.entry(cell).or_default().push((id, pos));
         self.live += 1;
 
         let min = self.params.min_points;
-        let mut new_cores = Vec::new();
-        let mut touched = Vec::new();
+        let mut new_cores = std::mem::take(&mut self.scratch_cores);
+        new_cores.clear();
+        let mut last_dirty = None;
         for &q in &nbrs {
-            if let Some(p) = self.point_mut(q) {
+            if let Some(p) = self.points.get_mut(q as usize).and_then(Option::as_mut) {
                 p.count += 1;
                 if p.count == min {
                     new_cores.push(q);
                 }
-                // The new point borders this point's cluster.
-                touched.extend(p.comp);
+                // The new point borders this point's cluster (neighbours mostly share one).
+                if let Some(comp) = p.comp.and_then(|c| self.comps[c as usize].as_ref())
+                    && last_dirty != Some(comp.cluster_id)
+                {
+                    self.dirty.insert(comp.cluster_id);
+                    last_dirty = Some(comp.cluster_id);
+                }
             }
         }
-        for c in touched {
-            if let Some(comp) = self.comps[c as usize].as_ref() {
-                self.dirty.insert(comp.cluster_id);
-            }
-        }
-        if self.is_core_count(nbrs.len() as u32 + 1) {
-            new_cores.push(id);
-        }
-        for c in new_cores {
+        for &c in &new_cores {
             self.make_core(c);
         }
+        self.scratch_cores = new_cores;
+        // The new point last: its neighbourhood is `nbrs` (the grid has not changed since,
+        // and the point itself is excluded), so it is not searched again.
+        if self.is_core_count(nbrs.len() as u32 + 1) {
+            self.join_core(id, &nbrs);
+        }
+        self.scratch_nbrs = nbrs;
         id
     }
 
     /// Joins a point that just became core to its core neighbours' components.
     fn make_core(&mut self, id: PointId) {
         let Some(pos) = self.point(id).map(|p| p.pos) else { return };
-        let mut nbrs = Vec::new();
+        let mut nbrs = std::mem::take(&mut self.scratch_core_nbrs);
         self.neighbours(&pos, Some(id), &mut nbrs);
-        let mut comps: Vec<u32> = nbrs.iter().filter_map(|&q| self.point(q).and_then(|p| p.comp)).collect();
+        self.join_core(id, &nbrs);
+        self.scratch_core_nbrs = nbrs;
+    }
+
+    /// [`Self::make_core`] given the point's neighbours (itself excluded).
+    fn join_core(&mut self, id: PointId, nbrs: &[PointId]) {
+        let mut comps = std::mem::take(&mut self.scratch_comps);
+        comps.clear();
+        comps.extend(nbrs.iter().filter_map(|&q| self.point(q).and_then(|p| p.comp)));
         comps.sort_unstable();
         comps.dedup();
         match comps.len() {
@@ -347,6 +402,7 @@ impl IncrementalDbscan {
                 self.dirty.insert(oldest);
             }
         }
+        self.scratch_comps = comps;
     }
 
     /// Removes a point. Neighbours may lose core status and clusters may split.
@@ -366,10 +422,11 @@ impl IncrementalDbscan {
             removed += 1;
             self.free_points.push(id);
             self.live -= 1;
-            if let Some(cell) = self.grid.get_mut(&p.cell) {
-                cell.retain(|&q| q != id);
+            let key = self.cell_of(&p.pos);
+            if let Some(cell) = self.grid.get_mut(&key) {
+                cell.retain(|&(q, _)| q != id);
                 if cell.is_empty() {
-                    self.grid.remove(&p.cell);
+                    self.grid.remove(&key);
                 }
             }
             affected.extend(p.comp);
@@ -421,8 +478,8 @@ impl IncrementalDbscan {
             return;
         }
         // Connected parts by breadth-first search among this component's core points.
-        let in_comp: HashSet<PointId> = alive.iter().copied().collect();
-        let mut seen: HashSet<PointId> = HashSet::new();
+        let in_comp: FastSet<PointId> = alive.iter().copied().collect();
+        let mut seen: FastSet<PointId> = FastSet::default();
         let mut parts: Vec<Vec<PointId>> = Vec::new();
         let mut nbrs = Vec::new();
         for &start in &alive {
@@ -505,7 +562,7 @@ impl IncrementalDbscan {
         core.sort_unstable();
         core.dedup();
         let mut border = Vec::new();
-        let mut seen = HashSet::new();
+        let mut seen = FastSet::default();
         let mut nbrs = Vec::new();
         for &m in &core {
             let Some(pos) = self.point(m).map(|p| p.pos) else { continue };
@@ -563,7 +620,7 @@ pub fn batch_dbscan(points: &[[f64; 3]], params: DbscanParams) -> (Vec<Option<us
 mod tests {
     use super::*;
     use proptest::prelude::*;
-    use std::collections::BTreeSet;
+    use std::collections::{BTreeSet, HashMap};
 
     const P: DbscanParams = DbscanParams { eps_m: 0.1, min_points: 4 };
 
@@ -617,6 +674,40 @@ mod tests {
             for &i in c.core.iter().chain(&c.border) {
                 assert_eq!(inc.label(i), Some(cid));
             }
+        }
+    }
+
+    #[test]
+    fn floor_to_i64_equals_floor_as_i64() {
+        let xs = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.999_999,
+            -2.000_001,
+            1e15 + 0.5,
+            -1e15 - 0.5,
+            9.3e18,
+            -9.3e18,
+            9_223_372_036_854_775_296.0,
+            -9_223_372_036_854_775_808.0,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+            1e300,
+            -1e300,
+        ];
+        for x in xs {
+            assert_eq!(floor_to_i64(x), x.floor() as i64, "{x}");
+        }
+        for i in -2000..2000 {
+            let x = f64::from(i) * 0.0137;
+            assert_eq!(floor_to_i64(x / 0.025), (x / 0.025).floor() as i64, "{x}");
         }
     }
 

@@ -2,5 +2,9 @@
 //! voxel-downsampled cloud), maintained incrementally.
 
 pub mod dbscan;
+pub mod hash;
 
-pub use dbscan::{ClusterEvent, ClusterPoints, DbscanParams, IncrementalDbscan, PointId, batch_dbscan};
+pub use dbscan::{
+    ClusterEvent, ClusterPoints, DbscanParams, IncrementalDbscan, PointId, batch_dbscan, floor_to_i64,
+};
+pub use hash::{CellMap, FastMap, FastSet};

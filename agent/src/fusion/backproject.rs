@@ -74,30 +74,47 @@ pub fn backproject(
     let r = rotation_matrix(&kf.world_from_camera.quat_xyzw);
     let t = kf.world_from_camera.translation_m;
     let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.intrinsics;
+    // Per mask column: the frame column under its centre and its normalised x (the same
+    // division as per pixel, done once per column).
+    let cols: Vec<(usize, f64)> = (0..mw)
+        .map(|mu| {
+            let u = (2 * mu + 1) * w / (2 * mw);
+            (u, (u as f64 - cx_px) / fx_px)
+        })
+        .collect();
+    // Masks are mostly empty: whole blocks at or below the threshold are skipped at once.
+    const BLOCK: usize = 32;
     for mv in 0..mh {
         let v = (2 * mv + 1) * h / (2 * mh);
+        let yn = (v as f64 - cy_px) / fy_px;
         let row = &mask[mv * mw..(mv + 1) * mw];
-        for (mu, &b) in row.iter().enumerate() {
-            if b <= threshold {
+        let depth_row = &kf.depth[v * w..(v + 1) * w];
+        for (b, block) in row.chunks(BLOCK).enumerate() {
+            if block.iter().fold(0u8, |m, &x| m.max(x)) <= threshold {
                 continue;
             }
-            let u = (2 * mu + 1) * w / (2 * mw);
-            let d = kf.depth[v * w + u];
-            if d == 0 {
-                continue;
+            for (k, &l) in block.iter().enumerate() {
+                if l <= threshold {
+                    continue;
+                }
+                let Some(&(u, xn)) = cols.get(b * BLOCK + k) else { continue };
+                let d = depth_row[u];
+                if d == 0 {
+                    continue;
+                }
+                let z = f64::from(d) * kf.depth_m_per_unit;
+                if z < cfg.min_depth_m || z > cfg.max_depth_m {
+                    continue;
+                }
+                let x = xn * z;
+                let y = yn * z;
+                let p = [
+                    r[0][0] * x + r[0][1] * y + r[0][2] * z + t[0],
+                    r[1][0] * x + r[1][1] * y + r[1][2] * z + t[1],
+                    r[2][0] * x + r[2][1] * y + r[2][2] * z + t[2],
+                ];
+                out.push((p, f32::from(l) / 255.0));
             }
-            let z = f64::from(d) * kf.depth_m_per_unit;
-            if z < cfg.min_depth_m || z > cfg.max_depth_m {
-                continue;
-            }
-            let x = (u as f64 - cx_px) / fx_px * z;
-            let y = (v as f64 - cy_px) / fy_px * z;
-            let p = [
-                r[0][0] * x + r[0][1] * y + r[0][2] * z + t[0],
-                r[1][0] * x + r[1][1] * y + r[1][2] * z + t[1],
-                r[2][0] * x + r[2][1] * y + r[2][2] * z + t[2],
-            ];
-            out.push((p, f32::from(b) / 255.0));
         }
     }
 }
@@ -116,6 +133,76 @@ mod tests {
             world_from_camera: Pose { translation_m: [1.0, 2.0, 1.0], quat_xyzw: [-0.5, 0.5, -0.5, 0.5] },
             depth_m_per_unit: 0.001,
             depth: vec![depth_mm; 64 * 48],
+        }
+    }
+
+    /// The per-pixel definition: what `backproject` must reproduce bit for bit.
+    fn reference(
+        kf: &KeyframeGeometry,
+        mask: &[u8],
+        mw: u32,
+        mh: u32,
+        cfg: &BackprojectConfig,
+    ) -> Vec<([f64; 3], f32)> {
+        let (w, h, mw, mh) = (kf.width_px as usize, kf.height_px as usize, mw as usize, mh as usize);
+        let threshold = (cfg.likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8;
+        let r = rotation_matrix(&kf.world_from_camera.quat_xyzw);
+        let t = kf.world_from_camera.translation_m;
+        let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.intrinsics;
+        let mut out = Vec::new();
+        for mv in 0..mh {
+            for mu in 0..mw {
+                let b = mask[mv * mw + mu];
+                let (u, v) = ((2 * mu + 1) * w / (2 * mw), (2 * mv + 1) * h / (2 * mh));
+                let d = kf.depth[v * w + u];
+                if b <= threshold || d == 0 {
+                    continue;
+                }
+                let z = f64::from(d) * kf.depth_m_per_unit;
+                if z < cfg.min_depth_m || z > cfg.max_depth_m {
+                    continue;
+                }
+                let x = (u as f64 - cx_px) / fx_px * z;
+                let y = (v as f64 - cy_px) / fy_px * z;
+                out.push((
+                    [
+                        r[0][0] * x + r[0][1] * y + r[0][2] * z + t[0],
+                        r[1][0] * x + r[1][1] * y + r[1][2] * z + t[1],
+                        r[2][0] * x + r[2][1] * y + r[2][2] * z + t[2],
+                    ],
+                    f32::from(b) / 255.0,
+                ));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn equals_the_per_pixel_definition() {
+        let mut s = 99u64;
+        let mut next = move || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s >> 33
+        };
+        let mut k = kf(0);
+        k.world_from_camera.quat_xyzw = crate::geometry::quat_normalized(&[0.1, -0.3, 0.2, 0.9]);
+        k.depth = (0..64 * 48).map(|_| if next() % 7 == 0 { 0 } else { (next() % 6000) as u16 }).collect();
+        let cfg = BackprojectConfig::default();
+        for (mw, mh) in [(64u32, 48u32), (32, 24), (21, 13)] {
+            // Sparse masks with blobs, and a dense one.
+            for density in [3u64, 50, 100] {
+                let mask: Vec<u8> = (0..mw * mh)
+                    .map(|_| if next() % 100 < density { (next() % 256) as u8 } else { 0 })
+                    .collect();
+                let mut out = Vec::new();
+                backproject(&k, &mask, mw, mh, &cfg, &mut out);
+                let want = reference(&k, &mask, mw, mh, &cfg);
+                assert_eq!(out.len(), want.len(), "{mw}×{mh} density {density}");
+                for (a, b) in out.iter().zip(&want) {
+                    assert_eq!(a.0.map(f64::to_bits), b.0.map(f64::to_bits));
+                    assert_eq!(a.1.to_bits(), b.1.to_bits());
+                }
+            }
         }
     }
 

@@ -46,20 +46,23 @@ impl StoredKeyframe {
         let d = decimation.max(1) as usize;
         let (w, h) = (g.width_px as usize, g.height_px as usize);
         let (dw, dh) = (w.div_ceil(d), h.div_ceil(d));
-        let mut depth_m = vec![0f32; dw * dh];
-        for v in 0..h {
-            for u in 0..w {
-                let raw = g.depth.get(v * w + u).copied().unwrap_or(0);
-                if raw == 0 {
-                    continue;
-                }
-                let z = (f64::from(raw) * g.depth_m_per_unit) as f32;
-                let cell = &mut depth_m[(v / d) * dw + u / d];
-                if *cell == 0.0 || z < *cell {
-                    *cell = z;
-                }
+        // Block minimum of the raw units (0 = none), converted once per cell (the conversion
+        // is monotonic, so this equals the minimum of the converted depths). Shifting by one
+        // (wrapping) turns "none" into the largest value, so a plain minimum skips it.
+        let mut min_shifted = vec![u16::MAX; dw * dh];
+        for (v, row) in g.depth.chunks(w.max(1)).take(h).enumerate() {
+            let cells = &mut min_shifted[(v / d) * dw..(v / d + 1) * dw];
+            for (cell, block) in cells.iter_mut().zip(row.chunks(d)) {
+                *cell = block.iter().fold(*cell, |m, &raw| m.min(raw.wrapping_sub(1)));
             }
         }
+        let depth_m: Vec<f32> = min_shifted
+            .iter()
+            .map(|&m| match m.wrapping_add(1) {
+                0 => 0.0,
+                raw => (f64::from(raw) * g.depth_m_per_unit) as f32,
+            })
+            .collect();
         Self {
             index: g.keyframe_index,
             width_px: g.width_px,
@@ -247,6 +250,45 @@ mod tests {
             depth_m_per_unit: 0.001,
             depth: vec![depth_mm; 160 * 120],
         }
+    }
+
+    #[test]
+    fn decimation_is_the_block_minimum_of_valid_depths() {
+        let (w, h, d) = (61usize, 37usize, 8u32);
+        let mut s = 12345u64;
+        let depth: Vec<u16> = (0..w * h)
+            .map(|_| {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                match (s >> 33) % 5 {
+                    0 => 0,
+                    1 => u16::MAX,
+                    _ => (s >> 40) as u16,
+                }
+            })
+            .collect();
+        let g = KeyframeGeometry { width_px: w as u32, height_px: h as u32, depth, ..kf(0, 0) };
+        let stored = StoredKeyframe::from_geometry(&g, d);
+        let (dw, dh) = (w.div_ceil(8), h.div_ceil(8));
+        assert_eq!(stored.depth_m.len(), dw * dh);
+        for cv in 0..dh {
+            for cu in 0..dw {
+                // Reference: the per-pixel minimum of the converted depths, 0 = none.
+                let mut want = 0f32;
+                for v in cv * 8..(cv * 8 + 8).min(h) {
+                    for u in cu * 8..(cu * 8 + 8).min(w) {
+                        let raw = g.depth[v * w + u];
+                        let z = (f64::from(raw) * g.depth_m_per_unit) as f32;
+                        if raw != 0 && (want == 0.0 || z < want) {
+                            want = z;
+                        }
+                    }
+                }
+                assert_eq!(stored.depth_m[cv * dw + cu].to_bits(), want.to_bits(), "cell ({cu}, {cv})");
+            }
+        }
+        // Every depth missing: nothing stored.
+        let empty = KeyframeGeometry { depth: vec![0; w * h], ..g };
+        assert!(StoredKeyframe::from_geometry(&empty, d).depth_m.iter().all(|&z| z == 0.0));
     }
 
     fn cluster(keyframes: Vec<u32>) -> ClusterSummary {

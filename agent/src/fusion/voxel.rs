@@ -17,10 +17,90 @@
 //! 3. if neither frees room, refuse the new voxel (counted).
 //!
 //! Eviction works in batches (a fraction of the bound) so its scan is amortised.
+//!
+//! Cost per keyframe: voxels live in a slab indexed by a hash map from cell to slot; a small
+//! direct-mapped cache of recent cell → slot pairs answers most lookups (a voxel is hit by
+//! several mask rows in a row, and again by the next keyframe) without touching the large
+//! table, whose probes are cache misses once the map outgrows the CPU caches.
 
-use std::collections::HashMap;
+use crate::cluster::{
+    CellMap, ClusterEvent, DbscanParams, FastMap, IncrementalDbscan, PointId, floor_to_i64,
+};
 
-use crate::cluster::{ClusterEvent, DbscanParams, IncrementalDbscan, PointId};
+/// Entries of the cell → slot cache (32 bytes each).
+const CACHE_SLOTS: usize = 4096;
+/// An empty cache entry (slot `u32::MAX` never exists: the bound is checked below it).
+const CACHE_EMPTY: ([i64; 3], u32) = ([0; 3], u32::MAX);
+
+/// Cell equality compared field by field: the array comparison compiles to 16-byte loads of
+/// keys just written as 8-byte words, a store-forwarding stall per point.
+#[inline]
+fn same_cell(a: &[i64; 3], b: &[i64; 3]) -> bool {
+    a[0] == b[0] && a[1] == b[1] && a[2] == b[2]
+}
+
+/// The points of `run` with finite coordinates (the others are skipped).
+fn finite(run: &[([f64; 3], f32)]) -> impl Iterator<Item = &([f64; 3], f32)> {
+    run.iter().filter(|(p, _)| p.iter().all(|v| v.is_finite()))
+}
+
+/// Runs resolved to a slot, waiting to be applied: a FIFO of at most [`AHEAD`].
+#[derive(Default)]
+struct Pending {
+    ring: [(u32, usize, usize); AHEAD],
+    head: usize,
+    len: usize,
+}
+
+/// How many runs a resolved run waits (its voxel being prefetched) before it is applied.
+const AHEAD: usize = 8;
+
+impl Pending {
+    /// Queues a run; returns the oldest one when the queue was full.
+    #[inline]
+    fn push(&mut self, run: (u32, usize, usize)) -> Option<(u32, usize, usize)> {
+        let out = if self.len == AHEAD { self.pop() } else { None };
+        self.ring[(self.head + self.len) % AHEAD] = run;
+        self.len += 1;
+        out
+    }
+
+    #[inline]
+    fn pop(&mut self) -> Option<(u32, usize, usize)> {
+        if self.len == 0 {
+            return None;
+        }
+        let run = self.ring[self.head];
+        self.head = (self.head + 1) % AHEAD;
+        self.len -= 1;
+        Some(run)
+    }
+}
+
+/// Asks the CPU to fetch the cache lines of `*p` (a hint: no effect on results, never faults).
+#[inline]
+fn prefetch<T>(p: *const T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let bytes = p.cast::<i8>();
+        // SAFETY: SSE is part of the x86-64 baseline, and a prefetch only hints the cache:
+        // it never faults, whatever the address, and changes no program state.
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(bytes);
+            _mm_prefetch::<_MM_HINT_T0>(bytes.wrapping_add(64));
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
+fn cache_index(key: &[i64; 3]) -> usize {
+    let h = (key[0] as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (key[1] as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ (key[2] as u64).wrapping_mul(0x1656_67B1_9E37_79F9);
+    (h >> 52) as usize % CACHE_SLOTS
+}
 
 /// Configuration of one voxel map.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,6 +132,9 @@ struct Voxel {
     count: u32,
     likelihood_sum: f32,
     observers: Vec<u32>,
+    /// `observers.last()` when `observers` is not empty: the per-point check reads this
+    /// instead of the list (a cache miss per voxel and keyframe otherwise).
+    last_observer: u32,
     point: PointId,
     last_update: u64,
 }
@@ -107,8 +190,13 @@ pub struct VoxelCounters {
 #[derive(Debug)]
 pub struct VoxelMap {
     cfg: VoxelConfig,
-    voxels: HashMap<[i64; 3], Voxel>,
-    key_of_point: HashMap<PointId, [i64; 3]>,
+    /// Cell → slot in `slots` (the live voxels).
+    index: CellMap<u32>,
+    slots: Vec<Voxel>,
+    free_slots: Vec<u32>,
+    /// Recent cell → slot pairs; valid until an eviction (which clears it).
+    cache: Box<[([i64; 3], u32)]>,
+    key_of_point: FastMap<PointId, [i64; 3]>,
     dbscan: IncrementalDbscan,
     seq: u64,
     /// Summaries of clusters evicted at the bound (kept; reported like live ones).
@@ -123,8 +211,11 @@ impl VoxelMap {
         Self {
             dbscan: IncrementalDbscan::new(cfg.dbscan, 4096),
             cfg,
-            voxels: HashMap::new(),
-            key_of_point: HashMap::new(),
+            index: CellMap::default(),
+            slots: Vec::new(),
+            free_slots: Vec::new(),
+            cache: vec![CACHE_EMPTY; CACHE_SLOTS].into_boxed_slice(),
+            key_of_point: FastMap::default(),
             seq: 0,
             retired: Vec::new(),
             counters: VoxelCounters::default(),
@@ -133,12 +224,12 @@ impl VoxelMap {
 
     /// Voxels held.
     pub fn len(&self) -> usize {
-        self.voxels.len()
+        self.index.len()
     }
 
     /// True when empty.
     pub fn is_empty(&self) -> bool {
-        self.voxels.is_empty()
+        self.index.is_empty()
     }
 
     /// The bound.
@@ -150,13 +241,10 @@ impl VoxelMap {
     /// to turn a byte budget into `max_voxels`.
     pub fn bytes_per_voxel(max_observers: usize) -> usize {
         let voxel = std::mem::size_of::<Voxel>() + 4 * max_observers;
-        // Voxel map entry + key, point → key map entry, DBSCAN point + grid slot, ~1.5× for
-        // hash tables' spare capacity.
-        (voxel + 24 + 8 + 24 + 48 + 8) * 3 / 2
-    }
-
-    fn key(&self, p: &[f64; 3]) -> [i64; 3] {
-        p.map(|v| (v / self.cfg.voxel_m).floor() as i64)
+        // Slab voxel, index entry (key + slot), point → key map entry, DBSCAN point (40) + grid
+        // slot (id and position, 32), ~1.5× for hash tables' spare capacity. (The slot cache is
+        // a fixed 128 KiB per map.)
+        (voxel + 32 + 8 + 24 + 40 + 32) * 3 / 2
     }
 
     fn centre(&self, key: &[i64; 3]) -> [f64; 3] {
@@ -165,61 +253,148 @@ impl VoxelMap {
 
     /// Adds the points of one keyframe (world metres, likelihood 0..=1). Returns the ids of the
     /// clusters touched.
+    ///
+    /// Consecutive points (neighbouring pixels of a mask row) mostly fall into the same voxel,
+    /// so each run of equal keys costs one lookup. A run whose voxel is found (or created)
+    /// waits [`AHEAD`] runs before its points are added, its voxel prefetched meanwhile: the
+    /// first touch of a voxel in a keyframe is a cache miss, and this overlaps them. Runs are
+    /// still applied in order and their points one by one (and all pending runs before an
+    /// eviction), so every sum, counter and eviction is exactly that of a per-point update.
     pub fn add_keyframe(&mut self, keyframe: u32, points: &[([f64; 3], f32)]) -> Vec<u64> {
         self.seq += 1;
         let seq = self.seq;
-        for (p, l) in points {
-            if !p.iter().all(|v| v.is_finite()) {
+        let voxel_m = self.cfg.voxel_m;
+        let key_of =
+            |p: &[f64; 3]| p.iter().all(|v| v.is_finite()).then(|| p.map(|v| floor_to_i64(v / voxel_m)));
+        let mut pending = Pending::default();
+        let mut i = 0;
+        // The key of `points[i]` when already computed (it ended the previous run).
+        let mut next_key = None;
+        while i < points.len() {
+            let Some(key) = next_key.take().or_else(|| key_of(&points[i].0)) else {
+                i += 1;
                 continue;
-            }
-            let key = self.key(p);
-            if !self.voxels.contains_key(&key) {
-                if self.voxels.len() >= self.cfg.max_voxels {
-                    self.make_room();
+            };
+            // The run: the following points in the same voxel (non-finite ones, which are
+            // skipped, do not end it).
+            let start = i;
+            let mut end = i + 1;
+            while end < points.len() {
+                match key_of(&points[end].0) {
+                    Some(k) if !same_cell(&k, &key) => {
+                        next_key = Some(k);
+                        break;
+                    }
+                    _ => end += 1,
                 }
-                if self.voxels.len() >= self.cfg.max_voxels {
-                    self.counters.refused += 1;
-                    continue;
-                }
-                let point = self.dbscan.insert(self.centre(&key));
-                self.key_of_point.insert(point, key);
-                self.voxels.insert(
-                    key,
-                    Voxel {
-                        sum: [0.0; 3],
-                        count: 0,
-                        likelihood_sum: 0.0,
-                        observers: Vec::new(),
-                        point,
-                        last_update: seq,
-                    },
-                );
-                self.counters.voxels_created += 1;
             }
-            let Some(v) = self.voxels.get_mut(&key) else { continue };
+            i = end;
+            let ci = cache_index(&key);
+            let slot = match self.cache.get(ci) {
+                Some(&(k, s)) if s != u32::MAX && same_cell(&k, &key) => s,
+                _ => {
+                    let s = match self.index.get(&key) {
+                        Some(&s) => s,
+                        None => {
+                            if self.index.len() >= self.cfg.max_voxels {
+                                // Eviction sees the map as a per-point update would.
+                                while let Some((s, a, b)) = pending.pop() {
+                                    self.apply(s, &points[a..b], keyframe, seq);
+                                }
+                                self.make_room();
+                            }
+                            if self.index.len() >= self.cfg.max_voxels {
+                                self.counters.refused += finite(&points[start..end]).count() as u64;
+                                continue;
+                            }
+                            let Some(s) = self.create(key, seq) else { continue };
+                            s
+                        }
+                    };
+                    if let Some(c) = self.cache.get_mut(ci) {
+                        *c = (key, s);
+                    }
+                    s
+                }
+            };
+            prefetch(self.slots.as_ptr().wrapping_add(slot as usize));
+            if let Some((s, a, b)) = pending.push((slot, start, end)) {
+                self.apply(s, &points[a..b], keyframe, seq);
+            }
+        }
+        while let Some((s, a, b)) = pending.pop() {
+            self.apply(s, &points[a..b], keyframe, seq);
+        }
+        self.dbscan.take_dirty()
+    }
+
+    /// Adds the (finite) points of one run to the voxel in `slot`.
+    #[inline]
+    fn apply(&mut self, slot: u32, run: &[([f64; 3], f32)], keyframe: u32, seq: u64) {
+        let Some(v) = self.slots.get_mut(slot as usize) else { return };
+        for (p, l) in finite(run) {
             for (s, x) in v.sum.iter_mut().zip(p) {
                 *s += x;
             }
             v.count += 1;
             v.likelihood_sum += l.clamp(0.0, 1.0);
             v.last_update = seq;
-            if v.observers.last() != Some(&keyframe) && v.observers.len() < self.cfg.max_observers {
+            let last_is_this = !v.observers.is_empty() && v.last_observer == keyframe;
+            if !last_is_this && v.observers.len() < self.cfg.max_observers {
                 v.observers.push(keyframe);
+                v.last_observer = keyframe;
             }
             self.counters.points_added += 1;
         }
-        self.dbscan.take_dirty()
+    }
+
+    /// A new, empty voxel at `key` (clustered at the cell centre); its slot.
+    fn create(&mut self, key: [i64; 3], seq: u64) -> Option<u32> {
+        let point = self.dbscan.insert(self.centre(&key));
+        self.key_of_point.insert(point, key);
+        let voxel = Voxel {
+            sum: [0.0; 3],
+            count: 0,
+            likelihood_sum: 0.0,
+            observers: Vec::new(),
+            last_observer: 0,
+            point,
+            last_update: seq,
+        };
+        let slot = match self.free_slots.pop() {
+            Some(s) => {
+                *self.slots.get_mut(s as usize)? = voxel;
+                s
+            }
+            None => {
+                self.slots.push(voxel);
+                u32::try_from(self.slots.len() - 1).ok()?
+            }
+        };
+        self.index.insert(key, slot);
+        self.counters.voxels_created += 1;
+        Some(slot)
+    }
+
+    fn voxel(&self, key: &[i64; 3]) -> Option<&Voxel> {
+        self.index.get(key).and_then(|&s| self.slots.get(s as usize))
     }
 
     /// Evicts voxels; the clustering rebuilds each affected cluster once.
     fn evict(&mut self, keys: &[[i64; 3]]) {
         let mut points = Vec::with_capacity(keys.len());
         for key in keys {
-            if let Some(v) = self.voxels.remove(key) {
+            if let Some(slot) = self.index.remove(key)
+                && let Some(v) = self.slots.get_mut(slot as usize)
+            {
                 self.key_of_point.remove(&v.point);
                 points.push(v.point);
+                v.observers = Vec::new();
+                self.free_slots.push(slot);
             }
         }
+        // Cached slots of evicted cells would point at reused slots.
+        self.cache.fill(CACHE_EMPTY);
         self.dbscan.remove_many(&points);
     }
 
@@ -228,8 +403,9 @@ impl VoxelMap {
         let target = (self.cfg.max_voxels / 20).max(1);
         // 1. Noise voxels, least recently updated first.
         let mut noise: Vec<(u64, [i64; 3])> = self
-            .voxels
+            .index
             .iter()
+            .filter_map(|(k, &s)| Some((k, self.slots.get(s as usize)?)))
             .filter(|(_, v)| self.dbscan.label(v.point).is_none())
             .map(|(k, v)| (v.last_update, *k))
             .collect();
@@ -282,7 +458,7 @@ impl VoxelMap {
         };
         let mut lsum = 0.0f64;
         for p in pts.core.iter().chain(&pts.border) {
-            let Some(v) = self.key_of_point.get(p).and_then(|k| self.voxels.get(k)) else { continue };
+            let Some(v) = self.key_of_point.get(p).and_then(|k| self.voxel(k)) else { continue };
             let c = v.centroid();
             s.voxels += 1;
             s.points += u64::from(v.count);
@@ -323,7 +499,12 @@ impl VoxelMap {
 
     /// Clustering positions (cell centres) and labels of every voxel (checks, benchmarks).
     pub fn clustered_points(&self) -> Vec<([f64; 3], Option<u64>)> {
-        self.voxels.iter().map(|(k, v)| (self.centre(k), self.dbscan.label(v.point))).collect()
+        self.index
+            .iter()
+            .filter_map(|(k, &s)| {
+                Some((self.centre(k), self.dbscan.label(self.slots.get(s as usize)?.point)))
+            })
+            .collect()
     }
 }
 

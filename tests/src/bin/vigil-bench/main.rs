@@ -3,10 +3,12 @@
 //!
 //! One subcommand per benchmark, each in its own module with a `run(args)` entry point:
 //! `ipc` (iceoryx2 shared memory against a Unix domain socket), `render` (the synthetic
-//! world's frame time against the simple source's). Hidden subcommands are the helper roles
+//! world's frame time against the simple source's), `fusion` (per-keyframe fusion against
+//! Open3D's batch recompute). Hidden subcommands are the helper roles
 //! a benchmark spawns as separate processes (e.g. `ipc-receiver`).
 
 mod clock;
+mod fusion;
 mod host;
 mod ipc;
 mod render;
@@ -31,6 +33,9 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Per-keyframe fusion update (back-projection, voxel maps, incremental DBSCAN) as the
+    /// maps grow, against Open3D's batch voxel_down_sample + cluster_dbscan, and their agreement.
+    Fusion(fusion::FusionArgs),
     /// Publish→receive latency of one frame-sized message: iceoryx2 publish-subscribe
     /// (zero-copy shared memory) against a Unix domain stream socket, between two processes.
     Ipc(ipc::IpcArgs),
@@ -45,6 +50,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Fusion(args) => fusion::run(&args),
         Command::Ipc(args) => ipc::run(&args),
         Command::IpcReceiver(args) => ipc::run_receiver(&args),
         Command::Render(args) => render::run(&args),
