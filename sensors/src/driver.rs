@@ -301,7 +301,7 @@ pub fn open_source_with_objects(
 /// Sleeps for `d`; `false` when SIGINT/SIGTERM arrived. iceoryx2 reports any signal that
 /// interrupts the sleep (SIGCONT after SIGSTOP, SIGWINCH, ...) as `Interrupt`; a second,
 /// zero-length wait tells a termination request from a harmless signal.
-fn still_running(node: &Node<Ipc>, d: Duration) -> bool {
+pub(crate) fn still_running(node: &Node<Ipc>, d: Duration) -> bool {
     match node.wait(d) {
         Ok(()) => true,
         Err(NodeWaitFailure::Interrupt) => {

@@ -20,7 +20,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use iceoryx2::node::{NodeCreationFailure, NodeWaitFailure};
+use iceoryx2::node::NodeCreationFailure;
+
+use crate::driver::still_running;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -259,19 +261,6 @@ impl Ports {
             }
         }
         Ok(())
-    }
-}
-
-/// Sleeps for `d`; `false` when SIGINT/SIGTERM arrived. iceoryx2 reports any signal that
-/// interrupts the sleep (SIGCONT, SIGWINCH, ...) as `Interrupt`; a second, zero-length wait
-/// tells a termination request from a harmless signal.
-fn still_running(node: &Node<Ipc>, d: Duration) -> bool {
-    match node.wait(d) {
-        Ok(()) => true,
-        Err(NodeWaitFailure::Interrupt) => {
-            !matches!(node.wait(Duration::ZERO), Err(NodeWaitFailure::TerminationRequest))
-        }
-        Err(_) => false,
     }
 }
 
