@@ -67,9 +67,7 @@ fn added_objects_of_a_change_run_end_up_inside_clusters() {
             "world:office:change1",
             "--frames",
             &frames,
-            // 30 fps, a camera's rate: at 60 fps a loaded 2-core machine (the sensor's renderer,
-            // the detector, the agent and this test's own ground-truth rendering share it) lost a
-            // fifth of the frames, and with them the keyframes that saw a flat paper.
+            // 30 fps, a camera's rate.
             "--fps",
             "30",
             "--wait-for-subscriber",
@@ -123,9 +121,7 @@ fn added_objects_of_a_change_run_end_up_inside_clusters() {
             missed.push(name.clone());
         }
     }
-    // A flat paper on a desk is sometimes not clustered when a loaded machine drops a fifth of
-    // the frames (and the keyframes that saw it); at most one well-seen object may be missed.
-    assert!(missed.len() <= 1, "added objects in no cluster box: {missed:?} of {checked} checked");
+    assert!(missed.is_empty(), "added objects in no cluster box: {missed:?} of {checked} checked");
     assert!(checked >= 3, "too few added objects were visible to check: {seen:?}");
 
     detector.signal(libc::SIGTERM);

@@ -23,7 +23,7 @@
 
 use std::collections::VecDeque;
 
-use super::hash::{CellMap, FastSet};
+use super::hash::{CellMap, FastMap, FastSet};
 
 /// `x.floor() as i64`, saturating, NaN → 0, without a libm call (x86-64's baseline has no
 /// rounding instruction, and this runs once per coordinate of every fused point).
@@ -546,6 +546,46 @@ impl IncrementalDbscan {
         v
     }
 
+    /// Every cluster's points, by cluster id: the same as [`Self::cluster`] for each id of
+    /// [`Self::cluster_ids`], in one pass over the points. Core points need no search; only
+    /// non-core points (border and noise) search their neighbourhood, once each, where
+    /// extracting cluster by cluster searches around every core point.
+    pub fn all_clusters(&self) -> Vec<ClusterPoints> {
+        let mut by_comp: Vec<Option<ClusterPoints>> = vec![None; self.comps.len()];
+        let mut slot_of: FastMap<u64, usize> = FastMap::default();
+        for (i, c) in self.comps.iter().enumerate() {
+            if let Some(c) = c {
+                by_comp[i] =
+                    Some(ClusterPoints { cluster_id: c.cluster_id, core: Vec::new(), border: Vec::new() });
+                slot_of.insert(c.cluster_id, i);
+            }
+        }
+        let mut nbrs = Vec::new();
+        for (i, p) in self.points.iter().enumerate() {
+            let Some(p) = p else { continue };
+            let id = i as PointId;
+            if let Some(c) = p.comp {
+                if let Some(Some(cp)) = by_comp.get_mut(c as usize) {
+                    cp.core.push(id);
+                }
+                continue;
+            }
+            self.neighbours(&p.pos, Some(id), &mut nbrs);
+            let label = nbrs
+                .iter()
+                .filter_map(|&q| self.point(q).and_then(|qp| qp.comp))
+                .filter_map(|c| self.comps[c as usize].as_ref().map(|k| k.cluster_id))
+                .min();
+            if let Some(cp) = label.and_then(|l| slot_of.get(&l)).and_then(|&s| by_comp[s].as_mut()) {
+                cp.border.push(id);
+            }
+        }
+        // Points are visited in id order, so both lists are sorted already.
+        let mut out: Vec<ClusterPoints> = by_comp.into_iter().flatten().collect();
+        out.sort_unstable_by_key(|c| c.cluster_id);
+        out
+    }
+
     /// The points of one cluster: its core points and the border points assigned to it.
     /// Cost: the cluster's points and their neighbourhoods.
     pub fn cluster(&self, cluster_id: u64) -> Option<ClusterPoints> {
@@ -668,13 +708,16 @@ mod tests {
                 Some(l) => assert!(bordering.contains(&l), "border point {id} in a cluster it borders"),
             }
         }
-        // Extraction agrees with labels.
+        // Extraction agrees with labels, and the one-pass extraction with the per-id one.
+        let mut one_by_one = Vec::new();
         for cid in inc.cluster_ids() {
             let c = inc.cluster(cid).unwrap();
             for &i in c.core.iter().chain(&c.border) {
                 assert_eq!(inc.label(i), Some(cid));
             }
+            one_by_one.push(c);
         }
+        assert_eq!(inc.all_clusters(), one_by_one, "all_clusters equals cluster() per id");
     }
 
     #[test]

@@ -250,7 +250,7 @@ impl FusionStage {
                     query: q.clone(),
                     voxels: m.len() as u64,
                     voxel_capacity: m.capacity() as u64,
-                    clusters: m.summaries().len() as u64,
+                    clusters: m.cluster_count() as u64,
                     retired_clusters: m.retired.len() as u64,
                     evicted_noise_voxels: m.counters.evicted_noise,
                     refused_voxels: m.counters.refused,

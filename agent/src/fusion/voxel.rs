@@ -24,7 +24,7 @@
 //! table, whose probes are cache misses once the map outgrows the CPU caches.
 
 use crate::cluster::{
-    CellMap, ClusterEvent, DbscanParams, FastMap, IncrementalDbscan, PointId, floor_to_i64,
+    CellMap, ClusterEvent, ClusterPoints, DbscanParams, FastMap, IncrementalDbscan, PointId, floor_to_i64,
 };
 
 /// Entries of the cell → slot cache (32 bytes each).
@@ -198,7 +198,10 @@ pub struct VoxelMap {
     cache: Box<[([i64; 3], u32)]>,
     key_of_point: FastMap<PointId, [i64; 3]>,
     dbscan: IncrementalDbscan,
+    /// Bumped by every change of the map (one per keyframe added).
     seq: u64,
+    /// [`Self::summaries`] as of `seq`.
+    summaries_cache: std::sync::Mutex<Option<(u64, Vec<ClusterSummary>)>>,
     /// Summaries of clusters evicted at the bound (kept; reported like live ones).
     pub retired: Vec<ClusterSummary>,
     /// Counters.
@@ -217,6 +220,7 @@ impl VoxelMap {
             cache: vec![CACHE_EMPTY; CACHE_SLOTS].into_boxed_slice(),
             key_of_point: FastMap::default(),
             seq: 0,
+            summaries_cache: std::sync::Mutex::new(None),
             retired: Vec::new(),
             counters: VoxelCounters::default(),
         }
@@ -415,19 +419,24 @@ impl VoxelMap {
         self.counters.evicted_noise += keys.len() as u64;
         let mut freed = keys.len();
         // 2. Whole finished clusters, least recently updated first, summaries retired.
+        // The order comes from one pass over the map (least recently updated first, the
+        // smaller id on ties); each cluster is re-read just before its eviction, since
+        // evicting a neighbour's border voxels may have changed it.
         let current = self.seq;
+        let mut order: Vec<(u64, u64)> = self
+            .dbscan
+            .all_clusters()
+            .iter()
+            .filter_map(|pts| self.summarize(pts))
+            .filter(|s| s.last_update < current)
+            .map(|s| (s.last_update, s.cluster_id))
+            .collect();
+        order.sort_unstable();
+        let mut order = order.into_iter();
         while freed < target {
-            let mut oldest: Option<ClusterSummary> = None;
-            for id in self.dbscan.cluster_ids() {
-                if let Some(s) = self.summary(id)
-                    && s.last_update < current
-                    && oldest.as_ref().is_none_or(|o| s.last_update < o.last_update)
-                {
-                    oldest = Some(s);
-                }
-            }
-            let Some(summary) = oldest else { break };
-            let Some(points) = self.dbscan.cluster(summary.cluster_id) else { break };
+            let Some((_, id)) = order.next() else { break };
+            let Some(points) = self.dbscan.cluster(id) else { continue };
+            let Some(summary) = self.summarize(&points) else { continue };
             let keys: Vec<[i64; 3]> = points
                 .core
                 .iter()
@@ -445,6 +454,12 @@ impl VoxelMap {
     /// Summary of one live cluster.
     pub fn summary(&self, cluster_id: u64) -> Option<ClusterSummary> {
         let pts = self.dbscan.cluster(cluster_id)?;
+        self.summarize(&pts)
+    }
+
+    /// The summary of a cluster's points.
+    fn summarize(&self, pts: &ClusterPoints) -> Option<ClusterSummary> {
+        let cluster_id = pts.cluster_id;
         let mut s = ClusterSummary {
             cluster_id,
             voxels: 0,
@@ -498,8 +513,32 @@ impl VoxelMap {
     }
 
     /// Every live cluster's summary, by id.
+    ///
+    /// Computed in one pass over the map and cached until the map next changes: status,
+    /// recording and the change filter ask for it several times between keyframes, and one
+    /// pass costs about a millisecond per ten thousand voxels.
     pub fn summaries(&self) -> Vec<ClusterSummary> {
-        self.dbscan.cluster_ids().into_iter().filter_map(|id| self.summary(id)).collect()
+        let mut cache = self.summaries_cache.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some((seq, s)) = cache.as_ref()
+            && *seq == self.seq
+        {
+            return s.clone();
+        }
+        let s: Vec<ClusterSummary> =
+            self.dbscan.all_clusters().iter().filter_map(|pts| self.summarize(pts)).collect();
+        *cache = Some((self.seq, s.clone()));
+        s
+    }
+
+    /// Live clusters (cached like [`Self::summaries`]).
+    pub fn cluster_count(&self) -> usize {
+        self.summaries_cache
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .as_ref()
+            .filter(|(seq, _)| *seq == self.seq)
+            .map(|(_, s)| s.len())
+            .unwrap_or_else(|| self.summaries().len())
     }
 
     /// Cluster events since the last call.
