@@ -346,20 +346,7 @@ impl ArchiveWriter {
         frame_id: u64,
         stamp_ns: u64,
     ) -> bool {
-        let Some(tx) = &self.tx else { return false };
-        match tx.try_send(Job { geometry, stream_id, frame_id, stamp_ns }) {
-            Ok(()) => {
-                self.counters.queued.fetch_add(1, Ordering::Relaxed);
-                true
-            }
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                let n = self.counters.dropped_queue_full.fetch_add(1, Ordering::Relaxed) + 1;
-                if n.is_power_of_two() {
-                    warn!(dropped = n, "archive queue full: keyframe not archived");
-                }
-                false
-            }
-        }
+        self.enqueue(Job { geometry, stream_id, frame_id, stamp_ns }, false)
     }
 
     /// Queues a keyframe, waiting while the queue is full (offline tools and benchmarks, which
@@ -372,13 +359,40 @@ impl ArchiveWriter {
         frame_id: u64,
         stamp_ns: u64,
     ) -> bool {
+        self.enqueue(Job { geometry, stream_id, frame_id, stamp_ns }, true)
+    }
+
+    /// The queue bookkeeping of both: `queued` is raised before the send (the writer lowers it
+    /// when it takes the job, possibly before `send` returns) and restored when the send fails.
+    fn enqueue(&self, job: Job, wait: bool) -> bool {
         let Some(tx) = &self.tx else { return false };
         self.counters.queued.fetch_add(1, Ordering::Relaxed);
-        let ok = tx.send(Job { geometry, stream_id, frame_id, stamp_ns }).is_ok();
-        if !ok {
-            self.counters.queued.fetch_sub(1, Ordering::Relaxed);
+        let sent = if wait {
+            tx.send(job).map_err(|_| TrySendError::Disconnected(()))
+        } else {
+            tx.try_send(job).map_err(|e| match e {
+                TrySendError::Full(_) => TrySendError::Full(()),
+                TrySendError::Disconnected(_) => TrySendError::Disconnected(()),
+            })
+        };
+        match sent {
+            Ok(()) => true,
+            Err(e) => {
+                self.counters.queued.fetch_sub(1, Ordering::Relaxed);
+                if matches!(e, TrySendError::Full(())) {
+                    let n = self.counters.dropped_queue_full.fetch_add(1, Ordering::Relaxed) + 1;
+                    if n.is_power_of_two() {
+                        warn!(dropped = n, "archive queue full: keyframe not archived");
+                    }
+                } else {
+                    let n = self.counters.write_errors.fetch_add(1, Ordering::Relaxed) + 1;
+                    if n.is_power_of_two() {
+                        warn!(errors = n, "archive writer thread gone: keyframe not archived");
+                    }
+                }
+                false
+            }
         }
-        ok
     }
 
     /// The shared counters.

@@ -666,6 +666,9 @@ impl State {
         let outcomes = worker.poll();
         let stamp = now_ns();
         let vlm_on = self.vlm.is_some();
+        // A query's index in the active set, as events carry it.
+        let queries = self.queries.to_vec();
+        let query_index = |q: &str| queries.iter().position(|x| x == q).unwrap_or(0) as u32;
         for o in outcomes {
             if let Err(e) = &o.assessment {
                 debug!(cluster = o.summary.cluster_id, "cluster not assessed: {e}");
@@ -685,8 +688,14 @@ impl State {
                         jpeg: jpeg.clone(),
                     })));
                 }
-                let qi = self.queries.to_vec().iter().position(|q| *q == o.query).unwrap_or(0) as u32;
-                self.events_out.push(change_event(o.run_id, &o.query, qi, &o.summary, &v, stamp));
+                self.events_out.push(change_event(
+                    o.run_id,
+                    &o.query,
+                    query_index(&o.query),
+                    &o.summary,
+                    &v,
+                    stamp,
+                ));
                 debug!(cluster = o.summary.cluster_id, query = %o.query, state = ?v.state, by = v.decided_by, "verdict");
             }
             // Clusters the prefilter could not decide go to the VLM with their evidence.
@@ -739,19 +748,17 @@ impl State {
                 let threshold = self.cfg.change.threshold;
                 if let Some(v) =
                     self.verdicts.apply_vlm(r.run_id, &r.query, r.cluster_id, &r.answers, threshold)
-                    && let Some(a) = v.assessment.as_ref()
+                    && v.assessment.is_some()
+                    && let Some(s) = self.fusion.hypothesis(&r.query, r.cluster_id)
                 {
-                    let _ = a;
-                    let summary = self
-                        .fusion
-                        .hypotheses()
-                        .into_iter()
-                        .find(|(q, s, _)| *q == r.query && s.cluster_id == r.cluster_id)
-                        .map(|(_, s, _)| s);
-                    if let Some(s) = summary {
-                        let qi = self.queries.to_vec().iter().position(|q| *q == r.query).unwrap_or(0) as u32;
-                        self.events_out.push(change_event(r.run_id, &r.query, qi, &s, &v, stamp));
-                    }
+                    self.events_out.push(change_event(
+                        r.run_id,
+                        &r.query,
+                        query_index(&r.query),
+                        &s,
+                        &v,
+                        stamp,
+                    ));
                 }
             }
         }

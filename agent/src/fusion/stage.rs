@@ -198,6 +198,15 @@ impl FusionStage {
         out
     }
 
+    /// One object hypothesis of `query`, live or retired, when it passes the filter: what
+    /// [`Self::hypotheses`] holds for it, without summarising every other cluster.
+    pub fn hypothesis(&self, query: &str, cluster_id: u64) -> Option<ClusterSummary> {
+        let m = self.maps.get(query)?;
+        m.summary(cluster_id)
+            .or_else(|| m.retired.iter().find(|s| s.cluster_id == cluster_id).cloned())
+            .filter(|s| self.passes_filter(s))
+    }
+
     /// Voxel centroids of a live cluster of `query` (empty for retired or unknown clusters).
     pub fn cluster_voxels(&self, query: &str, cluster_id: u64) -> Vec<[f64; 3]> {
         self.maps.get(query).map_or_else(Vec::new, |m| m.cluster_voxels(cluster_id))
@@ -358,6 +367,8 @@ mod tests {
         assert!(!retired);
         assert!((s.centroid_m[2] - 1.5).abs() < 0.03, "{s:?}");
         assert!((s.mean_likelihood - 230.0 / 255.0).abs() < 1e-3);
+        assert_eq!(stage.hypothesis("trash", s.cluster_id).as_ref(), Some(s));
+        assert_eq!(stage.hypothesis("trash", s.cluster_id + 1000), None);
         // The same detection again is a duplicate; one for an unknown frame is unmatched.
         assert_eq!(stage.on_detection(&header, &payload, &queries, t0), Err(JoinReject::Duplicate));
         let other = DetectionHeader { frame_id: 99, ..header };
