@@ -131,6 +131,8 @@ struct State {
     vlm_refused: u64,
     /// Run log (MCAP); see the recording hooks at the end of this file.
     recorder: Recorder,
+    /// A stopped patrol's log is still open for the verdicts its stop produces.
+    post_run_log_open: bool,
     last_record_status: Instant,
     last_record_points: Instant,
     record_points_turn: usize,
@@ -196,6 +198,7 @@ impl State {
             events_out: Vec::new(),
             events_published: 0,
             events_failed: 0,
+            post_run_log_open: false,
             tracker: StreamTracker::new(cfg.ingest.max_tracked_streams),
             selector: KeyframeSelector::new(cfg.keyframes.clone()),
             reject_log: RateLimiter::new(Duration::from_secs_f64(cfg.ingest.reject_log_interval_s)),
@@ -514,6 +517,7 @@ impl State {
                     self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
                     self.fusion.reset();
                     info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, "run started");
+                    self.post_run_log_open = false;
                     self.recorder.start_run(self.run_info(&run));
                     (ControlResponse::Ok { message: format!("started {}", run.name), run: Some(run) }, None)
                 }
@@ -538,6 +542,13 @@ impl State {
                     info!(run = %run.name, keyframes = run.keyframes, "run stopped: {message}");
                     self.record_snapshot();
                     self.recorder.stop_run();
+                    // A patrol's log stays open until its verdicts are in (change_tick); a
+                    // baseline has nothing more to record.
+                    if run.kind == ipc_types::RunKind::Patrol && self.worker.is_some() {
+                        self.post_run_log_open = true;
+                    } else {
+                        self.recorder.finish_run();
+                    }
                     (ControlResponse::Ok { message, run: Some(run) }, None)
                 }
                 Err(e) => fail(e),
@@ -663,6 +674,13 @@ impl State {
             }
         }
         let Some(worker) = &self.worker else { return };
+        // Observed before polling: an idle worker has sent every outcome, so this poll drains
+        // them all (the same for the VLM below).
+        let change_idle = worker.idle() && self.pending_batches.is_empty();
+        let vlm_idle = self.vlm.as_ref().is_none_or(|v| {
+            let st = v.stats();
+            st.queue_depth == 0 && st.in_flight == 0
+        });
         let outcomes = worker.poll();
         let stamp = now_ns();
         let vlm_on = self.vlm.is_some();
@@ -761,6 +779,17 @@ impl State {
                     ));
                 }
             }
+        }
+        // Jobs queued in this tick keep the log open until they are answered.
+        let vlm_still_idle = self.vlm.as_ref().is_none_or(|v| {
+            let st = v.stats();
+            st.queue_depth == 0 && st.in_flight == 0
+        });
+        if self.post_run_log_open && change_idle && vlm_idle && vlm_still_idle && self.runs.active().is_none()
+        {
+            // Every verdict of the stopped patrol has been handed to the recorder.
+            self.post_run_log_open = false;
+            self.recorder.finish_run();
         }
     }
 

@@ -47,6 +47,10 @@ pub struct RecordConfig {
     pub map_points_max: usize,
     /// Forward log lines (as filtered by `RUST_LOG`) into the log.
     pub record_logs: bool,
+    /// Seconds a stopped run's file stays open for the verdicts, evidence and VLM exchanges
+    /// its stop produces; the agent finishes it earlier once the change filter and the VLM
+    /// queue are done with the run, and a new run finishes it at once.
+    pub post_run_grace_s: f64,
     /// Nice value of the recorder thread (0..=19): encoding and compression yield the CPU to
     /// the pipeline; the queue absorbs the backlog.
     pub thread_nice: i32,
@@ -71,6 +75,7 @@ impl Default for RecordConfig {
             map_points_interval_s: 10.0,
             map_points_max: 200_000,
             record_logs: true,
+            post_run_grace_s: 300.0,
             thread_nice: 10,
         }
     }
@@ -105,6 +110,9 @@ impl RecordConfig {
         }
         if self.depth_decimation == 0 || self.depth_decimation > 16 {
             return Err("record.depth_decimation must be in 1..=16".into());
+        }
+        if self.post_run_grace_s.is_nan() || self.post_run_grace_s < 0.0 {
+            return Err("record.post_run_grace_s must be >= 0".into());
         }
         let intervals = [self.status_interval_s, self.map_points_interval_s];
         if intervals.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {

@@ -84,6 +84,8 @@ pub struct RecordStats {
     pub channels: BTreeMap<String, ChannelStats>,
     /// Files opened (parts included).
     pub files_opened: u64,
+    /// Files finished (summary written).
+    pub files_finished: u64,
     /// Rotations at `max_file_bytes`.
     pub rotations: u64,
     /// Open, write, flush or finish failures.
@@ -104,7 +106,10 @@ pub struct RecordStats {
 
 enum Control {
     StartRun(Box<RunInfo>),
+    /// The run stopped: its file stays open for what the run's stop produces.
     StopRun,
+    /// Everything about the stopped run is in: finish its file.
+    FinishRun,
     Shutdown,
 }
 
@@ -281,10 +286,20 @@ impl Recorder {
         self.control(Control::StartRun(Box::new(info)));
     }
 
-    /// Finishes the run's file.
+    /// The run stopped. Its file stays open, for at most `record.post_run_grace_s`, for what
+    /// the stop still produces (the change filter's verdicts and evidence, VLM exchanges,
+    /// status, log lines); frames, detections, poses, maps and cluster snapshots are no longer
+    /// written into it (counted as `dropped_no_run`). [`Self::finish_run`] or the next
+    /// [`Self::start_run`] finishes the file earlier.
     pub fn stop_run(&self) {
         self.inner.run_active.store(false, Ordering::Relaxed);
         self.control(Control::StopRun);
+    }
+
+    /// Finishes the stopped run's file (after [`Self::stop_run`]): everything handed before
+    /// this call is written first.
+    pub fn finish_run(&self) {
+        self.control(Control::FinishRun);
     }
 
     /// A copy of the counters.
@@ -354,6 +369,8 @@ struct Worker {
     opts: FileOptions,
     file: Option<RunFile>,
     run: Option<(Box<RunInfo>, u64, u32)>,
+    /// Since when the open file's run has been stopped (post-run items only).
+    closing: Option<Instant>,
     dir_base: u64,
     last_flush: Instant,
     error_logs: u64,
@@ -373,6 +390,7 @@ impl Worker {
             opts,
             file: None,
             run: None,
+            closing: None,
             dir_base: 0,
             last_flush: Instant::now(),
             error_logs: 0,
@@ -417,15 +435,31 @@ impl Worker {
                 }
                 Some(Entry::Control(Control::StartRun(info))) => self.open(info),
                 Some(Entry::Control(Control::StopRun)) => {
-                    self.close();
-                    self.run = None;
+                    if self.file.is_some() {
+                        self.closing = Some(Instant::now());
+                    } else {
+                        self.run = None;
+                    }
                 }
+                Some(Entry::Control(Control::FinishRun)) => self.finish_stopped(),
                 Some(Entry::Item { stamp_ns, item, .. }) => self.write(&item, stamp_ns),
                 None => {}
+            }
+            if self.closing.is_some_and(|t| t.elapsed().as_secs_f64() >= self.cfg.post_run_grace_s) {
+                info!(grace_s = self.cfg.post_run_grace_s, "post-run grace over: run log finished");
+                self.finish_stopped();
             }
             if self.last_flush.elapsed() >= self.flush_every() {
                 self.flush();
             }
+        }
+    }
+
+    /// Finishes the file of a stopped run (nothing when the run is still going).
+    fn finish_stopped(&mut self) {
+        if self.closing.is_some() || self.file.is_none() {
+            self.close();
+            self.run = None;
         }
     }
 
@@ -439,6 +473,7 @@ impl Worker {
 
     fn open(&mut self, info: Box<RunInfo>) {
         self.close();
+        self.closing = None;
         let started = now_ns() / 1_000_000_000;
         self.run = Some((info, started, 0));
         self.open_part();
@@ -469,6 +504,7 @@ impl Worker {
             Ok(path) => {
                 let size = std::fs::metadata(&path).map_or(0, |m| m.len());
                 info!(file = %path.display(), bytes = size, "recording finished");
+                self.inner.lock().stats.files_finished += 1;
             }
             Err(e) => self.file_error("cannot finish the run file", &e),
         }
@@ -499,7 +535,15 @@ impl Worker {
 
     fn write(&mut self, item: &RecordItem, stamp_ns: u64) {
         let kind = item.kind();
-        if self.file.is_none() {
+        let post_run = matches!(
+            item,
+            RecordItem::Verdict(_)
+                | RecordItem::EvidenceImage(_)
+                | RecordItem::VlmExchange(_)
+                | RecordItem::Status(_)
+                | RecordItem::Log(_)
+        );
+        if self.file.is_none() || (self.closing.is_some() && !post_run) {
             self.inner.lock().stats.kinds.entry(kind).or_default().dropped_no_run += 1;
             return;
         }

@@ -351,3 +351,57 @@ fn damaged_files_give_reports_never_panics() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_stopped_run_keeps_its_file_for_post_run_verdicts_until_finished() {
+    let dir = tmp_dir("postrun");
+    let mut rec = Recorder::spawn(cfg(&dir)).unwrap();
+    rec.start_run(info());
+    rec.try_record(keyframe(1));
+    rec.stop_run();
+    // After the stop: the change filter's verdict and evidence belong to the run; a frame
+    // (between runs) does not.
+    rec.try_record(RecordItem::Verdict(Verdict {
+        cluster_id: 7,
+        query: "trash".into(),
+        likelihood: 0.8,
+        state: ChangeState::Changed,
+        prefilter_score: None,
+    }));
+    rec.try_record(keyframe(2));
+    rec.finish_run();
+    // Finished: nothing more goes into the file.
+    let late = RecordItem::Verdict(Verdict {
+        cluster_id: 8,
+        query: "trash".into(),
+        likelihood: 0.1,
+        state: ChangeState::Unchanged,
+        prefilter_score: None,
+    });
+    wait_until(|| rec.stats().files_finished >= 1);
+    rec.try_record(late);
+    rec.shutdown();
+    let st = rec.stats();
+    assert_eq!(st.kinds["keyframe"].written, 1);
+    assert_eq!(st.kinds["keyframe"].dropped_no_run, 1);
+    assert_eq!(st.kinds["verdict"].written, 1);
+    assert_eq!(st.kinds["verdict"].dropped_no_run, 1);
+    let files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let r = logs::check(&files[0]).unwrap();
+    assert!(r.ok(), "{r:?}");
+    assert_eq!(r.topics[topics::VERDICTS], 1);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_stopped_run_file_is_finished_after_the_grace_period() {
+    let dir = tmp_dir("grace");
+    let mut rec = Recorder::spawn(RecordConfig { post_run_grace_s: 0.2, ..cfg(&dir) }).unwrap();
+    rec.start_run(info());
+    rec.try_record(keyframe(1));
+    rec.stop_run();
+    wait_until(|| rec.stats().files_finished >= 1);
+    rec.shutdown();
+    let _ = std::fs::remove_dir_all(&dir);
+}
