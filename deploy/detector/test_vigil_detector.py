@@ -311,10 +311,15 @@ class Config(unittest.TestCase):
             {"detector": {"downscale": 0}},
             {"detector": {"frame_ring_frames": 100000}},
             {"detector": {"status_interval_s": -1.0}},
+            {"detector": {"service_prefix": "a b"}},
+            {"detector": {"service_prefix": "a//b"}},
+            {"detector": {"service_prefix": ""}},
+            {"detector": {"service_prefix": "vigil/\u00fc"}},
         ):
             with self.assertRaises(D.ConfigError, msg=str(bad)):
                 D.merge_config(bad)
         self.assertEqual(D.merge_config({"detector": {"status_interval_s": 1}})["detector"]["status_interval_s"], 1)
+        self.assertEqual(D.merge_config({"detector": {"service_prefix": "vigil/truck-7/"}})["detector"]["service_prefix"], "vigil/truck-7")
 
 
 class Models(unittest.TestCase):

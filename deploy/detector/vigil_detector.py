@@ -114,6 +114,14 @@ def merge_config(user):
                 raise ConfigError("%s.%s must be %s" % (section, key, want.__name__))
             cfg[section][key] = v
     d = cfg["detector"]
+    # The same rule as ipc_types::ServiceNames::new, so both sides accept the same prefixes.
+    prefix = d["service_prefix"].rstrip("/")
+    segments = prefix.split("/")
+    if not prefix or not all(seg and all(c.isascii() and (c.isalnum() or c in "_.-") for c in seg) for seg in segments):
+        raise ConfigError(
+            "invalid service prefix %r: use '/'-separated segments of [A-Za-z0-9_.-]" % d["service_prefix"]
+        )
+    d["service_prefix"] = prefix
     bounds = {
         "downscale": (1, 16),
         "frame_ring_frames": (1, 256),
