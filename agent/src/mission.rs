@@ -129,6 +129,8 @@ struct State {
     /// The VLM schedule, when a VLM is configured.
     vlm: Option<crate::vlm::Scheduler>,
     vlm_refused: u64,
+    /// VLM answers whose cluster the verdict table no longer holds.
+    vlm_orphaned: u64,
     /// Run log (MCAP); see the recording hooks at the end of this file.
     recorder: Recorder,
     /// A stopped patrol's log is still open for the verdicts its stop produces.
@@ -188,6 +190,7 @@ impl State {
         Self {
             vlm,
             vlm_refused: 0,
+            vlm_orphaned: 0,
             archive: None,
             archive_counters: None,
             worker,
@@ -471,6 +474,7 @@ impl State {
                 ("vlm_server_reachable", u64::from(st.server_reachable)),
                 ("vlm_median_latency_ms", st.median_latency_ms.unwrap_or(0)),
                 ("vlm_in_flight", st.in_flight as u64),
+                ("vlm_answers_orphaned", self.vlm_orphaned),
             ] {
                 counters.push(CounterEntry { name: name.into(), count: v });
             }
@@ -764,8 +768,23 @@ impl State {
                     })));
                 }
                 let threshold = self.cfg.change.threshold;
-                if let Some(v) =
+                let Some((v, changed)) =
                     self.verdicts.apply_vlm(r.run_id, &r.query, r.cluster_id, &r.answers, threshold)
+                else {
+                    // Its cluster is gone (verdict evicted, or assessed by an agent process
+                    // before a restart): the exchange is recorded above, the answer counted.
+                    self.vlm_orphaned += 1;
+                    debug!(cluster = r.cluster_id, run = r.run_id, "VLM answer for a cluster no longer held");
+                    continue;
+                };
+                self.recorder.try_record(RecordItem::Verdict(record::Verdict {
+                    cluster_id: r.cluster_id,
+                    query: r.query.clone(),
+                    likelihood: v.likelihood,
+                    state: v.state,
+                    prefilter_score: v.prefilter_score.is_finite().then_some(v.prefilter_score),
+                }));
+                if changed
                     && v.assessment.is_some()
                     && let Some(s) = self.fusion.hypothesis(&r.query, r.cluster_id)
                 {

@@ -173,7 +173,9 @@ impl VerdictTable {
         changed.then_some(v)
     }
 
-    /// Records the VLM's answers for a cluster; returns the verdict when the state changed.
+    /// Records the VLM's answers for a cluster; returns the updated verdict and whether its
+    /// state changed, or `None` for a cluster the table does not hold (evicted, or assessed by
+    /// an earlier agent process whose VLM jobs were reloaded after a restart).
     pub fn apply_vlm(
         &mut self,
         run_id: u64,
@@ -181,7 +183,7 @@ impl VerdictTable {
         cluster_id: u64,
         answers: &[Option<bool>],
         threshold: f32,
-    ) -> Option<Verdict> {
+    ) -> Option<(Verdict, bool)> {
         let v = self.map.get_mut(&(run_id, query.to_owned(), cluster_id))?;
         let answered = answers.iter().filter(|a| a.is_some()).count() as u32;
         let yes = answers.iter().filter(|a| **a == Some(true)).count() as u32;
@@ -196,7 +198,7 @@ impl VerdictTable {
             v.state = if v.likelihood >= threshold { ChangeState::Changed } else { ChangeState::Unchanged };
             v.decided_by = "vlm";
         }
-        (before != v.state).then(|| v.clone())
+        Some((v.clone(), before != v.state))
     }
 
     /// Fills a status entry's verdict fields.
@@ -298,7 +300,10 @@ mod tests {
         // With a VLM configured an uncertain cluster waits for it, then the votes decide.
         let v = t.apply(&outcome(2, 20, Prefilter::Unknown, 0.2), &cfg, true).unwrap();
         assert_eq!(v.state, ChangeState::Unverified);
-        let v = t.apply_vlm(5, "trash", 2, &[Some(true), Some(true), None, Some(false)], 0.5).unwrap();
+        let (v, changed) =
+            t.apply_vlm(5, "trash", 2, &[Some(true), Some(true), None, Some(false)], 0.5).unwrap();
+        assert!(changed);
+        assert!(t.apply_vlm(5, "trash", 99, &[Some(true)], 0.5).is_none(), "unknown cluster");
         assert_eq!((v.state, v.vlm_votes, v.decided_by), (ChangeState::Changed, [2, 3], "vlm"));
         assert!((v.likelihood - 2.0 / 3.0).abs() < 1e-6);
         assert!(t.needs_assessment(5, "trash", &summary(2, 30)));
