@@ -44,7 +44,7 @@ fn finite(run: &[([f64; 3], f32)]) -> impl Iterator<Item = &([f64; 3], f32)> {
     run.iter().filter(|(p, _)| p.iter().all(|v| v.is_finite()))
 }
 
-/// Runs resolved to a slot, waiting to be applied: a FIFO of at most [`AHEAD`].
+/// Runs resolved to a slot, waiting to be applied: a FIFO of at most `AHEAD`.
 #[derive(Default)]
 struct Pending {
     ring: [(u32, usize, usize); AHEAD],
@@ -260,7 +260,7 @@ impl VoxelMap {
     ///
     /// Consecutive points (neighbouring pixels of a mask row) mostly fall into the same voxel,
     /// so each run of equal keys costs one lookup. A run whose voxel is found (or created)
-    /// waits [`AHEAD`] runs before its points are added, its voxel prefetched meanwhile: the
+    /// waits `AHEAD` runs before its points are added, its voxel prefetched meanwhile: the
     /// first touch of a voxel in a keyframe is a cache miss, and this overlaps them. Runs are
     /// still applied in order and their points one by one (and all pending runs before an
     /// eviction), so every sum, counter and eviction is exactly that of a per-point update.

@@ -4,7 +4,7 @@
 //! The pipeline hands owned [`RecordItem`]s to a [`Recorder`] with the non-blocking
 //! [`Recorder::try_record`]; the recorder's own thread encodes them ([`channels`]: Foxglove
 //! well-known protobuf schemas where one exists, JSON + jsonschema otherwise), compresses
-//! (zstd, on that thread only) and writes ([`file`]). Bounds and their policies: see
+//! (zstd, on that thread only) and writes ([`file`](mod@file)). Bounds and their policies: see
 //! [`recorder`]. [`logs`] checks and recovers files; [`log_layer`] forwards log lines.
 //!
 //! `record` reads what the stages publish; no stage imports it.
