@@ -3,11 +3,12 @@
 #   1. a recorded run (sensor world:office:change1 + simulated detector + agent with queries,
 #      baseline run started and stopped with the `vigil` CLI) decodes on every channel with
 #      the Python reference readers (tests/interop/mcap_check.py finished);
-#   2. `mcap doctor` (mcap-cli) reports no problem on it, when the tool is installed;
+#   2. tests/interop/mcap_doctor.py (a Python port of `mcap doctor` with the spec's structural
+#      rules) reports no error on it, and so does `mcap doctor` (mcap-cli) when installed;
 #   3. a second run whose agent is SIGKILLed: NonSeekingReader reads exactly the messages of
 #      the closed chunks (as counted by `vigil logs check --json`), `vigil logs recover`
-#      rewrites it, and the recovered file reads whole with a seeking reader (and passes
-#      `mcap doctor` when installed).
+#      rewrites it, and the recovered file reads whole with a seeking reader and passes
+#      mcap_doctor.py (and `mcap doctor` when installed).
 # Usage: mcap_interop.sh PYTHON BIN_DIR
 set -euo pipefail
 py=$1
@@ -54,15 +55,31 @@ record() {
   fi
 }
 
+# doctor FILE: tests/interop/mcap_doctor.py (our port of `mcap doctor` plus the spec's structural
+# rules) always, and the real `mcap doctor` too when installed; no error allowed, warnings printed.
 doctor() {
+  local out status=0
+  out=$("$py" tests/interop/mcap_doctor.py "$1" 2>&1) || status=$?
+  # Warnings, then errors, then the summary line: the first 30 and the last 5 lines (awk reads
+  # everything, so no SIGPIPE under pipefail).
+  printf '%s\n' "$out" | awk '{ l[NR] = $0 } END { for (i = 1; i <= NR; i++)
+    if (i <= 30 || i > NR - 5) print "  " l[i]; else if (i == 31) print "  ... " (NR - 35) " lines left out" }'
+  if ((status != 0)); then
+    echo "mcap interop: FAIL: mcap_doctor.py $(basename "$1") (status $status)" >&2
+    return 1
+  fi
+  echo "mcap interop: mcap_doctor.py $(basename "$1") OK"
   if [[ -n "$mcap_tool" ]]; then
-    local out
     out=$("$mcap_tool" doctor "$1" 2>&1) || { printf '%s\n' "$out"; echo "mcap interop: FAIL: mcap doctor $1" >&2; return 1; }
     printf '%s\n' "$out" | tail -3
     echo "mcap interop: mcap doctor $(basename "$1") OK"
   else
-    echo "mcap interop: mcap doctor skipped (mcap-cli not installed; set VIGIL_MCAP_CLI)"
+    echo "mcap interop: the real mcap doctor not run (mcap-cli not installed; set VIGIL_MCAP_CLI)"
   fi
+}
+
+info() {
+  if [[ -n "$mcap_tool" ]]; then "$mcap_tool" info "$1"; else "$py" tests/interop/mcap_info.py "$1"; fi
 }
 
 echo "mcap interop: recording a finished run"
@@ -72,7 +89,7 @@ kill -TERM "$agent_pid" "$detector_pid"
 wait "$agent_pid" || { echo "mcap interop: FAIL: agent exit status $?" >&2; exit 1; }
 finished=$(ls "$work"/a/*.mcap)
 "$bin/vigil" logs check "$finished"
-if [[ -n "$mcap_tool" ]]; then "$mcap_tool" info "$finished"; else "$py" tests/interop/mcap_info.py "$finished"; fi
+info "$finished"
 "$py" tests/interop/mcap_check.py finished "$finished"
 doctor "$finished"
 
@@ -94,5 +111,6 @@ expected=$( ("$bin/vigil" logs check --json "$crashed" 2>/dev/null || true) |
 "$py" tests/interop/mcap_check.py crashed "$crashed" "$expected"
 "$bin/vigil" logs recover "$crashed" -o "$work/recovered.mcap"
 "$py" tests/interop/mcap_check.py recovered "$work/recovered.mcap"
+info "$work/recovered.mcap"
 doctor "$work/recovered.mcap"
 echo "mcap interop: OK"
