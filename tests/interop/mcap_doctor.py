@@ -2,7 +2,9 @@
 """Independent structural validator of MCAP files: a Python port of `mcap doctor`.
 
 The official `mcap doctor` (Go, github.com/foxglove/mcap go/cli/mcap/cmd/doctor.go) cannot be
-installed on this machine, so this is a port of its checks (read from that file), plus the
+installed on this machine, so this is a port of its checks (read from two versions of that
+file: the later one adds the data section and summary CRCs and counts messages outside
+chunks per channel; the messages below are its messages), plus the
 structural rules of the MCAP specification that doctor leaves out (tagged "spec"). The file is
 parsed here record by record (opcode, length, fields); the `mcap` Python package is not used
 for reading, only `zstandard` and `lz4` (its dependencies) to decompress chunks.
@@ -32,8 +34,13 @@ Checks (every one reports an error unless marked warning):
     - Chunk Index: several for one chunk; the offset does not hold a chunk; chunk_length,
       message start/end time, compression, compressed and uncompressed size != the chunk's;
       channels (and their schemas) of indexed chunks not repeated in the summary section
+      (doctor also demands a summary record for schema 0, which means "no schema" and has no
+      record; that case is left out here)
     - Statistics: several records; message count, per-channel message counts, message
       start/end time != the file's
+    - DataEnd data_section_crc (when not 0) != CRC32 of the file up to the DataEnd record;
+      Footer summary_crc (when not 0) != CRC32 from the first record after DataEnd (the
+      Footer when none) through Footer.summary_offset_start
   spec (beyond doctor):
     - the trailing magic after the Footer, nothing after it; Header the first record only
     - records in the wrong section (e.g. a Chunk Index in the data section, a Message in the
@@ -45,7 +52,6 @@ Checks (every one reports an error unless marked warning):
       chunks have one (error) or when there is no chunk index at all (warning)
     - Statistics schema, channel, attachment, metadata and chunk counts; a count for a channel
       without messages
-    - DataEnd data_section_crc (when not 0) = CRC32 of the file up to the DataEnd record
     - Footer summary_start = the first record after DataEnd (0 when none), summary_offset_start
       = the first Summary Offset record (0 when none), summary_crc (when not 0)
     - every Summary Offset group: in the summary section, on record boundaries, only records
@@ -516,7 +522,6 @@ class Doctor:
                 self.min_log, self.max_log = min(self.min_log, t), max(self.max_log, t)
                 self.message_count += 1
                 self.counts["messages"] += 1
-                # spec: statistics count every message per channel (doctor counts only chunked ones)
                 self.channel_counts[cid] = self.channel_counts.get(cid, 0) + 1
             elif op == OP_CHUNK:
                 self.counts["chunks"] += 1
@@ -528,7 +533,7 @@ class Doctor:
                 if outside_chunk:
                     self.warn("Message index in file has message records outside chunks. Indexed readers will miss these messages.")
                 if last_chunk is None:
-                    self.error("Message index found but no chunk before it")
+                    self.error("Message index for channel %d found before a chunk record" % rec["channel_id"])
                 else:
                     cid = rec["channel_id"]
                     if cid in last_chunk_mi:
@@ -669,7 +674,7 @@ class Doctor:
             return
         crc = zlib.crc32(self.buf[:off])
         if crc != data_end["data_section_crc"]:
-            self.error("DataEnd.data_section_crc %x != %x, the CRC32 of the %d bytes before DataEnd" % (data_end["data_section_crc"], crc, off), "spec")
+            self.error("Data section CRC mismatch: %x != %x" % (data_end["data_section_crc"], crc))
 
     def check_footer(self, footer, footer_off, data_end_off, summary_records):
         ss, sos = footer["summary_start"], footer["summary_offset_start"]
@@ -688,7 +693,7 @@ class Doctor:
             start = ss if ss != 0 else footer_off
             crc = zlib.crc32(self.buf[start:footer_off + 9 + 16])
             if crc != footer["summary_crc"]:
-                self.error("Footer.summary_crc %x != %x, the CRC32 from offset %d through Footer.summary_offset_start" % (footer["summary_crc"], crc, start), "spec")
+                self.error("Summary CRC mismatch: %x != %x" % (footer["summary_crc"], crc))
         # summary offset groups
         by_off = {r[0]: r for r in summary_records}
         grouped = {}

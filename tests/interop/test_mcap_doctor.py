@@ -115,7 +115,7 @@ class Corruptions(unittest.TestCase):
         errs = messages(doctor(buf))
         self.assertTrue(any(e.startswith("invalid CRC:") for e in errs), errs)
         # the data section CRC sees it too
-        self.assertTrue(any(e.startswith("DataEnd.data_section_crc") for e in errs), errs)
+        self.assertTrue(any(e.startswith("Data section CRC mismatch") for e in errs), errs)
 
     def test_flipped_byte_in_zstd_chunk_is_reported(self):
         buf = build(CompressionType.ZSTD)
@@ -150,7 +150,7 @@ class Corruptions(unittest.TestCase):
         struct.pack_into("<Q", buf, off + 9, count + 1)
         errs = messages(doctor(buf))
         self.assertIn("Statistics has message count %d, but actual number of messages is %d" % (count + 1, count), errs)
-        self.assertTrue(any(e.startswith("Footer.summary_crc") for e in errs), errs)
+        self.assertTrue(any(e.startswith("Summary CRC mismatch") for e in errs), errs)
 
     def test_wrong_statistics_chunk_count(self):
         buf = build()
@@ -259,7 +259,8 @@ class Corruptions(unittest.TestCase):
         self.assertTrue(any(e.startswith("Two channel records with same ID 1 but different topics") for e in errs), errs)
 
     def test_doctor_only_leaves_out_spec_checks(self):
-        buf = build(CompressionType.NONE)
+        # without a data section CRC, which doctor would check
+        buf = build(CompressionType.NONE, data_crcs=False)
         off, _, _ = first(buf, md.OP_MESSAGE_INDEX)
         pos = off + 9 + 2 + 4 + 8
         (moff,) = struct.unpack_from("<Q", buf, pos)
