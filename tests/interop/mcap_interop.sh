@@ -6,7 +6,8 @@
 #   2. tests/interop/mcap_doctor.py (a Python port of `mcap doctor` with the spec's structural
 #      rules) reports no error on it, and so does `mcap doctor` (mcap-cli) when installed;
 #   3. a second run whose agent is SIGKILLed: NonSeekingReader reads exactly the messages of
-#      the closed chunks (as counted by `vigil logs check --json`), `vigil logs recover`
+#      the closed chunks (as counted by `vigil logs check --json`), mcap_doctor.py reports
+#      errors on it, `vigil logs recover`
 #      rewrites it, and the recovered file reads whole with a seeking reader and passes
 #      mcap_doctor.py (and `mcap doctor` when installed).
 # Usage: mcap_interop.sh PYTHON BIN_DIR
@@ -109,6 +110,14 @@ fi
 expected=$( ("$bin/vigil" logs check --json "$crashed" 2>/dev/null || true) |
   "$py" -c 'import json,sys; print(json.load(sys.stdin)["messages"])')
 "$py" tests/interop/mcap_check.py crashed "$crashed" "$expected"
+# The doctor must see the crash too (an unfinished chunk, no DataEnd, no Footer).
+status=0
+out=$("$py" tests/interop/mcap_doctor.py "$crashed" 2>&1) || status=$?
+printf '%s\n' "$out" | tail -4 | sed 's/^/  /'
+if ((status != 1)); then
+  echo "mcap interop: FAIL: mcap_doctor.py exits $status (not 1) on the killed agent's file" >&2
+  exit 1
+fi
 "$bin/vigil" logs recover "$crashed" -o "$work/recovered.mcap"
 "$py" tests/interop/mcap_check.py recovered "$work/recovered.mcap"
 info "$work/recovered.mcap"
