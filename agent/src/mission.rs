@@ -134,6 +134,11 @@ struct State {
     last_record_status: Instant,
     last_record_points: Instant,
     record_points_turn: usize,
+    /// A stopped patrol's log stays open until its change verdicts are in, at most until this
+    /// instant (`record.post_run_s`); see [`State::record_post_run`].
+    record_stop_at: Option<Instant>,
+    /// The change filter was seen idle on the previous tick (see `record_post_run`).
+    record_idle_seen: bool,
 }
 
 impl State {
@@ -208,6 +213,8 @@ impl State {
             last_record_status: Instant::now(),
             last_record_points: Instant::now(),
             record_points_turn: 0,
+            record_stop_at: None,
+            record_idle_seen: false,
             cfg,
             names,
         }
@@ -514,6 +521,7 @@ impl State {
                     self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
                     self.fusion.reset();
                     info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, "run started");
+                    self.record_stop_at = None;
                     self.recorder.start_run(self.run_info(&run));
                     (ControlResponse::Ok { message: format!("started {}", run.name), run: Some(run) }, None)
                 }
@@ -537,7 +545,14 @@ impl State {
                     }
                     info!(run = %run.name, keyframes = run.keyframes, "run stopped: {message}");
                     self.record_snapshot();
-                    self.recorder.stop_run();
+                    if run.kind == ipc_types::RunKind::Patrol && self.recorder.recording() {
+                        // The verdicts and evidence of the assessment queued above belong in
+                        // this run's log: it is finished once they are in (record_post_run).
+                        let grace = Duration::from_secs_f64(self.cfg.record.post_run_s);
+                        self.record_stop_at = Some(Instant::now() + grace);
+                    } else {
+                        self.recorder.stop_run();
+                    }
                     (ControlResponse::Ok { message, run: Some(run) }, None)
                 }
                 Err(e) => fail(e),
@@ -961,6 +976,9 @@ pub fn run(
     let mut state = State::new(cfg, names.clone());
     info!(prefix = names.prefix(), version = crate::VERSION, "agent ready");
     ready(&names);
+    // Under systemd (Type=notify): ready now; the loop's tick feeds the watchdog.
+    let mut notifier = crate::notify::Notifier::from_env();
+    notifier.ready(&format!("ready on {}", names.prefix()));
 
     let mut last_cleanup = Instant::now();
     let mut on_event = |id: WaitSetAttachmentId<Ipc>| {
@@ -985,6 +1003,9 @@ pub fn run(
             let now = Instant::now();
             state.maybe_status_line(now);
             state.record_tick(now);
+            // Only a loop that gets here pings: a stuck stage stops the pings and systemd's
+            // WatchdogSec restarts the agent.
+            notifier.tick(now, || status_line(&state.status()));
             // A crashed peer (SIGKILLed sensor) leaves resources behind; clean them while
             // running so its slots are freed promptly.
             if now.duration_since(last_cleanup) >= Duration::from_secs(2) {
@@ -1015,6 +1036,7 @@ pub fn run(
     // Final drain of control so a client waiting on a last request is not left hanging.
     ports.serve_control(&mut state);
     let status = state.status();
+    notifier.stopping(&format!("stopping ({reason})"));
     info!(reason, "agent stopping; final status: {}", status_line(&status));
     // Shutdown ladder, last rung: the run log is finished (summary written) before exit.
     state.record_snapshot();
@@ -1083,7 +1105,39 @@ impl State {
     }
 
     /// Periodic status, clusters and map points.
+    /// Finishes a stopped patrol's log once the change filter has nothing left for it (no
+    /// batch waiting or running, no VLM job held, seen on two consecutive ticks so outcomes sent
+    /// just before the worker went idle are polled first), or at `record.post_run_s`.
+    fn record_post_run(&mut self, now: Instant) {
+        let Some(deadline) = self.record_stop_at else { return };
+        let change_idle =
+            self.pending_batches.is_empty() && self.worker.as_ref().is_none_or(ChangeWorker::idle);
+        let vlm_idle = self.vlm.as_ref().is_none_or(|v| {
+            let s = v.stats();
+            s.queue_depth == 0 && s.results_waiting == 0
+        });
+        let idle = change_idle && vlm_idle;
+        if idle && !self.record_idle_seen {
+            self.record_idle_seen = true;
+            return;
+        }
+        self.record_idle_seen = idle;
+        if idle || now >= deadline {
+            if !idle {
+                warn!(
+                    post_run_s = self.cfg.record.post_run_s,
+                    "run log finished before the change filter was done: later verdicts are not in it"
+                );
+            }
+            self.record_stop_at = None;
+            self.record_idle_seen = false;
+            self.record_snapshot();
+            self.recorder.stop_run();
+        }
+    }
+
     fn record_tick(&mut self, now: Instant) {
+        self.record_post_run(now);
         if !self.recorder.recording() {
             return;
         }

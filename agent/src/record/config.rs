@@ -50,6 +50,11 @@ pub struct RecordConfig {
     /// Nice value of the recorder thread (0..=19): encoding and compression yield the CPU to
     /// the pipeline; the queue absorbs the backlog.
     pub thread_nice: i32,
+    /// A patrol's log stays open after StopRun until the change filter has decided (and the
+    /// VLM answered) about the clusters queued at the stop, so its verdicts and evidence
+    /// images are in it; at most this many seconds, then it is finished anyway (later
+    /// verdicts are counted as outside a run).
+    pub post_run_s: f64,
 }
 
 impl Default for RecordConfig {
@@ -72,6 +77,7 @@ impl Default for RecordConfig {
             map_points_max: 200_000,
             record_logs: true,
             thread_nice: 10,
+            post_run_s: 120.0,
         }
     }
 }
@@ -112,6 +118,9 @@ impl RecordConfig {
         }
         if !(0..=19).contains(&self.thread_nice) {
             return Err("record.thread_nice must be in 0..=19".into());
+        }
+        if !(self.post_run_s.is_finite() && (0.0..=3600.0).contains(&self.post_run_s)) {
+            return Err("record.post_run_s must be in 0..=3600".into());
         }
         if self.map_points_max == 0 {
             return Err("record.map_points_max must be > 0".into());

@@ -269,6 +269,18 @@ fn read_full(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
     Ok(n)
 }
 
+/// Visits every readable record of `path` in file order — chunk contents flattened, the
+/// summary section skipped — as far as the file is intact (a truncated or damaged file yields
+/// the records before the damage). Returns the check report; its `problem` says where and why
+/// reading stopped. Readers of run logs (`vigil report`) use this instead of the indexed
+/// reader so that a crashed agent's log reads too.
+pub fn for_each_record(
+    path: &Path,
+    f: impl FnMut(Record<'_>) -> Result<(), LogsError>,
+) -> Result<CheckReport, LogsError> {
+    walk(path, f)
+}
+
 /// Checks a run log's integrity.
 pub fn check(path: &Path) -> Result<CheckReport, LogsError> {
     walk(path, |_| Ok(()))

@@ -30,6 +30,39 @@ pub enum Command {
     Demo(DemoArgs),
     /// Check or recover run logs (MCAP).
     Logs(LogsArgs),
+    /// Build a self-contained HTML report of a run from its MCAP log.
+    Report(ReportArgs),
+}
+
+/// `vigil report`.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// The run's MCAP log (a truncated one is read up to its damage).
+    pub file: PathBuf,
+    /// The HTML file to write.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Ground truth, for the ROC: `vigil demo`'s clusters.json, or {"QUERY/CLUSTER_ID": true|false}.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+    /// Evidence images embedded, at most (changed clusters first).
+    #[arg(long, default_value_t = 200)]
+    pub max_images: usize,
+    /// Evidence images embedded per changed or unverified cluster, at most.
+    #[arg(long, default_value_t = 5)]
+    pub max_images_per_cluster: usize,
+    /// Evidence images embedded per unchanged cluster, at most.
+    #[arg(long, default_value_t = 1)]
+    pub max_images_per_unchanged: usize,
+    /// MiB of embedded images, at most.
+    #[arg(long, default_value_t = 24)]
+    pub max_image_mib: u64,
+    /// Unchanged clusters listed (the most likely to have changed first).
+    #[arg(long, default_value_t = 50)]
+    pub max_unchanged: usize,
+    /// Print a JSON summary instead of text.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `vigil logs`.

@@ -208,8 +208,17 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     println!("  output: {}", out.display());
 
     let data_s = data.to_string_lossy().into_owned();
-    let mut agent_args =
-        vec!["--prefix", prefix.as_str(), "--status-interval", "5", "--data-dir", data_s.as_str()];
+    let mcap_s = out.join("mcap").to_string_lossy().into_owned();
+    let mut agent_args = vec![
+        "--prefix",
+        prefix.as_str(),
+        "--status-interval",
+        "5",
+        "--data-dir",
+        data_s.as_str(),
+        "--record-dir",
+        mcap_s.as_str(),
+    ];
     let (url, model);
     if let Some(u) = &args.vlm_url {
         url = u.clone();

@@ -4,6 +4,7 @@ mod cli;
 mod demo;
 mod logs;
 mod queries;
+mod report;
 mod run;
 mod status;
 
@@ -18,6 +19,7 @@ fn main() {
         cli::Command::Queries(a) => queries::run(&args.prefix, a),
         cli::Command::Demo(a) => demo::run(a),
         cli::Command::Logs(a) => logs::run(a),
+        cli::Command::Report(a) => report::run(a),
     };
     if let Err(e) = result {
         eprintln!("vigil: error: {e:#}");
