@@ -1072,7 +1072,9 @@ impl State {
     }
 
     fn record_keyframe(&self, header: &FrameHeader, frame: &ValidFrame, payload: &[u8], index: u64) {
-        if self.recorder.recording() {
+        // Not while a stopped patrol's log waits for its verdicts (record_post_run): frames
+        // after the stop belong to no run.
+        if self.recorder.recording() && self.record_stop_at.is_none() {
             let kf = KeyframeRecord::from_frame(header, frame, payload, index);
             self.recorder.try_record(RecordItem::Keyframe(Box::new(kf)));
         }

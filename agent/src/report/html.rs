@@ -172,9 +172,10 @@ fn card(out: &mut String, c: &Cluster, budget: &mut Budget, per_cluster: usize) 
 }
 
 fn roc_svg(out: &mut String, r: &Roc, actual: Option<(f64, f64)>) {
-    let (w, m) = (360.0, 40.0);
-    let s = w - 2.0 * m;
-    let x = |f: f64| m + f * s;
+    // Room on the left for the tick labels and the rotated axis title.
+    let (w, m, ml) = (380.0, 40.0, 60.0);
+    let s = w - m - ml;
+    let x = |f: f64| ml + f * s;
     let y = |t: f64| w - m - t * s;
     let _ = write!(
         out,
@@ -233,11 +234,11 @@ fn roc_svg(out: &mut String, r: &Roc, actual: Option<(f64, f64)>) {
     let _ = write!(
         out,
         "<text x=\"{}\" y=\"{}\" font-size=\"12\" text-anchor=\"middle\">false-positive rate (1 − specificity)</text>\
-         <text x=\"12\" y=\"{}\" font-size=\"12\" text-anchor=\"middle\" transform=\"rotate(-90 12 {})\">true-positive rate (sensitivity)</text></svg>",
-        w / 2.0,
+         <text x=\"14\" y=\"{}\" font-size=\"12\" text-anchor=\"middle\" transform=\"rotate(-90 14 {})\">true-positive rate (sensitivity)</text></svg>",
+        x(0.5),
         w - 6.0,
-        w / 2.0,
-        w / 2.0
+        y(0.5),
+        y(0.5)
     );
 }
 
@@ -378,6 +379,13 @@ pub fn render(log: &RunLog, truth: Option<(usize, usize)>, opts: &ReportOptions)
         notes.push(format!(
             "{} hypotheses of earlier status snapshots were merged into others as the map grew, without a verdict: left out.",
             log.superseded
+        ));
+    }
+    if !log.recorder_drops.is_empty() {
+        let list: Vec<String> = log.recorder_drops.iter().map(|(k, v)| format!("{} {v}", esc(k))).collect();
+        notes.push(format!(
+            "The recorder dropped report material at its bounds (so some clusters lack images or verdicts here): {}.",
+            list.join(", ")
         ));
     }
     if log.images_not_held > 0 {

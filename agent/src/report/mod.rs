@@ -230,6 +230,8 @@ pub struct RunLog {
     /// Hypotheses an earlier status listed that later ones did not (merged into others as
     /// the map grew) and that never got a verdict: left out.
     pub superseded: u64,
+    /// Non-zero recorder drop counters of the report's channels, from the last status.
+    pub recorder_drops: BTreeMap<String, u64>,
 }
 
 impl RunLog {
@@ -383,6 +385,14 @@ impl Reader<'_> {
             }
         }
         self.log.clusters_total = v["clusters_total"].as_u64();
+        if let Some(counters) = v["counters"].as_array() {
+            self.log.recorder_drops = counters
+                .iter()
+                .filter_map(|c| Some((c["name"].as_str()?, c["count"].as_u64()?)))
+                .filter(|(name, n)| *n > 0 && is_report_drop(name))
+                .map(|(name, n)| (name.to_owned(), n))
+                .collect();
+        }
         // A snapshot of another run (the agent's current-or-last run changed) says nothing here.
         let run_id = self.log.header.as_ref().and_then(|h| h.get("run_id").parse::<u64>().ok());
         if let (Some(a), Some(b)) = (run_id, v["run"]["run_id"].as_u64())
@@ -460,6 +470,20 @@ impl Reader<'_> {
         c.images.push(jpeg.to_vec());
         self.held_bytes += jpeg.len() as u64;
     }
+}
+
+/// Recorder counters that mean material of this report was lost (see `record::recorder`).
+fn is_report_drop(name: &str) -> bool {
+    let kinds = ["evidence", "verdict", "status", "vlm"];
+    let kind = kinds.iter().any(|k| {
+        name.strip_prefix("record_")
+            .and_then(|r| r.strip_prefix(k))
+            .is_some_and(|r| r.starts_with("_dropped_") || r == "_encode_errors")
+    });
+    let topic = [topics::EVIDENCE, topics::VERDICTS, topics::STATUS, topics::VLM]
+        .iter()
+        .any(|t| name == format!("record_topic{}_dropped_budget", t.replace('/', "_")));
+    kind || topic
 }
 
 /// A JPEG starts with SOI (`FF D8`); anything else would show as a broken image.

@@ -58,7 +58,11 @@ fn status(clusters: serde_json::Value) -> Encoded {
         sequence: 0,
         data: serde_json::to_vec(&json!({
             "queries": [1, ["trash", "small items"]], "run": {"run_id": 9},
-            "clusters": clusters, "clusters_total": 3
+            "clusters": clusters, "clusters_total": 3,
+            "counters": [{"name": "record_evidence_dropped_queue", "count": 4},
+                         {"name": "record_keyframe_dropped_queue", "count": 9},
+                         {"name": "record_verdict_dropped_no_run", "count": 0},
+                         {"name": "record_topic_vigil_evidence_dropped_budget", "count": 2}]
         }))
         .unwrap(),
         bulky: false,
@@ -162,6 +166,11 @@ fn reads_verdicts_status_and_evidence() {
     assert_eq!(s1.prefilter_score, None, "null (NaN) in the status");
     assert_eq!(log.undecodable.get(topics::VERDICTS), Some(&1));
     assert_eq!(log.clusters_total, Some(3));
+    let drops: Vec<(&str, u64)> = log.recorder_drops.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+    assert_eq!(
+        drops,
+        [("record_evidence_dropped_queue", 4), ("record_topic_vigil_evidence_dropped_budget", 2)]
+    );
 }
 
 #[test]
