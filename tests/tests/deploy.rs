@@ -4,6 +4,8 @@
 //! READY=1 once up, WATCHDOG=1 at half of WATCHDOG_USEC, STOPPING=1 on SIGTERM.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use std::io::Write as _;
+
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -93,7 +95,11 @@ fn verify(files: &[PathBuf]) -> (bool, String) {
 #[test]
 fn units_pass_systemd_analyze_verify() {
     if Command::new("systemd-analyze").arg("--version").stdout(Stdio::null()).status().is_err() {
-        eprintln!("\n*** SKIP units_pass_systemd_analyze_verify: systemd-analyze is not installed ***\n");
+        // Straight to stderr: the test harness captures eprintln! unless --nocapture.
+        let _ = writeln!(
+            std::io::stderr(),
+            "\n*** SKIP units_pass_systemd_analyze_verify: systemd-analyze is not installed ***\n"
+        );
         return;
     }
     let dir = TmpDir::new("units");

@@ -8,6 +8,8 @@
 //! `VIGIL_REPORT_SCREENSHOT=FILE` keeps a copy of the screenshot.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use std::io::Write as _;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -180,7 +182,9 @@ fn report_of_a_recorded_run_renders_in_chromium() {
         if std::env::var("VIGIL_REQUIRE_CHROMIUM").is_ok_and(|v| v == "1") {
             panic!("chromium is not installed and VIGIL_REQUIRE_CHROMIUM=1");
         }
-        eprintln!(
+        // Straight to stderr: the test harness captures eprintln! unless --nocapture.
+        let _ = writeln!(
+            std::io::stderr(),
             "\n*** SKIP the headless Chromium check: no `chromium` on PATH (apt-get install chromium) ***\n"
         );
         return;

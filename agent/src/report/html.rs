@@ -375,6 +375,12 @@ pub fn render(log: &RunLog, truth: Option<(usize, usize)>, opts: &ReportOptions)
             log.clusters.len()
         ));
     }
+    if log.clusters_not_tracked > 0 {
+        notes.push(format!(
+            "More than {} clusters: {} messages about further ones were not read (report bound).",
+            opts.max_clusters, log.clusters_not_tracked
+        ));
+    }
     if log.superseded > 0 {
         notes.push(format!(
             "{} hypotheses of earlier status snapshots were merged into others as the map grew, without a verdict: left out.",

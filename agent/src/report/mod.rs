@@ -56,6 +56,8 @@ pub struct ReportOptions {
     pub max_changed: usize,
     /// Characters of the configuration text shown.
     pub max_config_chars: usize,
+    /// Clusters tracked while reading, at most (later new ones are counted, not reported).
+    pub max_clusters: usize,
 }
 
 impl Default for ReportOptions {
@@ -70,6 +72,7 @@ impl Default for ReportOptions {
             max_unverified: 200,
             max_changed: 1000,
             max_config_chars: 64 * 1024,
+            max_clusters: 100_000,
         }
     }
 }
@@ -232,6 +235,8 @@ pub struct RunLog {
     pub superseded: u64,
     /// Non-zero recorder drop counters of the report's channels, from the last status.
     pub recorder_drops: BTreeMap<String, u64>,
+    /// Messages about clusters beyond `max_clusters`, not reported.
+    pub clusters_not_tracked: u64,
 }
 
 impl RunLog {
@@ -283,8 +288,14 @@ impl Reader<'_> {
         *self.log.undecodable.entry(topic.to_owned()).or_default() += 1;
     }
 
-    fn cluster(&mut self, query: &str, id: u64) -> &mut Cluster {
-        self.log.clusters.entry((query.to_owned(), id)).or_insert_with(|| Cluster {
+    /// The cluster's entry; None (counted) when a new one would pass `max_clusters`.
+    fn cluster(&mut self, query: &str, id: u64) -> Option<&mut Cluster> {
+        let key = (query.to_owned(), id);
+        if !self.log.clusters.contains_key(&key) && self.log.clusters.len() >= self.opts.max_clusters {
+            self.log.clusters_not_tracked += 1;
+            return None;
+        }
+        Some(self.log.clusters.entry(key).or_insert_with(|| Cluster {
             query: query.to_owned(),
             cluster_id: id,
             state: State::Candidate,
@@ -302,7 +313,7 @@ impl Reader<'_> {
             truth: None,
             state_at: 0,
             listed_at: 0,
-        })
+        }))
     }
 
     fn on_record(&mut self, rec: Record<'_>) {
@@ -360,7 +371,7 @@ impl Reader<'_> {
             return self.bad(topics::VERDICTS);
         };
         let at = self.index;
-        let c = self.cluster(query, id);
+        let Some(c) = self.cluster(query, id) else { return };
         c.verdicts += 1;
         c.state = state;
         c.state_at = at;
@@ -408,7 +419,7 @@ impl Reader<'_> {
                 continue;
             };
             let state = c["state"].as_str().and_then(State::parse);
-            let e = self.cluster(query, id);
+            let Some(e) = self.cluster(query, id) else { continue };
             e.listed_at = at;
             if let Some(s) = state
                 && at >= e.state_at
@@ -461,7 +472,7 @@ impl Reader<'_> {
         let (per_cluster, budget) = (self.opts.max_images_per_cluster, self.opts.max_read_image_bytes);
         let jpeg = img.data;
         let held = self.held_bytes;
-        let c = self.cluster(query, id);
+        let Some(c) = self.cluster(query, id) else { return };
         c.images_seen += 1;
         if c.images.len() >= per_cluster || held + jpeg.len() as u64 > budget || !is_jpeg(&jpeg) {
             self.log.images_not_held += 1;

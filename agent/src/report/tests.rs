@@ -204,6 +204,13 @@ fn page_holds_counts_images_roc_and_bounds() {
     assert!(html.find("id=\"c-trash-1\"").unwrap() > changed_at);
     assert_eq!(log.clusters.values().filter(|c| c.truth.is_some()).count(), 3);
 
+    // The cluster bound: two tracked, the rest counted and said.
+    let opts = ReportOptions { max_clusters: 2, ..ReportOptions::default() };
+    let (log, page) = build(&path, &out, None, &opts).unwrap();
+    assert_eq!(log.clusters.len(), 2);
+    assert!(log.clusters_not_tracked > 0);
+    assert!(page.html.contains("messages about further ones were not read"));
+
     // Image caps: two images in all, stated on the page.
     let opts = ReportOptions { max_images: 2, ..ReportOptions::default() };
     let (_, page) = build(&path, &out, None, &opts).unwrap();
