@@ -521,7 +521,8 @@ impl State {
                     self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
                     self.fusion.reset();
                     info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, "run started");
-                    self.record_stop_at = None;
+                    // A previous patrol's log still waiting for verdicts is finished now.
+                    (self.record_stop_at, self.record_idle_seen) = (None, false);
                     self.recorder.start_run(self.run_info(&run));
                     (ControlResponse::Ok { message: format!("started {}", run.name), run: Some(run) }, None)
                 }
@@ -1106,7 +1107,6 @@ impl State {
         self.recorder.try_record(RecordItem::Status(Box::new(status)));
     }
 
-    /// Periodic status, clusters and map points.
     /// Finishes a stopped patrol's log once the change filter has nothing left for it (no
     /// batch waiting or running, no VLM job held, seen on two consecutive ticks so outcomes sent
     /// just before the worker went idle are polled first), or at `record.post_run_s`.
@@ -1138,6 +1138,7 @@ impl State {
         }
     }
 
+    /// Periodic status, clusters and map points.
     fn record_tick(&mut self, now: Instant) {
         self.record_post_run(now);
         if !self.recorder.recording() {
