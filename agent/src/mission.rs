@@ -806,8 +806,10 @@ impl State {
         });
         if self.post_run_log_open && change_idle && vlm_idle && vlm_still_idle && self.runs.active().is_none()
         {
-            // Every verdict of the stopped patrol has been handed to the recorder.
+            // Every verdict of the stopped patrol has been handed to the recorder; a last
+            // snapshot shows the clusters with their verdicts.
             self.post_run_log_open = false;
+            self.record_snapshot();
             self.recorder.finish_run();
         }
     }
@@ -1016,6 +1018,9 @@ pub fn run(
     let mut state = State::new(cfg, names.clone());
     info!(prefix = names.prefix(), version = crate::VERSION, "agent ready");
     ready(&names);
+    // Under systemd (Type=notify): ready now; the loop's tick feeds the watchdog.
+    let mut notifier = crate::notify::Notifier::from_env();
+    notifier.ready(&format!("ready on {}", names.prefix()));
 
     let mut last_cleanup = Instant::now();
     let mut on_event = |id: WaitSetAttachmentId<Ipc>| {
@@ -1040,6 +1045,9 @@ pub fn run(
             let now = Instant::now();
             state.maybe_status_line(now);
             state.record_tick(now);
+            // Only a loop that gets here pings: a stuck stage stops the pings and systemd's
+            // WatchdogSec restarts the agent.
+            notifier.tick(now, || status_line(&state.status()));
             // A crashed peer (SIGKILLed sensor) leaves resources behind; clean them while
             // running so its slots are freed promptly.
             if now.duration_since(last_cleanup) >= Duration::from_secs(2) {
@@ -1070,6 +1078,7 @@ pub fn run(
     // Final drain of control so a client waiting on a last request is not left hanging.
     ports.serve_control(&mut state);
     let status = state.status();
+    notifier.stopping(&format!("stopping ({reason})"));
     info!(reason, "agent stopping; final status: {}", status_line(&status));
     // Shutdown ladder, last rung: the run log is finished (summary written) before exit.
     state.record_snapshot();

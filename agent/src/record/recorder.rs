@@ -288,7 +288,7 @@ impl Recorder {
 
     /// The run stopped. Its file stays open, for at most `record.post_run_grace_s`, for what
     /// the stop still produces (the change filter's verdicts and evidence, VLM exchanges,
-    /// status, log lines); frames, detections, poses, maps and cluster snapshots are no longer
+    /// status and cluster snapshots, log lines); frames, detections, poses and maps are no longer
     /// written into it (counted as `dropped_no_run`). [`Self::finish_run`] or the next
     /// [`Self::start_run`] finishes the file earlier.
     pub fn stop_run(&self) {
@@ -538,6 +538,7 @@ impl Worker {
         let post_run = matches!(
             item,
             RecordItem::Verdict(_)
+                | RecordItem::Clusters(_)
                 | RecordItem::EvidenceImage(_)
                 | RecordItem::VlmExchange(_)
                 | RecordItem::Status(_)
