@@ -53,6 +53,8 @@ pub struct AgentConfig {
     pub vlm: crate::vlm::VlmConfig,
     /// Run logs (MCAP).
     pub record: crate::record::RecordConfig,
+    /// Operator HTTP API.
+    pub api: crate::api::ApiConfig,
 }
 
 /// Shared-memory services.
@@ -298,6 +300,7 @@ impl AgentConfig {
             return bad("status.interval_s must be >= 0");
         }
         self.record.validate().map_err(ConfigError::Invalid)?;
+        self.api.validate().map_err(|e| ConfigError::Invalid(e.to_string()))?;
         Ok(())
     }
 }

@@ -8,6 +8,7 @@
 //! or the CLI.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
+pub mod api;
 pub mod archive;
 pub mod change;
 pub mod client;

@@ -68,6 +68,9 @@ pub enum MissionError {
         /// The iceoryx2 error.
         detail: String,
     },
+    /// The HTTP API is misconfigured (e.g. a public address without a token).
+    #[error("HTTP API: {0}")]
+    Api(#[from] crate::api::ApiError),
 }
 
 fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> MissionError {
@@ -959,6 +962,7 @@ pub fn run(
     let tick_guard = waitset.attach_interval(tick).map_err(iox("waitset interval"))?;
 
     let mut state = State::new(cfg, names.clone());
+    let api = start_api(&state)?;
     info!(prefix = names.prefix(), version = crate::VERSION, "agent ready");
     ready(&names);
 
@@ -1012,8 +1016,10 @@ pub fn run(
             }
         }
     };
-    // Final drain of control so a client waiting on a last request is not left hanging.
+    // Final drain of control so a client waiting on a last request is not left hanging; then
+    // the API stops taking requests (in-flight downloads are cut; clients resume them).
     ports.serve_control(&mut state);
+    drop(api);
     let status = state.status();
     info!(reason, "agent stopping; final status: {}", status_line(&status));
     // Shutdown ladder, last rung: the run log is finished (summary written) before exit.
@@ -1021,6 +1027,32 @@ pub fn run(
     record::log_layer::uninstall();
     state.recorder.shutdown();
     Ok(MissionSummary { reason, status })
+}
+
+/// Starts the HTTP API. A misconfiguration stops the agent; an address that cannot be bound
+/// (in use) is logged and the agent runs without the API, like without a recorder: the mission
+/// matters more than the operator's door to it.
+fn start_api(state: &State) -> Result<Option<crate::api::ApiHandle>, MissionError> {
+    let cfg = &state.cfg;
+    let ctx = crate::api::Context {
+        service_prefix: state.names.prefix().to_owned(),
+        data_dir: cfg.archive.data_dir.clone(),
+        record_dir: std::path::PathBuf::from(&cfg.record.dir),
+        record: state.recorder.enabled().then(|| state.recorder.watch()),
+        record_budget_bytes: cfg.record.dir_budget_bytes,
+        archive_budget_bytes: cfg.archive.max_bytes,
+    };
+    match crate::api::start(&cfg.api, ctx) {
+        Ok(h) => Ok(h),
+        Err(e @ crate::api::ApiError::Bind { .. }) => {
+            error!("HTTP API not started, the agent runs without it: {e}");
+            Ok(None)
+        }
+        Err(e) => {
+            error!("{e}");
+            Err(e.into())
+        }
+    }
 }
 
 // ---- Recording hooks (record module); kept apart so the pipeline code stays readable. ----

@@ -34,6 +34,12 @@ struct Args {
     /// Override `record.dir` (folder of the run logs).
     #[arg(long)]
     record_dir: Option<String>,
+    /// Override `api.bind` (address:port of the HTTP API; `127.0.0.1:0` picks a free port).
+    #[arg(long, env = "VIGIL_API_BIND")]
+    api_bind: Option<String>,
+    /// Override `api.token_file` (bearer token of the HTTP API).
+    #[arg(long, env = "VIGIL_API_TOKEN_FILE")]
+    api_token_file: Option<PathBuf>,
     /// Print the final status as JSON on stdout when stopping.
     #[arg(long)]
     final_status_json: bool,
@@ -67,6 +73,12 @@ fn main() -> anyhow::Result<()> {
     }
     if let Some(d) = args.record_dir {
         cfg.record.dir = d;
+    }
+    if let Some(b) = args.api_bind {
+        cfg.api.bind = b;
+    }
+    if let Some(t) = args.api_token_file {
+        cfg.api.token_file = Some(t);
     }
     cfg.validate().context("configuration")?;
     let summary = agent::mission::run(cfg, agent::mission::Shutdown::default(), |_| {})?;

@@ -24,7 +24,9 @@ pub use item::{
     PoseRecord, Priority, RecordItem, RunInfo, Verdict, VlmExchange,
 };
 pub use log_layer::RecordLayer;
-pub use recorder::{ChannelStats, KindStats, RecordStats, Recorder, RecorderError, RecorderSender};
+pub use recorder::{
+    ChannelStats, KindStats, RecordStats, RecordWatch, Recorder, RecorderError, RecorderSender,
+};
 
 #[cfg(test)]
 mod tests;

@@ -172,6 +172,19 @@ impl RecorderSender {
     }
 }
 
+/// A read-only handle for other threads (the HTTP API): which file is being written now.
+#[derive(Clone)]
+pub struct RecordWatch {
+    inner: Arc<Inner>,
+}
+
+impl RecordWatch {
+    /// The file the recorder is writing (open or being finished), if any.
+    pub fn current_file(&self) -> Option<PathBuf> {
+        self.inner.lock().stats.current_file.clone()
+    }
+}
+
 fn push(inner: &Inner, item: RecordItem) -> bool {
     let bytes = item.approx_bytes();
     let kind = item.kind();
@@ -245,6 +258,11 @@ impl Recorder {
             thread: None,
             enabled: false,
         })
+    }
+
+    /// A handle that tells other threads which file is being written.
+    pub fn watch(&self) -> RecordWatch {
+        RecordWatch { inner: self.inner.clone() }
     }
 
     /// Whether recording is on.

@@ -1,0 +1,307 @@
+//! The operator HTTP API: status, mission control, clusters and their evidence images, run log
+//! listing and download (HTTP Range, SHA-256 header). The `vigil` CLI is its client; the
+//! routes and their shapes are documented in `agent/openapi.yaml` (a test keeps the two equal).
+//!
+//! Architecture (why it stays out of the mission loop):
+//! - The API runs on its own thread with a current-thread tokio runtime ([`server`]); the
+//!   single-threaded mission loop is untouched but for starting and stopping it.
+//! - Status, runs, queries and clusters go to the mission through the same iceoryx2 `control`
+//!   service every local program uses ([`bridge`]: one thread owning a control client behind a
+//!   bounded queue), so the API cannot see or do anything the control protocol does not allow.
+//! - Files (run logs, evidence JPEGs) are read directly from the configured folders
+//!   ([`files`]); a requested name is only ever looked up in that folder's listing, never
+//!   joined into a path, so traversal is impossible by construction.
+//!
+//! Security and bounds: a bearer token read from `api.token_file`; with no token the API only
+//! serves a loopback address (else [`ApiError::NoToken`] and the agent refuses to start).
+//! Request bodies at most `api.max_body_bytes` (413), at most `api.max_connections`
+//! connections served at once (more wait in the kernel's accept backlog), request headers
+//! within `api.header_read_timeout_s`, at most `api.control_queue` control requests waiting
+//! (503 beyond), a bounded SHA-256 cache.
+//!
+//! Logs still being written (the recorder's open file) are listed with `writing: true` and
+//! refused with 409 on download: their size and checksum change under the reader, and a pull
+//! is only worth verifying against a finished file. Files a crash left unfinished are served
+//! (`finished: false`) so `vigil logs recover` can be run on them off the vehicle.
+
+pub mod bridge;
+pub mod files;
+pub mod model;
+pub mod routes;
+mod server;
+
+use std::net::{SocketAddr, TcpListener};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use serde::Deserialize;
+use tracing::{info, warn};
+
+use crate::record::RecordWatch;
+
+/// Port the API binds by default (and the CLI's default URL uses).
+pub const DEFAULT_PORT: u16 = 7476;
+/// Default bind address: loopback only.
+pub const DEFAULT_BIND: &str = "127.0.0.1:7476";
+
+/// `[api]` section of the agent configuration.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ApiConfig {
+    /// Serve the HTTP API.
+    pub enabled: bool,
+    /// Address and port to listen on (`127.0.0.1:0` picks a free port).
+    pub bind: String,
+    /// File holding the bearer token (trimmed); without it only loopback binds are allowed.
+    pub token_file: Option<PathBuf>,
+    /// Largest request body, bytes (413 beyond).
+    pub max_body_bytes: u64,
+    /// Connections served at once; further ones wait in the accept backlog.
+    pub max_connections: usize,
+    /// Time a client gets to send a request's headers, seconds (idle keep-alive included).
+    pub header_read_timeout_s: f64,
+    /// Longest wait for the mission's answer to one control request, seconds.
+    pub control_timeout_s: f64,
+    /// Control requests waiting for the mission at most (503 beyond).
+    pub control_queue: usize,
+    /// Log files whose SHA-256 is remembered (keyed by name, size and mtime), oldest forgotten.
+    pub sha256_cache_entries: usize,
+    /// Threads reading and hashing files at most.
+    pub file_threads: usize,
+}
+
+impl Default for ApiConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            bind: DEFAULT_BIND.into(),
+            token_file: None,
+            max_body_bytes: 64 * 1024,
+            max_connections: 16,
+            header_read_timeout_s: 10.0,
+            control_timeout_s: 5.0,
+            control_queue: 16,
+            sha256_cache_entries: 64,
+            file_threads: 4,
+        }
+    }
+}
+
+impl ApiConfig {
+    /// The parsed bind address.
+    pub fn bind_addr(&self) -> Result<SocketAddr, ApiError> {
+        self.bind.parse().map_err(|_| ApiError::BadBind(self.bind.clone()))
+    }
+
+    /// Checks ranges and the loopback-without-token rule.
+    pub fn validate(&self) -> Result<(), ApiError> {
+        let addr = self.bind_addr()?;
+        if self.enabled && self.token_file.is_none() && !addr.ip().is_loopback() {
+            return Err(ApiError::NoToken(addr));
+        }
+        let bad = |m: &str| Err(ApiError::Invalid(m.to_owned()));
+        if self.max_body_bytes < 1024 || self.max_body_bytes > 16 * 1024 * 1024 {
+            return bad("api.max_body_bytes must be in 1 KiB..=16 MiB");
+        }
+        if self.max_connections == 0 || self.max_connections > 1024 {
+            return bad("api.max_connections must be in 1..=1024");
+        }
+        if !(self.header_read_timeout_s > 0.0 && self.header_read_timeout_s <= 3600.0) {
+            return bad("api.header_read_timeout_s must be in (0, 3600]");
+        }
+        if !(self.control_timeout_s > 0.0 && self.control_timeout_s <= 600.0) {
+            return bad("api.control_timeout_s must be in (0, 600]");
+        }
+        if self.control_queue == 0 || self.sha256_cache_entries == 0 || self.file_threads == 0 {
+            return bad("api.control_queue, sha256_cache_entries and file_threads must be > 0");
+        }
+        if self.file_threads > 64 {
+            return bad("api.file_threads must be at most 64");
+        }
+        Ok(())
+    }
+}
+
+/// Why the API did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    /// `api.bind` is not `address:port`.
+    #[error("api.bind {0:?} is not an address:port")]
+    BadBind(String),
+    /// A non-loopback bind without a token.
+    #[error(
+        "api.bind {0} is not a loopback address and no api.token_file is configured: refusing to \
+         serve the API unauthenticated on the network (set api.token_file or bind 127.0.0.1)"
+    )]
+    NoToken(SocketAddr),
+    /// A value out of range.
+    #[error("invalid config value: {0}")]
+    Invalid(String),
+    /// The token file could not be used.
+    #[error("api.token_file {path}: {reason}")]
+    Token {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The address could not be bound (in use, no permission).
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        /// The address.
+        addr: SocketAddr,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A thread or the runtime could not be started.
+    #[error("cannot start the API: {0}")]
+    Start(std::io::Error),
+}
+
+/// What the API reads besides the control service.
+#[derive(Clone)]
+pub struct Context {
+    /// Service prefix of the agent (the control service the API talks to).
+    pub service_prefix: String,
+    /// Run archive root (`<data_dir>/sites/<site>/<run>/evidence/`).
+    pub data_dir: PathBuf,
+    /// Folder of the run logs.
+    pub record_dir: PathBuf,
+    /// Which log is being written now (none when recording is off).
+    pub record: Option<RecordWatch>,
+    /// Budget of the run logs' folder, bytes (for the status' disk section).
+    pub record_budget_bytes: u64,
+    /// Budget of the run archive, bytes.
+    pub archive_budget_bytes: u64,
+}
+
+/// The running API; stops (and joins its thread) on drop.
+pub struct ApiHandle {
+    addr: SocketAddr,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl ApiHandle {
+    /// The address actually bound (the port chosen when `bind` ended in `:0`).
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+}
+
+impl Drop for ApiHandle {
+    fn drop(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(t) = self.thread.take()
+            && t.join().is_err()
+        {
+            warn!("the API thread panicked");
+        }
+    }
+}
+
+/// Reads and checks the bearer token.
+fn read_token(path: &std::path::Path) -> Result<Vec<u8>, ApiError> {
+    let err = |reason: String| ApiError::Token { path: path.display().to_string(), reason };
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let token = text.trim();
+    if token.len() < 16 {
+        return Err(err("the token must be at least 16 characters".into()));
+    }
+    if token.bytes().any(|b| !b.is_ascii_graphic()) {
+        return Err(err("the token must be printable ASCII without spaces".into()));
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        if let Ok(m) = std::fs::metadata(path)
+            && m.permissions().mode() & 0o004 != 0
+        {
+            warn!(file = %path.display(), "the API token file is world-readable; chmod 600 it");
+        }
+    }
+    Ok(token.as_bytes().to_vec())
+}
+
+/// Starts the API (`Ok(None)` when `api.enabled` is false). Configuration errors — a
+/// non-loopback bind without a token, an unreadable or short token — are errors the agent
+/// must not start with; [`ApiError::Bind`] is the caller's to judge.
+pub fn start(cfg: &ApiConfig, ctx: Context) -> Result<Option<ApiHandle>, ApiError> {
+    if !cfg.enabled {
+        info!("HTTP API disabled (api.enabled = false)");
+        return Ok(None);
+    }
+    cfg.validate()?;
+    let addr = cfg.bind_addr()?;
+    let token = cfg.token_file.as_deref().map(read_token).transpose()?;
+    let listener = TcpListener::bind(addr).map_err(|source| ApiError::Bind { addr, source })?;
+    let bound = listener.local_addr().map_err(ApiError::Start)?;
+    listener.set_nonblocking(true).map_err(ApiError::Start)?;
+    let bridge = bridge::Bridge::spawn(
+        ctx.service_prefix.clone(),
+        Duration::from_secs_f64(cfg.control_timeout_s),
+        cfg.control_queue,
+    )
+    .map_err(ApiError::Start)?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_io()
+        .enable_time()
+        .max_blocking_threads(cfg.file_threads)
+        .thread_name("vigil-api-files")
+        .build()
+        .map_err(ApiError::Start)?;
+    let shared = Arc::new(routes::Shared::new(cfg.clone(), token.clone(), bridge, ctx));
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel();
+    let thread = std::thread::Builder::new()
+        .name("vigil-api".into())
+        .spawn(move || {
+            runtime.block_on(server::serve(listener, shared, stop_rx));
+            // In-flight downloads are cut here; the CLI resumes them with a Range request.
+            runtime.shutdown_timeout(Duration::from_secs(1));
+        })
+        .map_err(ApiError::Start)?;
+    info!(
+        addr = %bound,
+        auth = if token.is_some() { "bearer token" } else { "none (loopback only)" },
+        "HTTP API listening"
+    );
+    Ok(Some(ApiHandle { addr: bound, stop: Some(stop_tx), thread: Some(thread) }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_token_refuses_public_binds() {
+        let public = ApiConfig { bind: "0.0.0.0:7476".into(), ..ApiConfig::default() };
+        assert!(matches!(public.validate(), Err(ApiError::NoToken(_))));
+        let v6 = ApiConfig { bind: "[::]:7476".into(), ..ApiConfig::default() };
+        assert!(matches!(v6.validate(), Err(ApiError::NoToken(_))));
+        let with_token = ApiConfig { token_file: Some("/etc/vigil/token".into()), ..public.clone() };
+        assert!(with_token.validate().is_ok());
+        assert!(ApiConfig::default().validate().is_ok());
+        let off = ApiConfig { enabled: false, ..public };
+        assert!(off.validate().is_ok());
+        let bad = ApiConfig { bind: "localhost".into(), ..ApiConfig::default() };
+        assert!(matches!(bad.validate(), Err(ApiError::BadBind(_))));
+    }
+
+    #[test]
+    fn tokens_are_checked() {
+        let dir = std::env::temp_dir().join(format!("vigil-api-token-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let short = dir.join("short");
+        std::fs::write(&short, "abc\n").unwrap();
+        assert!(matches!(read_token(&short), Err(ApiError::Token { .. })));
+        let good = dir.join("good");
+        std::fs::write(&good, "  0123456789abcdef0123\n").unwrap();
+        assert_eq!(read_token(&good).unwrap(), b"0123456789abcdef0123");
+        assert!(matches!(read_token(&dir.join("missing")), Err(ApiError::Token { .. })));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

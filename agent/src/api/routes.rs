@@ -1,0 +1,798 @@
+//! The routes: [`ROUTES`] is the router (requests are matched against it and nothing else),
+//! `agent/openapi.yaml` documents it, and a test checks the two against each other.
+//!
+//! Every request: bearer token first (when configured, 401 otherwise), then the path is split
+//! into percent-decoded segments — a segment that decodes to `.`, `..` or holds `/`, `\` or
+//! NUL is refused with 400 — then matched against the table (404 unknown path, 405 other
+//! method).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use bytes::Bytes;
+use http_body_util::combinators::BoxBody;
+use http_body_util::{BodyExt, Full, Limited};
+use hyper::body::Body;
+use hyper::header::{self, HeaderValue};
+use hyper::{Method, Request, Response, StatusCode};
+use ipc_types::control::MAX_CLUSTERS_PER_PAGE;
+use ipc_types::{AgentStatus, ClusterStatus, ControlError, ControlRequest, ControlResponse, RunStatus};
+use serde::Serialize;
+use tracing::{debug, warn};
+
+use super::bridge::{Bridge, BridgeError};
+use super::files::{self, Range, ShaCache};
+use super::model::{self, ApiErrorBody, Cluster, ClusterList, CommandResult, EvidenceEntry, LogList};
+use super::{ApiConfig, Context};
+use crate::client::ClientError;
+
+/// The router: (method, path pattern); `{x}` matches one path segment.
+pub const ROUTES: &[(&str, &str)] = &[
+    ("GET", "/v1/status"),
+    ("POST", "/v1/runs"),
+    ("POST", "/v1/runs/current/stop"),
+    ("PUT", "/v1/queries"),
+    ("GET", "/v1/clusters"),
+    ("GET", "/v1/clusters/{id}"),
+    ("GET", "/v1/clusters/{id}/evidence"),
+    ("GET", "/v1/clusters/{id}/evidence/{name}"),
+    ("GET", "/v1/logs"),
+    ("GET", "/v1/logs/{name}"),
+    ("HEAD", "/v1/logs/{name}"),
+];
+
+/// Most clusters one listing collects from the mission (pages of [`MAX_CLUSTERS_PER_PAGE`]).
+const MAX_LISTED_CLUSTERS: usize = 20_000;
+/// Largest evidence image served, bytes.
+const MAX_EVIDENCE_BYTES: u64 = 32 * 1024 * 1024;
+
+/// The API's counters (atomics: handlers run concurrently on the runtime).
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Requests answered.
+    pub requests: AtomicU64,
+    /// 401s.
+    pub unauthorized: AtomicU64,
+    /// Bad paths refused.
+    pub bad_paths: AtomicU64,
+    /// 413s.
+    pub too_large: AtomicU64,
+    /// 503s at the control queue bound.
+    pub busy: AtomicU64,
+    /// File bytes handed to clients.
+    pub file_bytes_served: Arc<AtomicU64>,
+    /// Connections open.
+    pub connections: AtomicU64,
+}
+
+/// State shared by every request.
+pub struct Shared {
+    pub(super) cfg: ApiConfig,
+    token: Option<Vec<u8>>,
+    bridge: Bridge,
+    ctx: Context,
+    sha: Arc<ShaCache>,
+    /// Counters.
+    pub counters: Counters,
+}
+
+impl Shared {
+    /// State for the routes.
+    pub fn new(cfg: ApiConfig, token: Option<Vec<u8>>, bridge: Bridge, ctx: Context) -> Self {
+        let sha = Arc::new(ShaCache::new(cfg.sha256_cache_entries));
+        Self { cfg, token, bridge, ctx, sha, counters: Counters::default() }
+    }
+
+    fn snapshot(&self) -> model::ApiCounters {
+        let c = &self.counters;
+        model::ApiCounters {
+            requests: c.requests.load(Ordering::Relaxed),
+            unauthorized: c.unauthorized.load(Ordering::Relaxed),
+            bad_paths: c.bad_paths.load(Ordering::Relaxed),
+            too_large: c.too_large.load(Ordering::Relaxed),
+            busy: c.busy.load(Ordering::Relaxed),
+            file_bytes_served: c.file_bytes_served.load(Ordering::Relaxed),
+            connections: c.connections.load(Ordering::Relaxed),
+        }
+    }
+}
+
+/// Response body type of every route.
+pub type Resp = Response<BoxBody<Bytes, std::io::Error>>;
+
+fn full(status: StatusCode, content_type: &'static str, body: Vec<u8>) -> Resp {
+    let mut r = Response::new(Full::new(Bytes::from(body)).map_err(|never| match never {}).boxed());
+    *r.status_mut() = status;
+    r.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
+    r
+}
+
+fn json<T: Serialize>(status: StatusCode, body: &T) -> Resp {
+    match serde_json::to_vec_pretty(body) {
+        Ok(b) => full(status, "application/json", b),
+        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, "internal", &format!("encoding: {e}")),
+    }
+}
+
+fn error(status: StatusCode, kind: &str, message: &str) -> Resp {
+    let body = ApiErrorBody { error: kind.to_owned(), message: message.to_owned() };
+    let b = serde_json::to_vec(&body).unwrap_or_default();
+    full(status, "application/json", b)
+}
+
+/// Compares without an early exit, so the time taken does not reveal the matching prefix.
+fn token_matches(given: &[u8], want: &[u8]) -> bool {
+    let mut diff = given.len() ^ want.len();
+    for (i, w) in want.iter().enumerate() {
+        diff |= usize::from(given.get(i).copied().unwrap_or(0) ^ w);
+    }
+    diff == 0
+}
+
+fn authorized(s: &Shared, headers: &hyper::HeaderMap) -> bool {
+    let Some(want) = &s.token else { return true };
+    let given = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "))
+        .map(str::trim)
+        .unwrap_or("");
+    token_matches(given.as_bytes(), want)
+}
+
+/// Percent-decodes one path segment or query component (`+` is a space when `plus`).
+fn percent_decode(s: &str, plus: bool) -> Option<String> {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        match b[i] {
+            b'%' => {
+                let h = std::str::from_utf8(b.get(i + 1..i + 3)?).ok()?;
+                out.push(u8::from_str_radix(h, 16).ok()?);
+                i += 3;
+            }
+            b'+' if plus => {
+                out.push(b' ');
+                i += 1;
+            }
+            c => {
+                out.push(c);
+                i += 1;
+            }
+        }
+    }
+    String::from_utf8(out).ok()
+}
+
+/// Why a path did not route.
+#[derive(Debug, PartialEq, Eq)]
+pub enum RouteError {
+    /// Malformed or traversing segment.
+    BadPath,
+    /// No such route.
+    NotFound,
+    /// The path exists with other methods.
+    Method(Vec<&'static str>),
+}
+
+/// Matches a request against [`ROUTES`]: the pattern and the captured segments.
+pub fn route(method: &str, path: &str) -> Result<(&'static str, Vec<String>), RouteError> {
+    let Some(rest) = path.strip_prefix('/') else { return Err(RouteError::BadPath) };
+    let mut segs = Vec::new();
+    for raw in rest.split('/') {
+        let seg = percent_decode(raw, false).ok_or(RouteError::BadPath)?;
+        if seg == "." || seg == ".." || seg.contains(['/', '\\', '\0']) {
+            return Err(RouteError::BadPath);
+        }
+        segs.push(seg);
+    }
+    let mut allowed = Vec::new();
+    for &(m, pattern) in ROUTES {
+        let pat: Vec<&str> = pattern[1..].split('/').collect();
+        if pat.len() != segs.len() {
+            continue;
+        }
+        let mut caps = Vec::new();
+        let ok = pat.iter().zip(&segs).all(|(p, s)| {
+            if p.starts_with('{') {
+                caps.push(s.clone());
+                !s.is_empty()
+            } else {
+                p == s
+            }
+        });
+        if ok {
+            if m == method {
+                return Ok((pattern, caps));
+            }
+            allowed.push(m);
+        }
+    }
+    if allowed.is_empty() { Err(RouteError::NotFound) } else { Err(RouteError::Method(allowed)) }
+}
+
+/// Answers one request.
+pub async fn handle<B>(s: &Shared, req: Request<B>) -> Resp
+where
+    B: Body<Data = Bytes>,
+    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+{
+    s.counters.requests.fetch_add(1, Ordering::Relaxed);
+    if !authorized(s, req.headers()) {
+        s.counters.unauthorized.fetch_add(1, Ordering::Relaxed);
+        debug!(path = req.uri().path(), "API request without a valid token");
+        let mut r = error(StatusCode::UNAUTHORIZED, "unauthorized", "missing or wrong bearer token");
+        r.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        return r;
+    }
+    let (pattern, caps) = match route(req.method().as_str(), req.uri().path()) {
+        Ok(r) => r,
+        Err(RouteError::BadPath) => {
+            s.counters.bad_paths.fetch_add(1, Ordering::Relaxed);
+            warn!(path = req.uri().path(), "API request with a malformed or traversing path refused");
+            return error(StatusCode::BAD_REQUEST, "bad_path", "malformed path");
+        }
+        Err(RouteError::NotFound) => return error(StatusCode::NOT_FOUND, "not_found", "no such route"),
+        Err(RouteError::Method(allowed)) => {
+            let mut r = error(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", "method not allowed");
+            if let Ok(v) = HeaderValue::from_str(&allowed.join(", ")) {
+                r.headers_mut().insert(header::ALLOW, v);
+            }
+            return r;
+        }
+    };
+    let query = req.uri().query().unwrap_or("").to_owned();
+    let head = req.method() == Method::HEAD;
+    let range = req.headers().get(header::RANGE).and_then(|v| v.to_str().ok()).map(str::to_owned);
+    let cap = |i: usize| caps.get(i).map_or("", String::as_str);
+    match pattern {
+        "/v1/status" => status(s).await,
+        "/v1/runs" => match body_json::<_, model::StartRun>(s, req).await {
+            Ok(b) => start_run(s, b).await,
+            Err(r) => r,
+        },
+        "/v1/runs/current/stop" => command(s, ControlRequest::StopRun, StatusCode::OK).await,
+        "/v1/queries" => match body_json::<_, model::SetQueries>(s, req).await {
+            Ok(b) => command(s, ControlRequest::SetQueries { texts: b.queries }, StatusCode::OK).await,
+            Err(r) => r,
+        },
+        "/v1/clusters" => clusters(s, &query).await,
+        "/v1/clusters/{id}" => cluster(s, cap(0)).await,
+        "/v1/clusters/{id}/evidence" => match evidence_list(s, cap(0)).await {
+            Ok(list) => json(StatusCode::OK, &list),
+            Err(r) => r,
+        },
+        "/v1/clusters/{id}/evidence/{name}" => evidence_image(s, cap(0), cap(1)).await,
+        "/v1/logs" => logs(s).await,
+        "/v1/logs/{name}" => log_file(s, cap(0), range.as_deref(), head).await,
+        other => error(StatusCode::INTERNAL_SERVER_ERROR, "unrouted", &format!("no handler for {other}")),
+    }
+}
+
+async fn body_json<B, T>(s: &Shared, req: Request<B>) -> Result<T, Resp>
+where
+    B: Body<Data = Bytes>,
+    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+    T: for<'de> serde::Deserialize<'de>,
+{
+    let max = s.cfg.max_body_bytes;
+    let too_large = || {
+        s.counters.too_large.fetch_add(1, Ordering::Relaxed);
+        error(StatusCode::PAYLOAD_TOO_LARGE, "too_large", &format!("request body over {max} bytes"))
+    };
+    let declared = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    if declared.is_some_and(|n| n > max) {
+        return Err(too_large());
+    }
+    let bytes = match Limited::new(req.into_body(), max as usize).collect().await {
+        Ok(b) => b.to_bytes(),
+        Err(e) if e.is::<http_body_util::LengthLimitError>() => return Err(too_large()),
+        Err(e) => {
+            return Err(error(StatusCode::BAD_REQUEST, "bad_request", &format!("reading the body: {e}")));
+        }
+    };
+    serde_json::from_slice(&bytes)
+        .map_err(|e| error(StatusCode::BAD_REQUEST, "bad_request", &format!("invalid JSON body: {e}")))
+}
+
+fn bridge_error(s: &Shared, e: BridgeError) -> Resp {
+    match e {
+        BridgeError::Busy => {
+            s.counters.busy.fetch_add(1, Ordering::Relaxed);
+            error(StatusCode::SERVICE_UNAVAILABLE, "busy", &e.to_string())
+        }
+        BridgeError::Gone => error(StatusCode::SERVICE_UNAVAILABLE, "shutting_down", &e.to_string()),
+        BridgeError::Client(ClientError::Codec(c)) => {
+            error(StatusCode::BAD_GATEWAY, "control_protocol", &format!("mission answer: {c}"))
+        }
+        BridgeError::Client(c) => {
+            error(StatusCode::SERVICE_UNAVAILABLE, "mission_unavailable", &c.to_string())
+        }
+    }
+}
+
+fn refused(e: &ControlError) -> Resp {
+    match e {
+        ControlError::BadRequest(m) => error(StatusCode::BAD_REQUEST, "bad_request", m),
+        ControlError::Conflict(m) => error(StatusCode::CONFLICT, "conflict", m),
+        ControlError::Internal(m) => error(StatusCode::INTERNAL_SERVER_ERROR, "internal", m),
+    }
+}
+
+fn unexpected() -> Resp {
+    error(StatusCode::BAD_GATEWAY, "control_protocol", "unexpected answer from the mission")
+}
+
+async fn agent_status(s: &Shared) -> Result<AgentStatus, Resp> {
+    match s.bridge.call(ControlRequest::GetStatus).await {
+        Ok(ControlResponse::Status(st)) => Ok(*st),
+        Ok(ControlResponse::Error(e)) => Err(refused(&e)),
+        Ok(_) => Err(unexpected()),
+        Err(e) => Err(bridge_error(s, e)),
+    }
+}
+
+async fn status(s: &Shared) -> Resp {
+    let st = match agent_status(s).await {
+        Ok(st) => st,
+        Err(r) => return r,
+    };
+    let ctx = &s.ctx;
+    let disk = model::DiskInfo {
+        record_dir: ctx.record_dir.display().to_string(),
+        record_bytes: 0,
+        record_budget_bytes: ctx.record_budget_bytes,
+        record_fs_free_bytes: files::fs_free_bytes(&ctx.record_dir),
+        data_dir: ctx.data_dir.display().to_string(),
+        archive_bytes: None,
+        archive_budget_bytes: ctx.archive_budget_bytes,
+        data_fs_free_bytes: files::fs_free_bytes(&ctx.data_dir),
+    };
+    json(StatusCode::OK, &model::Status::from_agent(st, disk, s.snapshot()))
+}
+
+async fn command(s: &Shared, request: ControlRequest, ok: StatusCode) -> Resp {
+    match s.bridge.call(request).await {
+        Ok(ControlResponse::Ok { message, run }) => json(ok, &CommandResult { message, run }),
+        Ok(ControlResponse::Error(e)) => refused(&e),
+        Ok(_) => unexpected(),
+        Err(e) => bridge_error(s, e),
+    }
+}
+
+async fn start_run(s: &Shared, b: model::StartRun) -> Resp {
+    if !b.queries.is_empty() {
+        let set = command(s, ControlRequest::SetQueries { texts: b.queries }, StatusCode::OK).await;
+        if !set.status().is_success() {
+            return set;
+        }
+    }
+    let req = ControlRequest::StartRun { kind: b.kind.into(), site: b.site, baseline: b.baseline };
+    command(s, req, StatusCode::CREATED).await
+}
+
+/// Every cluster the mission holds (current or last run), optionally of one query.
+async fn all_clusters(s: &Shared, query: Option<&str>) -> Result<Vec<ClusterStatus>, Resp> {
+    let mut out: Vec<ClusterStatus> = Vec::new();
+    loop {
+        let req = ControlRequest::ListClusters {
+            query: query.map(str::to_owned),
+            offset: u32::try_from(out.len()).unwrap_or(u32::MAX),
+            limit: MAX_CLUSTERS_PER_PAGE,
+        };
+        match s.bridge.call(req).await {
+            Ok(ControlResponse::Clusters { total, clusters }) => {
+                let done = clusters.is_empty() || out.len() + clusters.len() >= total as usize;
+                out.extend(clusters);
+                if done || out.len() >= MAX_LISTED_CLUSTERS {
+                    out.truncate(MAX_LISTED_CLUSTERS);
+                    return Ok(out);
+                }
+            }
+            Ok(ControlResponse::Error(e)) => return Err(refused(&e)),
+            Ok(_) => return Err(unexpected()),
+            Err(e) => return Err(bridge_error(s, e)),
+        }
+    }
+}
+
+fn params(query: &str) -> Vec<(String, String)> {
+    query
+        .split('&')
+        .filter(|p| !p.is_empty())
+        .filter_map(|p| {
+            let (k, v) = p.split_once('=').unwrap_or((p, ""));
+            Some((percent_decode(k, true)?, percent_decode(v, true)?))
+        })
+        .collect()
+}
+
+fn run_matches(run: &RunStatus, want: &str) -> bool {
+    run.name == want || run.run_id.to_string() == want
+}
+
+async fn clusters(s: &Shared, query: &str) -> Resp {
+    let (mut verdict, mut text, mut run) = (None, None, None);
+    for (k, v) in params(query) {
+        match k.as_str() {
+            "verdict" => verdict = Some(v),
+            "query" => text = Some(v),
+            "run" => run = Some(v),
+            other => {
+                return error(
+                    StatusCode::BAD_REQUEST,
+                    "bad_request",
+                    &format!("unknown parameter {other:?} (verdict, query, run)"),
+                );
+            }
+        }
+    }
+    if let Some(v) = &verdict
+        && !["candidate", "changed", "unchanged", "unverified"].contains(&v.as_str())
+    {
+        return error(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            "verdict must be candidate, changed, unchanged or unverified",
+        );
+    }
+    let st = match agent_status(s).await {
+        Ok(st) => st,
+        Err(r) => return r,
+    };
+    if let Some(want) = &run
+        && !st.run.as_ref().is_some_and(|r| run_matches(r, want))
+    {
+        let held = st.run.as_ref().map_or("none".to_owned(), |r| r.name.clone());
+        return error(
+            StatusCode::NOT_FOUND,
+            "not_found",
+            &format!("run {want:?}: the agent holds the clusters of the current or last run only ({held})"),
+        );
+    }
+    let all = match all_clusters(s, text.as_deref()).await {
+        Ok(c) => c,
+        Err(r) => return r,
+    };
+    let clusters: Vec<Cluster> =
+        all.iter().map(Cluster::from).filter(|c| verdict.as_deref().is_none_or(|v| c.verdict == v)).collect();
+    json(StatusCode::OK, &ClusterList { run: st.run, total: clusters.len() as u64, clusters })
+}
+
+/// The cluster with this API id, and the run it belongs to.
+async fn find_cluster(s: &Shared, id: &str) -> Result<(Cluster, Option<RunStatus>), Resp> {
+    let st = agent_status(s).await?;
+    let all = all_clusters(s, None).await?;
+    match all.iter().map(Cluster::from).find(|c| c.id == id) {
+        Some(c) => Ok((c, st.run)),
+        None => {
+            Err(error(StatusCode::NOT_FOUND, "not_found", &format!("no cluster {id:?} in the current run")))
+        }
+    }
+}
+
+/// A sub-folder of `parent` named `name`, found in the listing (never joined blindly).
+fn find_dir(parent: &std::path::Path, name: &str) -> Option<std::path::PathBuf> {
+    std::fs::read_dir(parent).ok()?.flatten().find_map(|e| {
+        let is_dir = e.file_type().ok()?.is_dir();
+        (is_dir && files::safe_name(name) && e.file_name().to_str() == Some(name)).then(|| e.path())
+    })
+}
+
+fn evidence_dir(s: &Shared, run: &RunStatus) -> Option<std::path::PathBuf> {
+    let site = find_dir(&s.ctx.data_dir.join("sites"), &run.site)?;
+    find_dir(&find_dir(&site, &run.name)?, "evidence")
+}
+
+fn evidence_files(s: &Shared, run: Option<&RunStatus>, id: &str) -> Vec<files::Listed> {
+    run.and_then(|r| evidence_dir(s, r)).map_or_else(Vec::new, |d| files::list(&d, &format!("{id}-"), ".jpg"))
+}
+
+async fn evidence_list(s: &Shared, id: &str) -> Result<Vec<EvidenceEntry>, Resp> {
+    let (c, run) = find_cluster(s, id).await?;
+    Ok(evidence_files(s, run.as_ref(), &c.id)
+        .into_iter()
+        .map(|l| EvidenceEntry {
+            url: format!("/v1/clusters/{}/evidence/{}", c.id, l.name),
+            name: l.name,
+            bytes: l.bytes,
+        })
+        .collect())
+}
+
+async fn cluster(s: &Shared, id: &str) -> Resp {
+    let (mut c, _) = match find_cluster(s, id).await {
+        Ok(c) => c,
+        Err(r) => return r,
+    };
+    match evidence_list(s, id).await {
+        Ok(e) => c.evidence = Some(e),
+        Err(r) => return r,
+    }
+    json(StatusCode::OK, &c)
+}
+
+async fn evidence_image(s: &Shared, id: &str, name: &str) -> Resp {
+    let (c, run) = match find_cluster(s, id).await {
+        Ok(c) => c,
+        Err(r) => return r,
+    };
+    let Some(l) = evidence_files(s, run.as_ref(), &c.id).into_iter().find(|l| l.name == name) else {
+        return error(
+            StatusCode::NOT_FOUND,
+            "not_found",
+            &format!("cluster {id} has no evidence image {name:?}"),
+        );
+    };
+    if l.bytes > MAX_EVIDENCE_BYTES {
+        return error(StatusCode::INTERNAL_SERVER_ERROR, "internal", "evidence image too large");
+    }
+    let path = l.path.clone();
+    match tokio::task::spawn_blocking(move || std::fs::read(path)).await {
+        Ok(Ok(bytes)) => {
+            s.counters.file_bytes_served.fetch_add(bytes.len() as u64, Ordering::Relaxed);
+            full(StatusCode::OK, "image/jpeg", bytes)
+        }
+        Ok(Err(e)) => error(StatusCode::INTERNAL_SERVER_ERROR, "internal", &format!("{name}: {e}")),
+        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, "internal", &e.to_string()),
+    }
+}
+
+async fn log_listing(s: &Shared) -> Vec<(model::LogEntry, files::Listed)> {
+    let dir = s.ctx.record_dir.clone();
+    let writing = s.ctx.record.as_ref().and_then(|w| w.current_file());
+    tokio::task::spawn_blocking(move || files::log_entries(&dir, writing.as_deref()))
+        .await
+        .unwrap_or_default()
+}
+
+async fn logs(s: &Shared) -> Resp {
+    let logs = log_listing(s).await.into_iter().map(|(e, _)| e).collect();
+    json(StatusCode::OK, &LogList { logs })
+}
+
+async fn log_file(s: &Shared, name: &str, range: Option<&str>, head: bool) -> Resp {
+    let Some((entry, listed)) = log_listing(s).await.into_iter().find(|(e, _)| e.name == name) else {
+        return error(StatusCode::NOT_FOUND, "not_found", &format!("no log {name:?} (see GET /v1/logs)"));
+    };
+    if entry.writing {
+        return error(
+            StatusCode::CONFLICT,
+            "still_writing",
+            &format!("log {name} is still being written; pull it after the run stops"),
+        );
+    }
+    let sha = match s.sha.get(&listed) {
+        Some(h) => h,
+        None => {
+            let (path, cache, l) = (listed.path.clone(), s.sha.clone(), listed.clone());
+            match tokio::task::spawn_blocking(move || {
+                let h = files::sha256_file(&path)?;
+                // Only a version that did not change while it was hashed is remembered.
+                let now = files::list(path.parent().unwrap_or(&path), &l.name, "")
+                    .into_iter()
+                    .find(|x| x.name == l.name);
+                if now.is_some_and(|n| n.bytes == l.bytes && n.mtime_ns == l.mtime_ns) {
+                    cache.put(&l, h.clone());
+                    Ok(Some(h))
+                } else {
+                    Ok::<_, std::io::Error>(None)
+                }
+            })
+            .await
+            {
+                Ok(Ok(Some(h))) => h,
+                Ok(Ok(None)) => {
+                    return error(
+                        StatusCode::SERVICE_UNAVAILABLE,
+                        "changing",
+                        "the file changed while hashed; retry",
+                    );
+                }
+                Ok(Err(e)) => {
+                    return error(StatusCode::INTERNAL_SERVER_ERROR, "internal", &format!("{name}: {e}"));
+                }
+                Err(e) => return error(StatusCode::INTERNAL_SERVER_ERROR, "internal", &e.to_string()),
+            }
+        }
+    };
+    let len = listed.bytes;
+    let (status, start, count) = match files::parse_range(range, len) {
+        Range::Full => (StatusCode::OK, 0, len),
+        Range::Part { start, end } => (StatusCode::PARTIAL_CONTENT, start, end - start + 1),
+        Range::Unsatisfiable => {
+            let mut r =
+                error(StatusCode::RANGE_NOT_SATISFIABLE, "range", &format!("the file has {len} bytes"));
+            if let Ok(v) = HeaderValue::from_str(&format!("bytes */{len}")) {
+                r.headers_mut().insert(header::CONTENT_RANGE, v);
+            }
+            return r;
+        }
+    };
+    let body = if head || count == 0 {
+        Full::new(Bytes::new()).map_err(|never| match never {}).boxed()
+    } else {
+        files::stream_file(listed.path.clone(), start, count, s.counters.file_bytes_served.clone()).boxed()
+    };
+    let mut r = Response::new(body);
+    *r.status_mut() = status;
+    let h = r.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"));
+    h.insert(header::ACCEPT_RANGES, HeaderValue::from_static("bytes"));
+    h.insert(header::CONTENT_LENGTH, HeaderValue::from(count));
+    if let Ok(v) = HeaderValue::from_str(&sha) {
+        h.insert(model::SHA256_HEADER, v.clone());
+        if let Ok(etag) = HeaderValue::from_str(&format!("\"{sha}\"")) {
+            h.insert(header::ETAG, etag);
+        }
+    }
+    if status == StatusCode::PARTIAL_CONTENT
+        && let Ok(v) = HeaderValue::from_str(&format!("bytes {start}-{}/{len}", start + count - 1))
+    {
+        h.insert(header::CONTENT_RANGE, v);
+    }
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn routing_and_traversal() {
+        assert_eq!(route("GET", "/v1/status").unwrap().0, "/v1/status");
+        assert_eq!(route("GET", "/v1/logs/a.mcap").unwrap(), ("/v1/logs/{name}", vec!["a.mcap".to_owned()]));
+        assert_eq!(route("HEAD", "/v1/logs/a.mcap").unwrap().0, "/v1/logs/{name}");
+        assert_eq!(
+            route("GET", "/v1/clusters/trash-3/evidence/trash-3-0.jpg").unwrap().1,
+            vec!["trash-3".to_owned(), "trash-3-0.jpg".to_owned()]
+        );
+        assert_eq!(route("GET", "/v1/nope"), Err(RouteError::NotFound));
+        assert_eq!(route("GET", "/v1/logs/"), Err(RouteError::NotFound));
+        assert_eq!(route("DELETE", "/v1/status"), Err(RouteError::Method(vec!["GET"])));
+        for bad in [
+            "/v1/logs/..%2F..%2Fetc%2Fpasswd",
+            "/v1/logs/../../etc/passwd",
+            "/v1/logs/%2e%2e",
+            "/v1/logs/a%5Cb",
+            "/v1/logs/a%00",
+            "/v1/logs/%ZZ",
+            "v1/status",
+        ] {
+            assert_eq!(route("GET", bad), Err(RouteError::BadPath), "{bad}");
+        }
+    }
+
+    /// The (method, path) operations of `agent/openapi.yaml`: under `paths:`, a path is a key
+    /// indented by two spaces, an operation a key indented by four. Block style only (the file
+    /// is written that way; anything else makes this test fail, not pass).
+    fn openapi_operations() -> Vec<(String, String)> {
+        let text = include_str!("../../openapi.yaml");
+        let mut ops = Vec::new();
+        let (mut in_paths, mut path) = (false, None::<String>);
+        for line in text.lines() {
+            if !line.starts_with(' ') && !line.is_empty() {
+                in_paths = line == "paths:";
+                continue;
+            }
+            if !in_paths {
+                continue;
+            }
+            if let Some(p) = line.strip_prefix("  /") {
+                path = Some(format!("/{}", p.strip_suffix(':').expect("path key ends with ':'")));
+            } else if let Some(m) = line.strip_prefix("    ").and_then(|m| m.strip_suffix(':'))
+                && ["get", "put", "post", "delete", "patch", "head", "options"].contains(&m)
+            {
+                ops.push((m.to_uppercase(), path.clone().expect("operation under a path")));
+            }
+        }
+        ops
+    }
+
+    #[test]
+    fn openapi_matches_the_router() {
+        let doc = openapi_operations();
+        assert!(doc.len() >= 10, "the scan found too few operations: {doc:?}");
+        for &(m, p) in ROUTES {
+            assert!(doc.contains(&(m.to_owned(), p.to_owned())), "{m} {p} is routed but not documented");
+        }
+        for (m, p) in &doc {
+            assert!(
+                ROUTES.iter().any(|&(rm, rp)| rm == m && rp == p),
+                "{m} {p} is documented but not routed"
+            );
+            // And the router really answers it.
+            let concrete = p.replace("{id}", "trash-1").replace("{name}", "x.mcap");
+            assert_eq!(route(m, &concrete).map(|r| r.0), Ok(p.as_str()));
+        }
+    }
+
+    #[test]
+    fn tokens_compare_whole() {
+        assert!(token_matches(b"0123456789abcdef", b"0123456789abcdef"));
+        assert!(!token_matches(b"0123456789abcde", b"0123456789abcdef"));
+        assert!(!token_matches(b"0123456789abcdefX", b"0123456789abcdef"));
+        assert!(!token_matches(b"", b"0123456789abcdef"));
+    }
+
+    #[test]
+    fn query_parameters_decode() {
+        assert_eq!(
+            params("verdict=changed&query=small+items&run=a%2Db"),
+            vec![
+                ("verdict".to_owned(), "changed".to_owned()),
+                ("query".to_owned(), "small items".to_owned()),
+                ("run".to_owned(), "a-b".to_owned())
+            ]
+        );
+    }
+
+    /// Routes answered without a mission: every table entry has a handler, auth comes first.
+    #[test]
+    fn every_route_has_a_handler() {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        let dir = std::env::temp_dir().join(format!("vigil-api-routes-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let ctx = Context {
+            service_prefix: format!("vigil/test-api-routes-{}", std::process::id()),
+            data_dir: dir.clone(),
+            record_dir: dir.clone(),
+            record: None,
+            record_budget_bytes: 1,
+            archive_budget_bytes: 1,
+        };
+        let cfg = ApiConfig { control_timeout_s: 0.2, ..ApiConfig::default() };
+        let bridge =
+            Bridge::spawn(ctx.service_prefix.clone(), std::time::Duration::from_millis(200), 4).unwrap();
+        let s = Shared::new(cfg, Some(b"0123456789abcdef".to_vec()), bridge, ctx);
+        let req = |m: &str, p: &str, auth: bool, body: &str| {
+            let mut b = Request::builder().method(m).uri(p);
+            if auth {
+                b = b.header("authorization", "Bearer 0123456789abcdef");
+            }
+            b.body(Full::new(Bytes::from(body.to_owned()))).unwrap()
+        };
+        rt.block_on(async {
+            for &(m, pattern) in ROUTES {
+                let path = pattern.replace("{id}", "trash-1").replace("{name}", "x.mcap");
+                let r = handle(&s, req(m, &path, false, "")).await;
+                assert_eq!(r.status(), StatusCode::UNAUTHORIZED, "{m} {path}");
+                let body = if m == "POST" && path == "/v1/runs" {
+                    r#"{"kind":"baseline","site":"lab"}"#
+                } else if m == "PUT" {
+                    r#"{"queries":["trash"]}"#
+                } else {
+                    ""
+                };
+                let r = handle(&s, req(m, &path, true, body)).await;
+                if path == "/v1/logs" {
+                    assert_eq!(r.status(), StatusCode::OK, "the listing needs no mission");
+                    continue;
+                }
+                let b = r.into_body().collect().await.unwrap().to_bytes();
+                let e: ApiErrorBody = serde_json::from_slice(&b).unwrap();
+                assert_ne!(e.error, "unrouted", "{m} {path}");
+                // No agent serves this prefix: the mission routes say so, the files say not found.
+                assert!(
+                    ["mission_unavailable", "not_found"].contains(&e.error.as_str()),
+                    "{m} {path}: {e:?}"
+                );
+            }
+            let big = "x".repeat(70 * 1024);
+            let r = handle(&s, req("POST", "/v1/runs", true, &big)).await;
+            assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE);
+            let r = handle(&s, req("POST", "/v1/runs", true, r#"{"kind":"sideways","site":"x"}"#)).await;
+            assert_eq!(r.status(), StatusCode::BAD_REQUEST);
+            let r = handle(&s, req("GET", "/v1/logs/..%2F..%2Fetc%2Fpasswd", true, "")).await;
+            assert_eq!(r.status(), StatusCode::BAD_REQUEST);
+            let r = handle(&s, req("GET", "/v1/clusters?verdict=maybe", true, "")).await;
+            assert_eq!(r.status(), StatusCode::BAD_REQUEST);
+        });
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
