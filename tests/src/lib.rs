@@ -144,6 +144,11 @@ pub fn start_agent(prefix: &str, extra: &[&str]) -> (Proc, ControlClient) {
     if !extra.contains(&"--record-dir") {
         args.extend(["--record-dir", logs.as_str()]);
     }
+    // Every test agent serves its HTTP API on a free loopback port unless the test picks one:
+    // the default port would collide between parallel tests.
+    if !extra.contains(&"--api-bind") {
+        args.extend(["--api-bind", "127.0.0.1:0"]);
+    }
     args.extend_from_slice(extra);
     let mut agent = Proc::spawn("vigil-agent", &args);
     if !extra.contains(&"--data-dir") {
@@ -175,4 +180,53 @@ pub fn status_when(
 pub fn sensor_summary(out: &str) -> serde_json::Value {
     let line = out.lines().rev().find(|l| l.trim_start().starts_with('{')).unwrap_or("{}");
     serde_json::from_str(line).unwrap_or(serde_json::Value::Null)
+}
+
+/// Path of a workspace example program (`cargo test --workspace` builds the examples; for a
+/// single test binary run `cargo build -p agent --examples` first).
+pub fn example(name: &str) -> PathBuf {
+    let p = bin_dir().join("examples").join(name);
+    assert!(
+        p.is_file(),
+        "{} is missing: run `cargo build -p agent --examples` before this test",
+        p.display()
+    );
+    p
+}
+
+/// A loopback port that was free a moment ago (for a process that must be told its port).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("free port")
+}
+
+/// A temporary folder removed (with its contents) on drop.
+pub struct Scratch(pub PathBuf);
+
+impl Scratch {
+    /// Creates `<tmp>/vigil-<tag>-<pid>-<n>`.
+    pub fn new(tag: &str) -> Self {
+        static N: AtomicU64 = AtomicU64::new(0);
+        let dir = std::env::temp_dir().join(format!(
+            "vigil-{tag}-{}-{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("scratch folder");
+        Self(dir)
+    }
+
+    /// A path inside.
+    pub fn join(&self, p: &str) -> PathBuf {
+        self.0.join(p)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }

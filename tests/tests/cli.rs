@@ -1,14 +1,15 @@
-//! The operator CLI against a real agent: status, run control with its refusals, queries,
-//! and the README's demo command on a small image.
+//! The operator CLI against a real agent's HTTP API: status, run control with its refusals,
+//! queries, a dead agent; and the README's demo command on a small image. The whole mission
+//! through the CLI (token, clusters, evidence, log pull with a cut) is in `mission.rs`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::process::Command;
 use std::time::Duration;
 
-use tests::{bin, start_agent, unique_prefix};
+use tests::{bin, free_port, start_agent, unique_prefix};
 
-fn vigil(prefix: &str, args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(bin("vigil")).arg("--prefix").arg(prefix).args(args).output().unwrap();
+fn vigil(url: &str, args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(bin("vigil")).arg("--url").arg(url).args(args).output().unwrap();
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into(),
@@ -19,34 +20,39 @@ fn vigil(prefix: &str, args: &[&str]) -> (bool, String, String) {
 #[test]
 fn status_runs_and_queries() {
     let prefix = unique_prefix("cli");
-    let (mut agent, client) = start_agent(&prefix, &[]);
+    let bind = format!("127.0.0.1:{}", free_port());
+    let url = format!("http://{bind}");
+    let (mut agent, client) = start_agent(&prefix, &["--api-bind", &bind]);
 
-    let (ok, out, _) = vigil(&prefix, &["status", "--json"]);
-    assert!(ok);
+    let (ok, out, err) = vigil(&url, &["status", "--json"]);
+    assert!(ok, "{err}");
     let s: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(s["service_prefix"], prefix.as_str());
 
-    let (ok, _, err) = vigil(&prefix, &["run", "start", "--kind", "patrol", "--site", "lab"]);
+    let (ok, _, err) = vigil(&url, &["run", "start", "--patrol", "--site", "lab"]);
     assert!(!ok, "a patrol without a baseline must be refused");
-    assert!(err.contains("no baseline"), "{err}");
-    assert!(vigil(&prefix, &["run", "start", "--kind", "baseline", "--site", "lab"]).0);
-    assert!(!vigil(&prefix, &["run", "start", "--kind", "baseline", "--site", "lab"]).0, "one run at a time");
-    assert!(vigil(&prefix, &["run", "stop"]).0);
-    let (ok, out, _) = vigil(&prefix, &["run", "start", "--kind", "patrol", "--site", "lab"]);
+    assert!(err.contains("no baseline") && err.contains("409"), "{err}");
+    let (ok, _, err) = vigil(&url, &["run", "start", "--site", "lab"]);
+    assert!(!ok && err.contains("--baseline"), "a kind is required: {err}");
+    assert!(vigil(&url, &["run", "start", "--baseline", "--site", "lab"]).0);
+    assert!(!vigil(&url, &["run", "start", "--baseline", "--site", "lab"]).0, "one run at a time");
+    assert!(vigil(&url, &["run", "stop"]).0);
+    let (ok, out, _) = vigil(&url, &["run", "start", "--patrol", "--site", "lab"]);
     assert!(ok);
     assert!(out.contains("lab-patrol-"), "{out}");
 
-    assert!(vigil(&prefix, &["queries", "small items", "trash"]).0);
-    assert!(!vigil(&prefix, &["queries", "trash", "trash"]).0, "duplicates are refused");
+    assert!(vigil(&url, &["queries", "small items", "trash"]).0);
+    let (ok, _, err) = vigil(&url, &["queries", "trash", "trash"]);
+    assert!(!ok && err.contains("400"), "duplicates are refused: {err}");
     let s = client.status(Duration::from_secs(1)).unwrap();
     assert_eq!(s.queries, (1, vec!["small items".to_owned(), "trash".to_owned()]));
     assert!(s.run.unwrap().active);
 
     agent.signal(libc::SIGTERM);
-    assert!(agent.wait_exit(Duration::from_secs(2)).is_some());
-    let (ok, _, err) = vigil(&prefix, &["status", "--timeout", "0.5"]);
+    assert!(agent.wait_exit(Duration::from_secs(3)).is_some());
+    let (ok, _, err) = vigil(&url, &["status", "--timeout", "0.5"]);
     assert!(!ok);
-    assert!(err.contains("no agent") || err.contains("did not answer"), "{err}");
+    assert!(err.contains("cannot reach the agent"), "{err}");
 }
 
 #[test]

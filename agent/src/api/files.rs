@@ -187,10 +187,12 @@ impl ShaCache {
     }
 }
 
-/// Free bytes of the file system holding `path` (`None` when it cannot be asked).
+/// Free bytes of the file system holding `path` — or, before it is created, its nearest
+/// existing ancestor (`None` when it cannot be asked).
 pub fn fs_free_bytes(path: &Path) -> Option<u64> {
     use std::os::unix::ffi::OsStrExt;
-    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).ok()?;
+    let existing = path.ancestors().find(|p| p.exists())?;
+    let c = std::ffi::CString::new(existing.as_os_str().as_bytes()).ok()?;
     // SAFETY: statvfs(3) fills the struct we own from a NUL-terminated path.
     let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
     let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };

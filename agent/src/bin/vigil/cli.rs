@@ -2,15 +2,25 @@
 
 use std::path::PathBuf;
 
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{ArgGroup, Args, Parser, Subcommand};
 
-/// Vigil operator CLI: status, mission control and the demo.
+/// Vigil operator CLI: talks to the agent's HTTP API (status, mission control, clusters,
+/// evidence, run logs) and runs the demo.
 #[derive(Debug, Parser)]
 #[command(version, about)]
 pub struct Cli {
-    /// Service prefix of the agent to talk to.
-    #[arg(long, global = true, default_value = "vigil/default", env = "VIGIL_PREFIX")]
-    pub prefix: String,
+    /// The agent's API.
+    #[arg(long, global = true, env = "VIGIL_URL", default_value = "http://127.0.0.1:7476")]
+    pub url: String,
+    /// File holding the API's bearer token.
+    #[arg(long, global = true, env = "VIGIL_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// Seconds to wait for the agent (connect, each answer).
+    #[arg(long, global = true, default_value_t = 10.0)]
+    pub timeout: f64,
+    /// Print JSON on stdout instead of text.
+    #[arg(long, global = true)]
+    pub json: bool,
     /// What to do.
     #[command(subcommand)]
     pub command: Command,
@@ -19,17 +29,48 @@ pub struct Cli {
 /// Verbs.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Show the agent's status.
+    /// Show the agent's status (`--watch`: a live view).
     Status(StatusArgs),
     /// Start or stop a run.
     Run(RunArgs),
     /// Set the active text queries.
     Queries(QueriesArgs),
+    /// List the object hypotheses of the current or last run.
+    Clusters(ClustersArgs),
+    /// Download a cluster's evidence images.
+    Evidence(EvidenceArgs),
     /// Run the demo: baseline and patrol of the synthetic office through the real processes,
     /// then the change filter's verdicts next to the ground truth.
     Demo(DemoArgs),
-    /// Check or recover run logs (MCAP).
+    /// Run logs (MCAP): list and pull from the agent; check or recover local files.
     Logs(LogsArgs),
+}
+
+/// `vigil clusters`.
+#[derive(Debug, Args)]
+pub struct ClustersArgs {
+    /// Only clusters judged changed (same as `--verdict changed`).
+    #[arg(long, conflicts_with = "verdict")]
+    pub changed: bool,
+    /// Only clusters with this verdict: candidate, changed, unchanged, unverified.
+    #[arg(long)]
+    pub verdict: Option<String>,
+    /// Only clusters of this query.
+    #[arg(long)]
+    pub query: Option<String>,
+    /// Only if the agent holds this run (name or id).
+    #[arg(long)]
+    pub run: Option<String>,
+}
+
+/// `vigil evidence ID -o DIR`.
+#[derive(Debug, Args)]
+pub struct EvidenceArgs {
+    /// Cluster id as `vigil clusters` shows it (e.g. `small-items-12`).
+    pub id: String,
+    /// Folder to write the images into (created when missing).
+    #[arg(short = 'o', long = "out")]
+    pub out: PathBuf,
 }
 
 /// `vigil logs`.
@@ -40,16 +81,28 @@ pub struct LogsArgs {
     pub action: LogsAction,
 }
 
-/// `vigil logs check|recover`.
+/// `vigil logs list|pull|check|recover`.
 #[derive(Debug, Subcommand)]
 pub enum LogsAction {
+    /// List the agent's run logs.
+    List,
+    /// Download the agent's run logs: resumable (a `.part` file and HTTP Range), SHA-256
+    /// verified, idempotent (a complete matching file is not downloaded again).
+    Pull {
+        /// Folder to write the logs into (created when missing).
+        #[arg(long)]
+        to: PathBuf,
+        /// Only these logs (default: every finished log).
+        #[arg(long = "name")]
+        names: Vec<String>,
+        /// Retries of a log after a cut connection (each resumes where the last stopped).
+        #[arg(long, default_value_t = 3)]
+        retries: u32,
+    },
     /// Report a log's integrity: exits non-zero when it is truncated or damaged.
     Check {
         /// The MCAP file.
         file: PathBuf,
-        /// Print JSON instead of text.
-        #[arg(long)]
-        json: bool,
     },
     /// Rewrite the readable part of a truncated or damaged log into a finished file.
     Recover {
@@ -64,24 +117,13 @@ pub enum LogsAction {
 /// `vigil status`.
 #[derive(Debug, Args)]
 pub struct StatusArgs {
-    /// Print JSON instead of text.
-    #[arg(long)]
-    pub json: bool,
-    /// Keep printing every N seconds.
-    #[arg(long)]
+    /// Keep refreshing every N seconds (default 2): a live view; with `--json` one JSON
+    /// document per line.
+    #[arg(long, num_args = 0..=1, default_missing_value = "2")]
     pub watch: Option<f64>,
-    /// Seconds to wait for the answer.
-    #[arg(long, default_value_t = 2.0)]
-    pub timeout: f64,
-}
-
-/// Run kinds on the command line.
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum Kind {
-    /// A cleared patrol (reference).
-    Baseline,
-    /// A patrol compared with the baseline.
-    Patrol,
+    /// Stop watching after this many refreshes (0 = until interrupted).
+    #[arg(long, default_value_t = 0, requires = "watch")]
+    pub count: u64,
 }
 
 /// `vigil run`.
@@ -95,17 +137,24 @@ pub struct RunArgs {
 /// `vigil run start|stop`.
 #[derive(Debug, Subcommand)]
 pub enum RunAction {
-    /// Start a run.
+    /// Start a baseline or a patrol run.
+    #[command(group(ArgGroup::new("kind").required(true).args(["baseline", "patrol"])))]
     Start {
-        /// baseline or patrol.
-        #[arg(long, value_enum)]
-        kind: Kind,
+        /// A baseline ("cleared") run: the reference of later patrols.
+        #[arg(long)]
+        baseline: bool,
+        /// A patrol compared with the site's baseline.
+        #[arg(long)]
+        patrol: bool,
         /// Site name.
         #[arg(long)]
         site: String,
+        /// Text queries to set first (repeat: `--query trash --query "small items"`).
+        #[arg(long = "query")]
+        queries: Vec<String>,
         /// Baseline run to compare with (patrol; default: the site's latest).
-        #[arg(long)]
-        baseline: Option<String>,
+        #[arg(long = "against", requires = "patrol")]
+        against: Option<String>,
     },
     /// Stop the active run.
     Stop,

@@ -22,6 +22,15 @@ use serde::Deserialize;
 
 use crate::cli::DemoArgs;
 
+/// With `--json` the human report goes to stderr and stdout carries only the cluster table.
+static JSON: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+macro_rules! say {
+    ($($t:tt)*) => {
+        if JSON.load(std::sync::atomic::Ordering::Relaxed) { eprintln!($($t)*) } else { println!($($t)*) }
+    };
+}
+
 /// The paper's queries for the office (§5.1).
 const QUERIES: [&str; 4] = ["electronics", "general clutter", "small items", "trash"];
 
@@ -151,7 +160,7 @@ fn drive_run(
         }
         std::thread::sleep(Duration::from_secs(2));
         if let Ok(s) = client.status(Duration::from_secs(1)) {
-            println!("  [{:>5.1}s] {}", started.elapsed().as_secs_f64(), status_line(&s));
+            say!("  [{:>5.1}s] {}", started.elapsed().as_secs_f64(), status_line(&s));
         }
     };
     let mut out = String::new();
@@ -190,7 +199,8 @@ fn f(x: f32) -> String {
     if x.is_finite() { format!("{x:.2}") } else { "-".into() }
 }
 
-pub fn run(args: DemoArgs) -> anyhow::Result<()> {
+pub fn run(args: DemoArgs, json: bool) -> anyhow::Result<()> {
+    JSON.store(json, std::sync::atomic::Ordering::Relaxed);
     let t0 = Instant::now();
     let dir = match &args.bin_dir {
         Some(d) => d.clone(),
@@ -204,12 +214,22 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let _ = std::fs::remove_dir_all(out.join("mcap"));
     std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
     let prefix = format!("vigil/demo-{}", std::process::id());
-    println!("vigil demo: synthetic office, agent + simulated detector + sensor on {prefix}");
-    println!("  output: {}", out.display());
+    say!("vigil demo: synthetic office, agent + simulated detector + sensor on {prefix}");
+    say!("  output: {}", out.display());
 
     let data_s = data.to_string_lossy().into_owned();
-    let mut agent_args =
-        vec!["--prefix", prefix.as_str(), "--status-interval", "5", "--data-dir", data_s.as_str()];
+    // The demo steers its agent over iceoryx2; its HTTP API takes a free port so the demo never
+    // collides with an agent already serving the default one.
+    let mut agent_args = vec![
+        "--prefix",
+        prefix.as_str(),
+        "--status-interval",
+        "5",
+        "--data-dir",
+        data_s.as_str(),
+        "--api-bind",
+        "127.0.0.1:0",
+    ];
     let (url, model);
     if let Some(u) = &args.vlm_url {
         url = u.clone();
@@ -231,23 +251,20 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         }
     }
     let mut detector = spawn(&dir, "vigil-sim-detector", &["--prefix", &prefix], &logs.join("detector.log"))?;
-    println!(
-        "  {}",
-        command(&client, ControlRequest::SetQueries { texts: QUERIES.map(String::from).to_vec() })?
-    );
+    say!("  {}", command(&client, ControlRequest::SetQueries { texts: QUERIES.map(String::from).to_vec() })?);
 
     let mut timings = Vec::new();
     let mut published = Vec::new();
     for (kind, run) in [(RunKind::Baseline, "baseline"), (RunKind::Patrol, "change1")] {
         let t = Instant::now();
-        println!(
+        say!(
             "\n{run}: {}",
             command(&client, ControlRequest::StartRun { kind, site: "office".into(), baseline: None })?
         );
         let n = drive_run(&dir, &prefix, run, &args, &client, &logs.join(format!("sensor-{run}.log")))?;
         // Let the last keyframes' detections arrive before the run stops.
         std::thread::sleep(Duration::from_millis(1500));
-        println!("  {}", command(&client, ControlRequest::StopRun)?);
+        say!("  {}", command(&client, ControlRequest::StopRun)?);
         timings.push((run, t.elapsed().as_secs_f64()));
         published.push((run, n));
     }
@@ -280,10 +297,17 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let truth: Truth =
         serde_json::from_slice(&std::fs::read(&truth_path)?).context("reading the ground truth")?;
 
-    println!("\nclusters of the patrol (largest first; truth: the added object under the centroid)");
-    println!(
+    say!("\nclusters of the patrol (largest first; truth: the added object under the centroid)");
+    say!(
         "  {:>4} {:<16} {:>6} {:>9} {:>6} {:>6} {:<10} {:<10} truth",
-        "id", "query", "voxels", "prefilter", "score", "lik.", "verdict", "by"
+        "id",
+        "query",
+        "voxels",
+        "prefilter",
+        "score",
+        "lik.",
+        "verdict",
+        "by"
     );
     let (mut tp, mut fp, mut tn, mut fn_, mut unv) = (0, 0, 0, 0, 0);
     let mut rows = Vec::new();
@@ -296,7 +320,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             (ChangeState::Unchanged, true) => fn_ += 1,
             _ => unv += 1,
         }
-        println!(
+        say!(
             "  {:>4} {:<16} {:>6} {:>9} {:>6} {:>6} {:<10} {:<10} {}",
             c.cluster_id,
             c.query,
@@ -321,49 +345,44 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         .filter(|c| c.state == ChangeState::Changed)
         .filter_map(|c| truth_of(&truth, c).map(|o| o.name.as_str()))
         .collect();
-    println!("\ncounts");
-    println!(
+    say!("\ncounts");
+    say!(
         "  clusters {}: changed {} (true {tp}, false {fp}), unchanged {} (true {tn}, missed {fn_}), unverified {unv}",
         clusters.len(),
         tp + fp,
         tn + fn_
     );
-    println!(
-        "  added objects in the run {added}; reported by a changed cluster {}: {:?}",
-        found.len(),
-        found
-    );
+    say!("  added objects in the run {added}; reported by a changed cluster {}: {:?}", found.len(), found);
     for (run, n) in &published {
-        println!("  {run}: {n} frames published");
+        say!("  {run}: {n} frames published");
     }
-    println!("  {}", status_line(&status));
+    say!("  {}", status_line(&status));
     let cnt = |name: &str| status.counters.iter().find(|c| c.name == name).map_or(0, |c| c.count);
-    println!(
+    say!(
         "  change filter: {} clusters assessed, {} evidence images, {} events published",
         cnt("change_clusters_assessed"),
         cnt("change_evidence_written"),
         cnt("change_events_published")
     );
-    println!("timings");
+    say!("timings");
     for (what, s) in &timings {
-        println!("  {what:<10} {s:>6.1} s");
+        say!("  {what:<10} {s:>6.1} s");
     }
-    println!("  total      {:>6.1} s", t0.elapsed().as_secs_f64());
+    say!("  total      {:>6.1} s", t0.elapsed().as_secs_f64());
     let table = out.join("clusters.json");
     std::fs::write(&table, serde_json::to_vec_pretty(&rows)?)?;
-    println!("files");
-    println!(
-        "  {} (this table), {} (evidence: data/sites/office/*/evidence/)",
-        table.display(),
-        data.display()
-    );
-    println!("  logs: {}, run logs (MCAP): {}", logs.display(), out.join("mcap").display());
+    say!("files");
+    say!("  {} (this table), {} (evidence: data/sites/office/*/evidence/)", table.display(), data.display());
+    say!("  logs: {}, run logs (MCAP): {}", logs.display(), out.join("mcap").display());
     if clusters.is_empty() {
         bail!("the patrol produced no cluster");
     }
     if unv == clusters.len() {
         bail!("no cluster was verified");
     }
-    println!("demo ok");
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    }
+    say!("demo ok");
     Ok(())
 }

@@ -1,10 +1,14 @@
-//! `vigil logs check FILE` and `vigil logs recover FILE -o OUT`: integrity of run logs.
+//! `vigil logs list` and `vigil logs pull --to DIR` (the agent's run logs over the API; pull in
+//! [`crate::pull`]), `vigil logs check FILE` and `vigil logs recover FILE -o OUT` (integrity of
+//! local run logs).
 
 use anyhow::{Context, bail};
 
+use agent::api::model::LogList;
 use agent::record::logs::{self, CheckReport};
 
 use crate::cli::{LogsAction, LogsArgs};
+use crate::http::Api;
 
 fn print(r: &CheckReport) {
     println!(
@@ -25,9 +29,31 @@ fn print(r: &CheckReport) {
     println!("  readable bytes {} of {}", r.valid_bytes, r.file_bytes);
 }
 
-pub fn run(args: LogsArgs) -> anyhow::Result<()> {
+fn list(api: &Api, json: bool) -> anyhow::Result<()> {
+    let l: LogList = api.get("/v1/logs")?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&l)?);
+        return Ok(());
+    }
+    println!("{} run logs on {}", l.logs.len(), api.base());
+    for e in &l.logs {
+        let state = if e.writing {
+            "writing"
+        } else if e.finished {
+            "finished"
+        } else {
+            "unfinished (recoverable)"
+        };
+        println!("  {:<48} {:>14} bytes  {state}", e.name, e.bytes);
+    }
+    Ok(())
+}
+
+pub fn run(api: impl Fn() -> anyhow::Result<Api>, args: LogsArgs, json: bool) -> anyhow::Result<()> {
     match args.action {
-        LogsAction::Check { file, json } => {
+        LogsAction::List => list(&api()?, json),
+        LogsAction::Pull { to, names, retries } => crate::pull::run(&api()?, &to, &names, retries, json),
+        LogsAction::Check { file } => {
             let r = logs::check(&file).with_context(|| format!("checking {}", file.display()))?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
@@ -47,21 +73,33 @@ pub fn run(args: LogsArgs) -> anyhow::Result<()> {
         LogsAction::Recover { file, output } => {
             let r = logs::recover(&file, &output)
                 .with_context(|| format!("recovering {} into {}", file.display(), output.display()))?;
-            println!(
-                "{}: {} messages in {} chunks recovered into {}",
-                file.display(),
-                r.messages,
-                r.chunks,
-                output.display()
-            );
-            if let Some(p) = &r.problem {
-                println!("  the input ended with: {p}");
-            }
             let out = logs::check(&output)?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&serde_json::json!({
+                        "input": file, "output": output, "messages": r.messages, "chunks": r.chunks,
+                        "input_problem": r.problem, "output_check": out,
+                    }))?
+                );
+            } else {
+                println!(
+                    "{}: {} messages in {} chunks recovered into {}",
+                    file.display(),
+                    r.messages,
+                    r.chunks,
+                    output.display()
+                );
+                if let Some(p) = &r.problem {
+                    println!("  the input ended with: {p}");
+                }
+            }
             if !out.ok() || out.messages != r.messages {
                 bail!("the recovered file does not check: {:?}", out.problem);
             }
-            println!("  {} checks ok ({} messages)", output.display(), out.messages);
+            if !json {
+                println!("  {} checks ok ({} messages)", output.display(), out.messages);
+            }
             Ok(())
         }
     }

@@ -1,8 +1,13 @@
 //! `vigil`: the operator CLI. One file per verb; failures exit non-zero with a clear message.
+//! Every verb but `demo` and `logs check|recover` talks to the agent's HTTP API ([`http`]).
 
 mod cli;
+mod clusters;
 mod demo;
+mod evidence;
+mod http;
 mod logs;
+mod pull;
 mod queries;
 mod run;
 mod status;
@@ -12,12 +17,16 @@ use clap::Parser;
 fn main() {
     agent::logging::init();
     let args = cli::Cli::parse();
+    let api = || http::Api::new(&args.url, args.token_file.as_deref(), args.timeout);
+    let json = args.json;
     let result = match args.command {
-        cli::Command::Status(a) => status::run(&args.prefix, a),
-        cli::Command::Run(a) => run::run(&args.prefix, a),
-        cli::Command::Queries(a) => queries::run(&args.prefix, a),
-        cli::Command::Demo(a) => demo::run(a),
-        cli::Command::Logs(a) => logs::run(a),
+        cli::Command::Status(a) => api().and_then(|c| status::run(&c, a, json)),
+        cli::Command::Run(a) => api().and_then(|c| run::run(&c, a, json)),
+        cli::Command::Queries(a) => api().and_then(|c| queries::run(&c, a, json)),
+        cli::Command::Clusters(a) => api().and_then(|c| clusters::run(&c, a, json)),
+        cli::Command::Evidence(a) => api().and_then(|c| evidence::run(&c, a, json)),
+        cli::Command::Demo(a) => demo::run(a, json),
+        cli::Command::Logs(a) => logs::run(api, a, json),
     };
     if let Err(e) = result {
         eprintln!("vigil: error: {e:#}");

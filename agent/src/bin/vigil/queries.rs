@@ -1,19 +1,17 @@
-//! `vigil queries TEXT...`: replace the active query set.
+//! `vigil queries TEXT...`: replace the active query set (`PUT /v1/queries`).
 
-use std::time::Duration;
-
-use agent::client::ControlClient;
-use anyhow::Context;
-use ipc_types::{ControlRequest, ControlResponse};
+use agent::api::model::{CommandResult, SetQueries};
+use reqwest::Method;
 
 use crate::cli::QueriesArgs;
+use crate::http::Api;
 
-pub fn run(prefix: &str, args: QueriesArgs) -> anyhow::Result<()> {
-    let client = ControlClient::connect(prefix).context("connecting to the agent")?;
-    if let ControlResponse::Ok { message, .. } =
-        client.command(&ControlRequest::SetQueries { texts: args.texts }, Duration::from_secs(2))?
-    {
-        println!("{message}");
+pub fn run(api: &Api, args: QueriesArgs, json: bool) -> anyhow::Result<()> {
+    let r: CommandResult = api.call(Method::PUT, "/v1/queries", Some(&SetQueries { queries: args.texts }))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!("{}", r.message);
     }
     Ok(())
 }

@@ -1,34 +1,36 @@
-//! `vigil run start|stop`: mission control.
+//! `vigil run start --baseline|--patrol --site S [--query Q]...` and `vigil run stop`:
+//! mission control (`POST /v1/runs`, `POST /v1/runs/current/stop`).
 
-use std::time::Duration;
+use agent::api::model::{CommandResult, Kind, StartRun};
+use reqwest::Method;
 
-use agent::client::ControlClient;
-use anyhow::Context;
-use ipc_types::{ControlRequest, ControlResponse, RunKind};
+use crate::cli::{RunAction, RunArgs};
+use crate::http::Api;
 
-use crate::cli::{Kind, RunAction, RunArgs};
-
-pub fn run(prefix: &str, args: RunArgs) -> anyhow::Result<()> {
-    let client = ControlClient::connect(prefix).context("connecting to the agent")?;
-    let request = match args.action {
-        RunAction::Start { kind, site, baseline } => ControlRequest::StartRun {
-            kind: match kind {
-                Kind::Baseline => RunKind::Baseline,
-                Kind::Patrol => RunKind::Patrol,
-            },
-            site,
-            baseline,
-        },
-        RunAction::Stop => ControlRequest::StopRun,
-    };
-    if let ControlResponse::Ok { message, run } = client.command(&request, Duration::from_secs(2))? {
-        println!("{message}");
-        if let Some(r) = run {
-            println!(
-                "run {} (id {}) site {} {:?} keyframes {}",
-                r.name, r.run_id, r.site, r.kind, r.keyframes
-            );
+pub fn run(api: &Api, args: RunArgs, json: bool) -> anyhow::Result<()> {
+    let r: CommandResult = match args.action {
+        RunAction::Start { baseline, patrol: _, site, queries, against } => {
+            let kind = if baseline { Kind::Baseline } else { Kind::Patrol };
+            let body = StartRun { kind, site, queries, baseline: against };
+            api.call(Method::POST, "/v1/runs", Some(&body))?
         }
+        RunAction::Stop => api.call(Method::POST, "/v1/runs/current/stop", None::<&()>)?,
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    println!("{}", r.message);
+    if let Some(r) = r.run {
+        println!(
+            "run {} (id {}) site {} {:?}{} keyframes {}",
+            r.name,
+            r.run_id,
+            r.site,
+            r.kind,
+            r.baseline.map_or(String::new(), |b| format!(" against {b}")),
+            r.keyframes
+        );
     }
     Ok(())
 }

@@ -1,29 +1,192 @@
-//! `vigil status`: ask the agent for its counters.
+//! `vigil status [--watch [SECS]]`: the agent's status (`GET /v1/status`): run, rates, every
+//! bound with its fill, the VLM queue and link, disk use. `--watch` redraws it in place on a
+//! terminal (a new block per refresh otherwise) and adds the frame rate seen between refreshes.
 
-use std::time::Duration;
+use std::fmt::Write as _;
+use std::io::IsTerminal;
+use std::time::{Duration, Instant};
 
-use agent::client::ControlClient;
-use agent::status::status_line;
-use anyhow::Context;
+use agent::api::model::Status;
 
 use crate::cli::StatusArgs;
+use crate::http::Api;
 
-pub fn run(prefix: &str, args: StatusArgs) -> anyhow::Result<()> {
-    let client = ControlClient::connect(prefix).context("connecting to the agent")?;
-    let timeout = Duration::from_secs_f64(args.timeout.max(0.01));
+fn bytes(b: u64) -> String {
+    const U: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
+    let mut v = b as f64;
+    let mut i = 0;
+    while v >= 1024.0 && i < U.len() - 1 {
+        v /= 1024.0;
+        i += 1;
+    }
+    if i == 0 { format!("{b} B") } else { format!("{v:.1} {}", U[i]) }
+}
+
+fn bar(fill: f64) -> String {
+    let n = (fill.clamp(0.0, 1.0) * 10.0).round() as usize;
+    format!("[{}{}]", "#".repeat(n), ".".repeat(10 - n))
+}
+
+/// The status screen. `seen` is the client-side frame rate between two refreshes (watch).
+pub fn render(s: &Status, url: &str, seen: Option<f64>) -> String {
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "vigil-agent {}  prefix {}  up {:.0} s  api {url}",
+        s.version, s.service_prefix, s.uptime_s
+    );
+    let run = match &s.run {
+        Some(r) => format!(
+            "{} ({:?}, {}{}) site {}, {} keyframes",
+            r.name,
+            r.kind,
+            if r.active { "active" } else { "stopped" },
+            r.baseline.as_ref().map_or(String::new(), |b| format!(", against {b}")),
+            r.site,
+            r.keyframes
+        ),
+        None => "none".into(),
+    };
+    let _ = writeln!(o, "run       {run}");
+    let _ = writeln!(
+        o,
+        "queries   v{}: {}",
+        s.query_version,
+        if s.queries.is_empty() { "(none)".into() } else { s.queries.join(", ") }
+    );
+    let rejected: u64 = s.frames_rejected.iter().map(|c| c.count).sum();
+    let reasons: Vec<String> =
+        s.frames_rejected.iter().filter(|c| c.count > 0).map(|c| format!("{}={}", c.name, c.count)).collect();
+    let _ = writeln!(
+        o,
+        "frames    received {}  accepted {}  rejected {}{}  lost {}",
+        s.frames_received,
+        s.frames_accepted,
+        rejected,
+        if reasons.is_empty() { String::new() } else { format!(" [{}]", reasons.join(" ")) },
+        s.frames_lost
+    );
+    let _ = writeln!(
+        o,
+        "rates     frames {:.1} Hz  keyframes {:.1} Hz{}  keyframes total {}",
+        s.frame_rate_hz,
+        s.keyframe_rate_hz,
+        seen.map_or(String::new(), |r| format!("  (seen by this view {r:.1} Hz)")),
+        s.keyframes
+    );
+    let sensor = match s.last_frame {
+        Some((stream, frame)) => {
+            format!("{} stream(s), last frame {frame} of stream {stream}", s.streams_seen)
+        }
+        None => "no frame yet".into(),
+    };
+    let vlm = if s.vlm.enabled {
+        format!(
+            "{}, queue {}/{}, in flight {}, median {}, sent {} answered {} failed {}",
+            match s.vlm.reachable {
+                Some(true) => "reachable",
+                Some(false) => "UNREACHABLE",
+                None => "?",
+            },
+            s.vlm.queue_depth,
+            s.vlm.queue_capacity,
+            s.vlm.in_flight,
+            s.vlm.median_latency_ms.map_or("-".into(), |ms| format!("{ms} ms")),
+            s.vlm.sent,
+            s.vlm.answered,
+            s.vlm.failed
+        )
+    } else {
+        "off (local scorer decides)".into()
+    };
+    let _ =
+        writeln!(o, "link      sensor: {sensor}; detector: {} detections joined", s.counter("join_joined"));
+    let _ = writeln!(o, "vlm       {vlm}");
+    let _ = writeln!(
+        o,
+        "change    {} clusters; {} assessed, {} events published, {} evidence images",
+        s.clusters_total,
+        s.counter("change_clusters_assessed"),
+        s.counter("change_events_published"),
+        s.counter("change_evidence_written")
+    );
+    let d = &s.disk;
+    let _ = writeln!(
+        o,
+        "disk      logs {} of {} ({} free)  archive {} of {} ({} free)",
+        bytes(d.record_bytes),
+        bytes(d.record_budget_bytes),
+        d.record_fs_free_bytes.map_or("?".into(), bytes),
+        d.archive_bytes.map_or("-".into(), bytes),
+        bytes(d.archive_budget_bytes),
+        d.data_fs_free_bytes.map_or("?".into(), bytes)
+    );
+    let _ = writeln!(
+        o,
+        "bounds    {:<26} {:>12} / {:<12} {:>6}  {:<12} dropped",
+        "name", "len", "capacity", "fill", ""
+    );
+    for b in &s.bounds {
+        let _ = writeln!(
+            o,
+            "          {:<26} {:>12} / {:<12} {:>5.1}%  {} {}",
+            b.name,
+            b.len,
+            b.capacity,
+            100.0 * b.fill,
+            bar(b.fill),
+            b.dropped
+        );
+    }
+    let a = &s.api;
+    let _ = writeln!(
+        o,
+        "api       {} requests, {} unauthorized, {} bad paths, {} too large, {} busy, {} served, {} connections",
+        a.requests,
+        a.unauthorized,
+        a.bad_paths,
+        a.too_large,
+        a.busy,
+        bytes(a.file_bytes_served),
+        a.connections
+    );
+    o
+}
+
+pub fn run(api: &Api, args: StatusArgs, json: bool) -> anyhow::Result<()> {
+    let tty = std::io::stdout().is_terminal();
+    let mut prev: Option<(Instant, u64)> = None;
+    let mut shown = 0u64;
     loop {
-        let s = client.status(timeout)?;
-        if args.json {
-            println!("{}", serde_json::to_string_pretty(&s)?);
+        let s: Status = api.get("/v1/status")?;
+        let now = Instant::now();
+        let seen = prev.map(|(t, n)| {
+            s.frames_accepted.saturating_sub(n) as f64 / now.duration_since(t).as_secs_f64().max(1e-3)
+        });
+        prev = Some((now, s.frames_accepted));
+        if json {
+            // One document per refresh (a line each while watching).
+            if args.watch.is_some() {
+                println!("{}", serde_json::to_string(&s)?);
+            } else {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            }
         } else {
-            println!("agent {} on {} up {:.0}s", s.version, s.service_prefix, s.uptime_s);
-            println!("  {}", status_line(&s));
-            for b in &s.bounded {
-                println!("  {:<26} {:>8} / {:<8} dropped {}", b.name, b.len, b.capacity, b.dropped);
+            let screen = render(&s, api.base().as_str(), seen);
+            if args.watch.is_some() && tty {
+                print!("\x1b[2J\x1b[H{screen}");
+            } else {
+                if shown > 0 {
+                    println!();
+                }
+                print!("{screen}");
             }
         }
+        shown += 1;
         match args.watch {
-            Some(every) if every > 0.0 => std::thread::sleep(Duration::from_secs_f64(every)),
+            Some(every) if args.count == 0 || shown < args.count => {
+                std::thread::sleep(Duration::from_secs_f64(every.max(0.2)));
+            }
             _ => return Ok(()),
         }
     }
