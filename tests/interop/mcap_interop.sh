@@ -21,9 +21,14 @@ cleanup() {
 }
 trap cleanup EXIT
 
+# A free loopback port for the agent's HTTP API (the CLI's way in).
+free_port() {
+  "$py" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
+}
+
 wait_agent() {
   for _ in $(seq 1 100); do
-    "$bin/vigil" --prefix "$1" status >/dev/null 2>&1 && return 0
+    "$bin/vigil" --url "$1" status >/dev/null 2>&1 && return 0
     sleep 0.1
   done
   echo "mcap interop: the agent on $1 did not come up" >&2
@@ -33,17 +38,20 @@ wait_agent() {
 # record PREFIX DIR FRAMES [background]: agent + detector + sensor with a started run; leaves the
 # agent running (and the sensor too with `background`).
 record() {
-  local prefix=$1 dir=$2 frames=$3
+  local prefix=$1 dir=$2 frames=$3 port
+  port=$(free_port)
+  url="http://127.0.0.1:$port"
   # INFO: the run log records the agent's log lines (foxglove.Log) after this filter.
-  RUST_LOG=info "$bin/vigil-agent" --prefix "$prefix" --record-dir "$dir" --status-interval 0 >/dev/null 2>"$dir.agent.log" &
+  RUST_LOG=info "$bin/vigil-agent" --prefix "$prefix" --record-dir "$dir" --status-interval 0 \
+    --api-bind "127.0.0.1:$port" >/dev/null 2>"$dir.agent.log" &
   agent_pid=$!
   pids+=("$agent_pid")
-  wait_agent "$prefix"
+  wait_agent "$url"
   RUST_LOG=warn "$bin/vigil-sim-detector" --prefix "$prefix" >/dev/null &
   detector_pid=$!
   pids+=("$detector_pid")
-  "$bin/vigil" --prefix "$prefix" queries "small items" electronics "general clutter" >/dev/null
-  "$bin/vigil" --prefix "$prefix" run start --kind baseline --site office >/dev/null
+  "$bin/vigil" --url "$url" queries "small items" electronics "general clutter" >/dev/null
+  "$bin/vigil" --url "$url" run start --baseline --site office >/dev/null
   RUST_LOG=warn "$bin/vigil-sensor" --prefix "$prefix" --source world:office:change1 --frames "$frames" \
     --fps 30 --width 320 --height 240 --wait-for-subscriber 10 >/dev/null &
   sensor_pid=$!
@@ -67,7 +75,7 @@ doctor() {
 
 echo "mcap interop: recording a finished run"
 record "vigil/interop-mcap-a-$$" "$work/a" 240
-"$bin/vigil" --prefix "vigil/interop-mcap-a-$$" run stop >/dev/null
+"$bin/vigil" --url "$url" run stop >/dev/null
 kill -TERM "$agent_pid" "$detector_pid"
 wait "$agent_pid" || { echo "mcap interop: FAIL: agent exit status $?" >&2; exit 1; }
 finished=$(ls "$work"/a/*.mcap)

@@ -61,14 +61,23 @@ impl Cli {
 
 /// A raw HTTP/1.1 request; returns the status code and the body.
 fn raw_get(port: u16, path: &str, token: Option<&str>) -> (u16, String) {
+    raw(port, path, token, "")
+}
+
+/// A raw HTTP/1.1 GET with extra header lines (each ending in CRLF). With extra headers the
+/// whole answer, headers included, is returned (the range checks read them).
+fn raw(port: u16, path: &str, token: Option<&str>, extra: &str) -> (u16, String) {
     let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
     let auth = token.map_or(String::new(), |t| format!("Authorization: Bearer {t}\r\n"));
-    write!(s, "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n{auth}Connection: close\r\n\r\n").unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n{auth}{extra}Connection: close\r\n\r\n").unwrap();
     let mut resp = Vec::new();
     let _ = s.read_to_end(&mut resp);
     let text = String::from_utf8_lossy(&resp).into_owned();
     let code = text.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    if !extra.is_empty() {
+        return (code, text);
+    }
     let body = text.split_once("\r\n\r\n").map_or(String::new(), |(_, b)| b.to_owned());
     (code, body)
 }
@@ -331,6 +340,20 @@ fn whole_mission_through_the_cli() {
         assert_eq!(e["action"], "up_to_date", "{again}");
         assert_eq!(e["transferred"], 0);
     }
+
+    // Ranges on the wire: a middle slice is 206 with its Content-Range, past the end is 416.
+    let path = format!("/v1/logs/{first_name}");
+    let (code, text) = raw(port, &path, Some(token), "Range: bytes=10-19\r\n");
+    let lower = text.to_ascii_lowercase();
+    assert_eq!(code, 206);
+    assert!(
+        lower.contains(&format!("content-range: bytes 10-19/{first_bytes}"))
+            && lower.contains("content-length: 10")
+    );
+    assert!(lower.contains(&format!("x-vigil-sha256: {}", sha256(&record_dir.join(&first_name)))));
+    let (code, text) = raw(port, &path, Some(token), &format!("Range: bytes={first_bytes}-\r\n"));
+    assert_eq!(code, 416);
+    assert!(text.to_ascii_lowercase().contains(&format!("content-range: bytes */{first_bytes}")));
 
     // Traversal and unknown names are refused; nothing outside the record folder is served.
     for path in [

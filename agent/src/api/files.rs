@@ -158,9 +158,12 @@ pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// One version of a file: name, size, modification time (ns).
+type FileVersion = (String, u64, u128);
+
 /// Checksums of recently served files, keyed by (name, size, mtime); oldest forgotten first.
 pub struct ShaCache {
-    entries: Mutex<VecDeque<((String, u64, u128), String)>>,
+    entries: Mutex<VecDeque<(FileVersion, String)>>,
     capacity: usize,
 }
 

@@ -9,6 +9,7 @@
 //!   is renamed to `<name>`; a mismatch deletes the part and fails.
 //! - Idempotent: a complete `<name>` with the agent's size and checksum is not downloaded again.
 //! - Logs still being written are skipped (named explicitly: an error).
+//!
 //! Progress goes to stderr.
 
 use std::fs::OpenOptions;
