@@ -13,7 +13,7 @@ use tests::{Proc, example, start_agent, status_when, unique_prefix};
 fn runtime(prefix: &str, kind: &str) -> std::process::Child {
     Command::new(example("patrol_runtime"))
         .args(["--prefix", prefix, "--site", "office", "--kind", kind, "--idle-stop-s", "2"])
-        .args(["--query", "electronics", "--query", "small items", "--query", "trash"])
+        .args(["--query", "electronics", "--query", "trash"])
         .stdout(Stdio::piped())
         .spawn()
         .unwrap()
@@ -71,7 +71,7 @@ fn example_patrol_runtime_steers_runs_and_consumes_events() {
     let run = s.run.clone().unwrap();
     assert_eq!(run.name, summary["run"].as_str().unwrap());
     assert!(!run.active, "the runtime stopped its run");
-    assert_eq!(s.queries.1, ["electronics", "small items", "trash"]);
+    assert_eq!(s.queries.1, ["electronics", "trash"]);
     assert!(s.counter("change_events_published") >= events.len() as u64);
 
     detector.signal(libc::SIGTERM);
