@@ -56,6 +56,19 @@ fn status_runs_and_queries() {
 }
 
 #[test]
+fn api_without_token_refuses_a_public_address() {
+    let prefix = unique_prefix("cli-public");
+    let out = Command::new(bin("vigil-agent"))
+        .args(["--prefix", &prefix, "--api-bind", "0.0.0.0:0", "--data-dir", "/nonexistent-vigil-test"])
+        .env_remove("VIGIL_API_TOKEN_FILE")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the agent must not start: {err}");
+    assert!(err.contains("not a loopback address") && err.contains("api.token_file"), "{err}");
+}
+
+#[test]
 fn demo_runs_end_to_end() {
     // A short baseline and patrol of the office through the real processes; the change filter
     // must decide about the patrol's clusters and write its table and evidence.

@@ -304,6 +304,7 @@ fn whole_mission_through_the_cli() {
     let via = format!("http://127.0.0.1:{}", proxy.port);
     let to = scratch.join("pulled");
     let to_s = to.to_str().unwrap();
+    let pull_started = Instant::now();
     let o = cli.run_at(&via, true, &["logs", "pull", "--to", to_s, "--retries", "0"]);
     assert!(!o.ok, "the cut transfer must fail: {}", o.stdout);
     assert!(o.stderr.contains("connection lost") && o.stderr.contains("again to resume"), "{}", o.stderr);
@@ -322,6 +323,12 @@ fn whole_mission_through_the_cli() {
         serde_json::from_str::<Value>(&o.stdout).unwrap()
     };
     let moved = proxy.to_client.load(Ordering::SeqCst) - before;
+    eprintln!(
+        "logs pull: {} logs, {} bytes; cut at {part_len} of {first_bytes}; resumed with {moved} bytes; {:.2} s both pulls",
+        logs.len(),
+        logs.iter().map(|e| e["bytes"].as_u64().unwrap()).sum::<u64>(),
+        pull_started.elapsed().as_secs_f64()
+    );
     let entries = pulled["logs"].as_array().unwrap();
     assert_eq!(entries[0]["name"], first_name.as_str());
     assert_eq!(entries[0]["action"], "resumed");
