@@ -18,7 +18,7 @@ use hyper::{Method, Request, Response, StatusCode};
 use ipc_types::control::MAX_CLUSTERS_PER_PAGE;
 use ipc_types::{AgentStatus, ClusterStatus, ControlError, ControlRequest, ControlResponse, RunStatus};
 use serde::Serialize;
-use tracing::{debug, warn};
+use tracing::warn;
 
 use super::bridge::{Bridge, BridgeError};
 use super::files::{self, Range, ShaCache};
@@ -68,6 +68,8 @@ pub struct Counters {
 /// State shared by every request.
 pub struct Shared {
     pub(super) cfg: ApiConfig,
+    /// Refusal log lines: one per kind per 5 s (the rest only counted).
+    refusals: std::sync::Mutex<crate::ratelog::RateLimiter<&'static str>>,
     token: Option<Vec<u8>>,
     bridge: Bridge,
     ctx: Context,
@@ -80,7 +82,17 @@ impl Shared {
     /// State for the routes.
     pub fn new(cfg: ApiConfig, token: Option<Vec<u8>>, bridge: Bridge, ctx: Context) -> Self {
         let sha = Arc::new(ShaCache::new(cfg.sha256_cache_entries));
-        Self { cfg, token, bridge, ctx, sha, counters: Counters::default() }
+        let refusals =
+            std::sync::Mutex::new(crate::ratelog::RateLimiter::new(std::time::Duration::from_secs(5)));
+        Self { cfg, refusals, token, bridge, ctx, sha, counters: Counters::default() }
+    }
+
+    /// Logs a refused request, rate-limited per kind.
+    fn log_refusal(&self, kind: &'static str, path: &str) {
+        let mut r = self.refusals.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(suppressed) = r.check(kind, std::time::Instant::now()) {
+            warn!(kind, path, suppressed, "API request refused");
+        }
     }
 
     fn snapshot(&self) -> model::ApiCounters {
@@ -221,7 +233,7 @@ where
     s.counters.requests.fetch_add(1, Ordering::Relaxed);
     if !authorized(s, req.headers()) {
         s.counters.unauthorized.fetch_add(1, Ordering::Relaxed);
-        debug!(path = req.uri().path(), "API request without a valid token");
+        s.log_refusal("unauthorized", req.uri().path());
         let mut r = error(StatusCode::UNAUTHORIZED, "unauthorized", "missing or wrong bearer token");
         r.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
         return r;
@@ -230,7 +242,7 @@ where
         Ok(r) => r,
         Err(RouteError::BadPath) => {
             s.counters.bad_paths.fetch_add(1, Ordering::Relaxed);
-            warn!(path = req.uri().path(), "API request with a malformed or traversing path refused");
+            s.log_refusal("malformed or traversing path", req.uri().path());
             return error(StatusCode::BAD_REQUEST, "bad_path", "malformed path");
         }
         Err(RouteError::NotFound) => return error(StatusCode::NOT_FOUND, "not_found", "no such route"),
@@ -277,8 +289,10 @@ where
     T: for<'de> serde::Deserialize<'de>,
 {
     let max = s.cfg.max_body_bytes;
+    let path = req.uri().path().to_owned();
     let too_large = || {
         s.counters.too_large.fetch_add(1, Ordering::Relaxed);
+        s.log_refusal("body too large", &path);
         error(StatusCode::PAYLOAD_TOO_LARGE, "too_large", &format!("request body over {max} bytes"))
     };
     let declared = req
@@ -304,6 +318,7 @@ fn bridge_error(s: &Shared, e: BridgeError) -> Resp {
     match e {
         BridgeError::Busy => {
             s.counters.busy.fetch_add(1, Ordering::Relaxed);
+            s.log_refusal("control queue full", "");
             error(StatusCode::SERVICE_UNAVAILABLE, "busy", &e.to_string())
         }
         BridgeError::Gone => error(StatusCode::SERVICE_UNAVAILABLE, "shutting_down", &e.to_string()),
