@@ -291,6 +291,42 @@ mod tests {
         assert!(matches!(bad.validate(), Err(ApiError::BadBind(_))));
     }
 
+    /// At most `max_connections` are served: a second client waits until the first is gone.
+    #[test]
+    fn connections_are_bounded() {
+        use std::io::{Read, Write};
+        let dir = std::env::temp_dir().join(format!("vigil-api-bound-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = ApiConfig { bind: "127.0.0.1:0".into(), max_connections: 1, ..ApiConfig::default() };
+        let ctx = Context {
+            service_prefix: format!("vigil/test-api-bound-{}", std::process::id()),
+            data_dir: dir.clone(),
+            record_dir: dir.clone(),
+            record: None,
+            record_budget_bytes: 1,
+            archive_budget_bytes: 1,
+        };
+        let api = start(&cfg, ctx).unwrap().unwrap();
+        let addr = api.addr();
+        let get = |s: &mut std::net::TcpStream| {
+            s.write_all(b"GET /v1/logs HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").unwrap();
+        };
+        let idle = std::net::TcpStream::connect(addr).unwrap(); // holds the only permit
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        let mut second = std::net::TcpStream::connect(addr).unwrap(); // in the backlog
+        get(&mut second);
+        second.set_read_timeout(Some(std::time::Duration::from_millis(400))).unwrap();
+        let mut buf = [0u8; 12];
+        assert!(second.read(&mut buf).is_err(), "served beyond the bound");
+        drop(idle);
+        second.set_read_timeout(Some(std::time::Duration::from_secs(5))).unwrap();
+        let mut answer = String::new();
+        second.read_to_string(&mut answer).unwrap();
+        assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
+        drop(api);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn tokens_are_checked() {
         let dir = std::env::temp_dir().join(format!("vigil-api-token-{}", std::process::id()));
