@@ -46,11 +46,13 @@ wait_for() { # SECONDS COMMAND...: true once COMMAND succeeds
     sleep 0.1
   done
 }
-vigil() { "$bin/vigil" --prefix "$prefix" "$@" 2>>"$work/cli.log"; }
+# The CLI reaches the agent through its HTTP API on a free loopback port.
+port=$("$py" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+vigil() { "$bin/vigil" --url "http://127.0.0.1:$port" "$@" 2>>"$work/cli.log"; }
 started=$SECONDS
 
 "$bin/vigil-agent" --prefix "$prefix" --record-dir "$work/logs" --data-dir "$work/data" \
-  --status-interval 0 --final-status-json >"$work/agent.json" 2>"$work/agent.log" &
+  --api-bind "127.0.0.1:$port" --status-interval 0 --final-status-json >"$work/agent.json" 2>"$work/agent.log" &
 agent_pid=$!
 pids+=("$agent_pid")
 agent_up() { vigil status >/dev/null; }
@@ -69,7 +71,7 @@ wait_for 30 detector_ready || fail "the Python detector did not start within 30 
 
 queries=("red things" "green things" "blue things" "yellow things")
 vigil queries "${queries[@]}" >/dev/null || fail "vigil queries"
-vigil run start --kind baseline --site interop-office >/dev/null || fail "vigil run start"
+vigil run start --baseline --site interop-office >/dev/null || fail "vigil run start"
 t0=$SECONDS
 "$bin/vigil-sensor" --prefix "$prefix" --source world:office:baseline --frames 240 --fps 30 \
   --width 320 --height 240 --wait-for-subscriber 10 >"$work/sensor.json" 2>"$work/sensor.log" ||

@@ -7,7 +7,7 @@ use agent::report::{self, ReportOptions, Truth};
 
 use crate::cli::ReportArgs;
 
-pub fn run(args: ReportArgs) -> anyhow::Result<()> {
+pub fn run(args: ReportArgs, json: bool) -> anyhow::Result<()> {
     let truth = match &args.truth {
         Some(p) => Some(Truth::load(p).context("reading the ground truth")?),
         None => None,
@@ -22,7 +22,7 @@ pub fn run(args: ReportArgs) -> anyhow::Result<()> {
     };
     let (log, page) = report::build(&args.file, &args.output, truth.as_ref(), &opts)
         .with_context(|| format!("report of {}", args.file.display()))?;
-    if args.json {
+    if json {
         let summary = serde_json::json!({
             "output": args.output, "bytes": page.html.len(), "log_ok": log.check.ok(),
             "log_problem": log.check.problem, "clusters": log.clusters.len(), "page": page,
