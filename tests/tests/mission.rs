@@ -285,9 +285,6 @@ fn whole_mission_through_the_cli() {
     let o = cli.run(&["evidence", "nope-1", "-o", scratch.join("ev2").to_str().unwrap()]);
     assert!(!o.ok && o.stderr.contains("404"), "{}", o.stderr);
 
-    // REPORT STEP: the lead adds `vigil report <patrol log>.mcap -o report.html` here after
-    // merging the report branch (the pulled log below is the input).
-
     // Run logs: wait until both are finished, then pull through a proxy that cuts the transfer.
     let logs = wait_for(Duration::from_secs(20), || {
         let l = cli.json(&["logs", "list"]);
@@ -347,6 +344,21 @@ fn whole_mission_through_the_cli() {
         assert_eq!(e["action"], "up_to_date", "{again}");
         assert_eq!(e["transferred"], 0);
     }
+
+    // The report of the pulled patrol log: the changed clusters the agent lists are the page's.
+    let patrol_log = logs
+        .iter()
+        .map(|e| e["name"].as_str().unwrap())
+        .find(|n| n.starts_with(patrol.as_str()))
+        .unwrap_or_else(|| panic!("no log of {patrol}: {logs:?}"));
+    let page = scratch.join("report.html");
+    let report = cli.json(&["report", to.join(patrol_log).to_str().unwrap(), "-o", page.to_str().unwrap()]);
+    assert_eq!(report["log_ok"], true, "{report}");
+    let counts = report["page"]["counts"].as_array().unwrap();
+    let changed_in_report: u64 = counts.iter().map(|c| c[1][0].as_u64().unwrap()).sum();
+    assert_eq!(changed_in_report, changed_list.len() as u64, "changed clusters in the report: {counts:?}");
+    let html = std::fs::read_to_string(&page).unwrap();
+    assert!(html.contains("data:image/jpeg;base64,"), "the report embeds the evidence images");
 
     // Ranges on the wire: a middle slice is 206 with its Content-Range, past the end is 416.
     let path = format!("/v1/logs/{first_name}");
