@@ -11,26 +11,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use tests::{Proc, bin, unique_prefix};
+use tests::{Proc, Scratch, bin, unique_prefix};
 
 const UNITS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/systemd");
-
-struct TmpDir(PathBuf);
-
-impl TmpDir {
-    fn new(tag: &str) -> Self {
-        let d = std::env::temp_dir().join(format!("vigil-test-deploy-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        Self(d)
-    }
-}
-
-impl Drop for TmpDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 fn unit(name: &str) -> String {
     std::fs::read_to_string(Path::new(UNITS).join(name)).unwrap_or_else(|e| panic!("{name}: {e}"))
@@ -102,7 +85,7 @@ fn units_pass_systemd_analyze_verify() {
         );
         return;
     }
-    let dir = TmpDir::new("units");
+    let dir = Scratch::new("test-deploy-units");
     let bins = tests::bin_dir().display().to_string();
     let _ = bin("vigil-agent");
     let _ = bin("vigil-sensor");
@@ -193,7 +176,7 @@ fn check_protocol(sock: &UnixDatagram, mut agent: Proc) {
 
 #[test]
 fn agent_speaks_sd_notify_on_a_path_and_an_abstract_socket() {
-    let dir = TmpDir::new("notify");
+    let dir = Scratch::new("test-deploy-notify");
     let path = dir.0.join("notify.sock");
     let sock = UnixDatagram::bind(&path).unwrap();
     let agent = spawn_agent(&unique_prefix("notify"), &dir.0, path.to_str().unwrap(), "400000");

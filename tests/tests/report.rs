@@ -15,15 +15,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use tests::bin;
-
-struct TmpDir(PathBuf);
-
-impl Drop for TmpDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
+use tests::{Scratch, bin};
 
 fn vigil(args: &[&std::ffi::OsStr]) -> (bool, String, String) {
     let out = Command::new(bin("vigil")).args(args).output().unwrap();
@@ -92,7 +84,7 @@ fn attr(html: &str, id: &str, name: &str) -> Option<String> {
 
 #[test]
 fn report_of_a_recorded_run_renders_in_chromium() {
-    let dir = TmpDir(std::env::temp_dir().join(format!("vigil-test-report-{}", std::process::id())));
+    let dir = Scratch::new("test-report");
     let _ = std::fs::remove_dir_all(&dir.0);
     let (ok, out, err) = vigil(&[
         os("demo"),
