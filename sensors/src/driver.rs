@@ -139,6 +139,9 @@ pub struct DriverConfig {
     pub wait_for_subscriber: Duration,
     /// Interval of INFO status lines; zero = none.
     pub log_every: Duration,
+    /// Publish the header poses in another frame (synthetic and TUM sources; the truth
+    /// channel keeps the true poses).
+    pub pose_offset: Option<crate::offset::PoseOffset>,
 }
 
 impl Default for DriverConfig {
@@ -154,6 +157,7 @@ impl Default for DriverConfig {
             run_id: 0,
             wait_for_subscriber: Duration::ZERO,
             log_every: Duration::from_secs(5),
+            pose_offset: None,
         }
     }
 }
@@ -400,6 +404,10 @@ pub fn run(cfg: DriverConfig) -> Result<RunSummary, DriverError> {
     // should be captured, not kill the process.
     let (mut source, objects) =
         open_source_with_objects(&cfg.source, cfg.width_px, cfg.height_px, cfg.seed, cfg.frames, cfg.fps)?;
+    if let Some(o) = cfg.pose_offset {
+        info!(offset = ?o, "header poses published in an offset frame");
+        source = Box::new(crate::offset::OffsetSource::new(source, o));
+    }
     let layout = source.layout();
     let stream_id = new_stream_id();
     let mut publisher = FramePublisher::new(&node, &names, layout, stream_id, cfg.run_id)?;

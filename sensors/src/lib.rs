@@ -12,6 +12,7 @@ pub mod classes;
 pub mod detector;
 pub mod driver;
 pub mod mcap_source;
+pub mod offset;
 pub mod publish;
 pub mod rng;
 pub mod simple;

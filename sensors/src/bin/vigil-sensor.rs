@@ -161,6 +161,17 @@ struct RunArgs {
     /// Seconds between INFO status lines; 0 = none.
     #[arg(long, default_value = "5", value_parser = parse_seconds)]
     log_every: Duration,
+    /// Publish header poses in another frame: `x,y,z,yaw_deg` (a rigid offset; the truth
+    /// channel keeps the true poses), e.g. for an unregistered run.
+    #[arg(long)]
+    pose_offset: Option<sensors::offset::PoseOffset>,
+    /// With `--pose-offset`: slow drift per 1000 frames, `dx,dy,dz,dyaw_deg`.
+    #[arg(long, requires = "pose_offset", value_parser = parse_drift)]
+    pose_drift: Option<([f64; 3], f64)>,
+}
+
+fn parse_drift(s: &str) -> Result<([f64; 3], f64), String> {
+    sensors::offset::parse_xyz_yaw(s).map_err(|e| e.to_string())
 }
 
 #[derive(Debug, Args)]
@@ -205,6 +216,13 @@ fn run(args: RunArgs) -> anyhow::Result<String> {
         run_id: args.run_id,
         wait_for_subscriber: args.wait_for_subscriber,
         log_every: args.log_every,
+        pose_offset: args.pose_offset.map(|mut o| {
+            if let Some((d, yaw)) = args.pose_drift {
+                o.drift_m_per_1000 = d;
+                o.drift_yaw_deg_per_1000 = yaw;
+            }
+            o
+        }),
     })
     .context("vigil-sensor failed")?;
     Ok(summary.to_json())
