@@ -84,6 +84,8 @@ pub struct Estimate {
     /// The pose fitted to the inliers' query depth points alone (3D-3D, Horn); `None`
     /// without query depth.
     pub fit_3d: Option<Pose>,
+    /// Whether the pose came from the guided second pass.
+    pub guided: bool,
 }
 
 /// Why a query was not relocalised.
@@ -194,6 +196,9 @@ impl FailureReason {
 pub struct Failure {
     /// Why.
     pub reason: FailureReason,
+    /// The pose the sanity checks rejected, when one was computed (diagnostics: lets an
+    /// evaluation tell a wrong pose caught from a right one refused).
+    pub candidate: Option<Pose>,
 }
 
 /// Errors building an index.
@@ -254,6 +259,10 @@ struct IndexedKeyframe {
     direct_features: Vec<u32>,
     /// …and where each node's run starts (`len` = nodes up to that level + 1).
     direct_offsets: Vec<u32>,
+    /// Camera centre in the world frame.
+    centre: V3,
+    /// Optical axis in the world frame.
+    axis: V3,
 }
 
 /// The baseline's keyframes, ready for relocalisation.
@@ -324,19 +333,33 @@ fn depth_ok<'a>(img: &FrameImage<'a>) -> Option<&'a [u8]> {
     img.depth_le.filter(|d| d.len() == 2 * img.width_px as usize * img.height_px as usize)
 }
 
-struct Prepared {
+/// One baseline keyframe's features with usable depth and their world points, ready to be
+/// indexed (see [`RegistrationIndex::prepare_keyframe`]; lets a caller build an index
+/// without holding every keyframe's images at once).
+#[derive(Debug, Clone)]
+pub struct PreparedKeyframe {
     features: Features,
     points: Vec<[f32; 3]>,
+    pose: Pose,
+}
+
+impl PreparedKeyframe {
+    /// Features kept (those with a usable depth).
+    pub fn len(&self) -> usize {
+        self.features.len()
+    }
+
+    /// True when no feature had a usable depth.
+    pub fn is_empty(&self) -> bool {
+        self.features.is_empty()
+    }
 }
 
 impl RegistrationIndex {
     /// Builds the index from the baseline's keyframes `(image, world_from_camera)`, training
     /// a new vocabulary on them.
     pub fn build(keyframes: &[(FrameImage<'_>, Pose)], cfg: &RegistrationConfig) -> Result<Self, IndexError> {
-        let prepared = Self::prepare(keyframes, cfg)?;
-        let docs: Vec<&[Descriptor]> = prepared.iter().map(|p| p.features.descriptors.as_slice()).collect();
-        let vocabulary = Vocabulary::train(&docs, &cfg.vocabulary)?;
-        Ok(Self::assemble(prepared, keyframes, vocabulary, cfg))
+        Self::from_prepared(Self::prepare(keyframes, cfg)?, None, cfg)
     }
 
     /// Builds the index with a vocabulary saved earlier (e.g. loaded beside the baseline).
@@ -345,57 +368,90 @@ impl RegistrationIndex {
         vocabulary: Vocabulary,
         cfg: &RegistrationConfig,
     ) -> Result<Self, IndexError> {
-        let prepared = Self::prepare(keyframes, cfg)?;
-        Ok(Self::assemble(prepared, keyframes, vocabulary, cfg))
+        Self::from_prepared(Self::prepare(keyframes, cfg)?, Some(vocabulary), cfg)
+    }
+
+    /// Builds the index from prepared keyframes, with `vocabulary` or (when `None`) one
+    /// trained on them.
+    pub fn from_prepared(
+        prepared: Vec<PreparedKeyframe>,
+        vocabulary: Option<Vocabulary>,
+        cfg: &RegistrationConfig,
+    ) -> Result<Self, IndexError> {
+        if prepared.is_empty() {
+            return Err(IndexError::Empty);
+        }
+        if prepared.len() > cfg.max_keyframes {
+            return Err(IndexError::TooMany { given: prepared.len(), max: cfg.max_keyframes });
+        }
+        let vocabulary = match vocabulary {
+            Some(v) => v,
+            None => Self::train_vocabulary(&prepared, cfg)?,
+        };
+        Ok(Self::assemble(prepared, vocabulary, cfg))
+    }
+
+    /// Trains a vocabulary on prepared keyframes (what is saved beside a baseline).
+    pub fn train_vocabulary(
+        prepared: &[PreparedKeyframe],
+        cfg: &RegistrationConfig,
+    ) -> Result<Vocabulary, IndexError> {
+        let docs: Vec<&[Descriptor]> = prepared.iter().map(|p| p.features.descriptors.as_slice()).collect();
+        Ok(Vocabulary::train(&docs, &cfg.vocabulary)?)
     }
 
     fn prepare(
         keyframes: &[(FrameImage<'_>, Pose)],
         cfg: &RegistrationConfig,
-    ) -> Result<Vec<Prepared>, IndexError> {
+    ) -> Result<Vec<PreparedKeyframe>, IndexError> {
         if keyframes.is_empty() {
             return Err(IndexError::Empty);
         }
         if keyframes.len() > cfg.max_keyframes {
             return Err(IndexError::TooMany { given: keyframes.len(), max: cfg.max_keyframes });
         }
-        let mut out = Vec::with_capacity(keyframes.len());
-        for (index, (img, pose)) in keyframes.iter().enumerate() {
-            let depth = depth_ok(img).ok_or(IndexError::NoDepth(index))?;
-            let k = &img.intrinsics;
-            let finite =
-                [k.fx_px, k.fy_px, k.cx_px, k.cy_px, img.depth_m_per_unit].iter().all(|v| v.is_finite());
-            if !finite || k.fx_px <= 0.0 || k.fy_px <= 0.0 || img.depth_m_per_unit <= 0.0 {
-                return Err(IndexError::BadCamera(index));
-            }
-            let pose_ok = pose.translation_m.iter().chain(&pose.quat_xyzw).all(|v| v.is_finite())
-                && (crate::geometry::quat_norm(&pose.quat_xyzw) - 1.0).abs() < 1e-3;
-            if !pose_ok {
-                return Err(IndexError::BadPose(index));
-            }
-            let f = image_features(img, cfg).map_err(|source| IndexError::Image { index, source })?;
-            let wfc = Rigid::from_pose(pose);
-            let mut kept = Features::default();
-            let mut points = Vec::new();
-            for (kp, d) in f.keypoints.iter().zip(&f.descriptors) {
-                if let Some(p) = point_from_depth(img, depth, kp, cfg) {
-                    let w = wfc.apply(p);
-                    kept.keypoints.push(*kp);
-                    kept.descriptors.push(*d);
-                    points.push(w.map(|v| v as f32));
-                }
-            }
-            out.push(Prepared { features: kept, points });
-        }
-        Ok(out)
+        keyframes
+            .iter()
+            .enumerate()
+            .map(|(i, (img, pose))| Self::prepare_keyframe(i, img, pose, cfg))
+            .collect()
     }
 
-    fn assemble(
-        prepared: Vec<Prepared>,
-        keyframes: &[(FrameImage<'_>, Pose)],
-        vocabulary: Vocabulary,
+    /// Extracts one baseline keyframe's features and their world points (`index` only
+    /// names it in errors).
+    pub fn prepare_keyframe(
+        index: usize,
+        img: &FrameImage<'_>,
+        pose: &Pose,
         cfg: &RegistrationConfig,
-    ) -> Self {
+    ) -> Result<PreparedKeyframe, IndexError> {
+        let depth = depth_ok(img).ok_or(IndexError::NoDepth(index))?;
+        let k = &img.intrinsics;
+        let finite = [k.fx_px, k.fy_px, k.cx_px, k.cy_px, img.depth_m_per_unit].iter().all(|v| v.is_finite());
+        if !finite || k.fx_px <= 0.0 || k.fy_px <= 0.0 || img.depth_m_per_unit <= 0.0 {
+            return Err(IndexError::BadCamera(index));
+        }
+        let pose_ok = pose.translation_m.iter().chain(&pose.quat_xyzw).all(|v| v.is_finite())
+            && (crate::geometry::quat_norm(&pose.quat_xyzw) - 1.0).abs() < 1e-3;
+        if !pose_ok {
+            return Err(IndexError::BadPose(index));
+        }
+        let f = image_features(img, cfg).map_err(|source| IndexError::Image { index, source })?;
+        let wfc = Rigid::from_pose(pose);
+        let mut kept = Features::default();
+        let mut points = Vec::new();
+        for (kp, d) in f.keypoints.iter().zip(&f.descriptors) {
+            if let Some(p) = point_from_depth(img, depth, kp, cfg) {
+                let w = wfc.apply(p);
+                kept.keypoints.push(*kp);
+                kept.descriptors.push(*d);
+                points.push(w.map(|v| v as f32));
+            }
+        }
+        Ok(PreparedKeyframe { features: kept, points, pose: *pose })
+    }
+
+    fn assemble(prepared: Vec<PreparedKeyframe>, vocabulary: Vocabulary, cfg: &RegistrationConfig) -> Self {
         let mut inverted: Vec<Vec<(u32, f32)>> = vec![Vec::new(); vocabulary.words()];
         let mut kfs = Vec::with_capacity(prepared.len());
         for (i, p) in prepared.into_iter().enumerate() {
@@ -422,7 +478,10 @@ impl RegistrationIndex {
                     list.push((i as u32, *x));
                 }
             }
+            let wfc = Rigid::from_pose(&p.pose);
             kfs.push(IndexedKeyframe {
+                centre: wfc.t,
+                axis: math::mul_mv(&wfc.r, [0.0, 0.0, 1.0]),
                 keypoints: p.features.keypoints,
                 descriptors: p.features.descriptors,
                 points: p.points,
@@ -433,10 +492,10 @@ impl RegistrationIndex {
         }
         let mut lo = [f64::INFINITY; 3];
         let mut hi = [f64::NEG_INFINITY; 3];
-        for (_, pose) in keyframes {
+        for kf in &kfs {
             for a in 0..3 {
-                lo[a] = lo[a].min(pose.translation_m[a]);
-                hi[a] = hi[a].max(pose.translation_m[a]);
+                lo[a] = lo[a].min(kf.centre[a]);
+                hi[a] = hi[a].max(kf.centre[a]);
             }
         }
         Self {
@@ -530,7 +589,9 @@ impl RegistrationIndex {
     }
 
     fn run(&self, query: &FrameImage<'_>, mode: Mode) -> Result<Estimate, Failure> {
-        let fail = |reason| Failure { reason };
+        let fail = |reason| Failure { reason, candidate: None };
+        let reject =
+            |reason: FailureReason, cfw: &Rigid| Failure { reason, candidate: Some(cfw.inverse().to_pose()) };
         let k = &query.intrinsics;
         if ![k.fx_px, k.fy_px, k.cx_px, k.cy_px].iter().all(|v| v.is_finite())
             || k.fx_px <= 0.0
@@ -617,7 +678,13 @@ impl RegistrationIndex {
                 q_of.push(qi);
             }
         }
-        if cs.len() < self.cfg.min_inliers {
+        // The first pass may seed the guided pass with fewer matches than an accepted pose needs.
+        let min_first = if self.cfg.guided.enabled {
+            self.cfg.guided.min_seed_matches.clamp(6, self.cfg.min_inliers.max(6))
+        } else {
+            self.cfg.min_inliers
+        };
+        if cs.len() < min_first {
             return Err(fail(FailureReason::TooFewMatches(cs.len())));
         }
         let seed = cs.len() as u64 ^ (u64::from(q.keypoints[0].x.to_bits()) << 32);
@@ -629,6 +696,35 @@ impl RegistrationIndex {
         };
         let mut res = pnp::solve_pnp_ransac(&query.intrinsics, &cs, &params)
             .ok_or_else(|| fail(FailureReason::PnpFailed))?;
+        // Guided second pass: the first pose projects the 3D points of the keyframes that see
+        // the same place into the query, and each is matched only against query features near
+        // its projection (so a looser ratio is safe). It recovers the weakly matched views and
+        // adds correspondences from more keyframes; every check below applies to its result.
+        let mut guided = false;
+        if self.cfg.guided.enabled && res.inliers.len() >= self.cfg.guided.min_seed_inliers {
+            let seed_w = res.camera_from_world.inverse();
+            let m = self.cfg.bounds_margin_m;
+            let inside = (0..3)
+                .all(|a| seed_w.t[a] >= self.bounds_min[a] - m && seed_w.t[a] <= self.bounds_max[a] + m);
+            if inside && res.camera_from_world.is_finite() {
+                let prefer: Vec<usize> = matched.iter().map(|(k, _)| *k).collect();
+                let (gcs, gq) = self.guided_correspondences(&q, query, &res.camera_from_world, &prefer);
+                if gcs.len() >= self.cfg.min_inliers {
+                    let gp = RansacParams { seed: params.seed ^ 0x9e37_79b9, ..params };
+                    if let Some(g) = pnp::solve_pnp_ransac(&query.intrinsics, &gcs, &gp)
+                        && g.inliers.len() > res.inliers.len()
+                    {
+                        cs = gcs;
+                        q_of = gq;
+                        res = g;
+                        guided = true;
+                    }
+                }
+            }
+        }
+        if cs.len() < self.cfg.min_inliers {
+            return Err(fail(FailureReason::TooFewMatches(cs.len())));
+        }
         // The query's own depth of each correspondence (camera frame), when it has depth.
         let query_depth = depth_ok(query);
         let depth_points: Option<Vec<pnp::DepthPoint>> = query_depth.map(|depth| {
@@ -667,28 +763,31 @@ impl RegistrationIndex {
             return Err(fail(FailureReason::NonFinite));
         }
         if res.inliers.len() < self.cfg.min_inliers {
-            return Err(fail(FailureReason::TooFewInliers {
-                inliers: res.inliers.len(),
-                min: self.cfg.min_inliers,
-            }));
+            return Err(reject(
+                FailureReason::TooFewInliers { inliers: res.inliers.len(), min: self.cfg.min_inliers },
+                &cfw,
+            ));
         }
         let ratio = res.inliers.len() as f64 / cs.len() as f64;
         if ratio < self.cfg.min_inlier_ratio {
-            return Err(fail(FailureReason::LowInlierRatio { ratio, min: self.cfg.min_inlier_ratio }));
+            return Err(reject(
+                FailureReason::LowInlierRatio { ratio, min: self.cfg.min_inlier_ratio },
+                &cfw,
+            ));
         }
         let rotation_sigma_deg = res.rotation_sigma_rad.to_degrees();
         if res.position_sigma_m > self.cfg.max_position_sigma_m
             || rotation_sigma_deg > self.cfg.max_rotation_sigma_deg
         {
-            return Err(fail(FailureReason::Uncertain {
-                position_sigma_m: res.position_sigma_m,
-                rotation_sigma_deg,
-            }));
+            return Err(reject(
+                FailureReason::Uncertain { position_sigma_m: res.position_sigma_m, rotation_sigma_deg },
+                &cfw,
+            ));
         }
         let wfc = cfw.inverse();
         let m = self.cfg.bounds_margin_m;
         if (0..3).any(|a| wfc.t[a] < self.bounds_min[a] - m || wfc.t[a] > self.bounds_max[a] + m) {
-            return Err(fail(FailureReason::OutsideBounds { position: wfc.t }));
+            return Err(reject(FailureReason::OutsideBounds { position: wfc.t }, &cfw));
         }
         let mut depth_agreement = None;
         let mut disagreement_3d = None;
@@ -709,15 +808,15 @@ impl RegistrationIndex {
             }
             let needed = (self.cfg.min_inliers / 2).max(3);
             if src.len() < needed {
-                return Err(fail(FailureReason::DepthUnverifiable { with_depth: src.len(), needed }));
+                return Err(reject(FailureReason::DepthUnverifiable { with_depth: src.len(), needed }, &cfw));
             }
             let a = agree as f64 / src.len() as f64;
             depth_agreement = Some(a);
             if a < self.cfg.min_depth_agreement {
-                return Err(fail(FailureReason::DepthInconsistent {
-                    agreement: a,
-                    min: self.cfg.min_depth_agreement,
-                }));
+                return Err(reject(
+                    FailureReason::DepthInconsistent { agreement: a, min: self.cfg.min_depth_agreement },
+                    &cfw,
+                ));
             }
             // 3D-3D: the inliers' depth points alone against the reprojection-only PnP pose.
             let fit =
@@ -729,7 +828,7 @@ impl RegistrationIndex {
             disagreement_3d = Some((trans_m, rot_deg));
             fit_3d = Some(fit.to_pose());
             if trans_m > self.cfg.max_3d_disagreement_m || rot_deg > self.cfg.max_3d_disagreement_deg {
-                return Err(fail(FailureReason::Disagrees3d { trans_m, rot_deg }));
+                return Err(reject(FailureReason::Disagrees3d { trans_m, rot_deg }, &cfw));
             }
         }
         Ok(Estimate {
@@ -744,7 +843,124 @@ impl RegistrationIndex {
             rotation_sigma_deg,
             disagreement_3d,
             fit_3d,
+            guided,
         })
+    }
+
+    /// The guided pass' correspondences under the first pose `cfw` (`camera_from_world`):
+    /// the 3D points of the keyframes in `prefer` and of the nearest keyframes looking the same
+    /// way are projected into the query; each is matched against the query features within
+    /// [`GuidedConfig::radius_px`] of its projection whose pyramid level fits the predicted
+    /// scale, with a ratio test among those. One correspondence per query feature (the
+    /// closest descriptor).
+    fn guided_correspondences(
+        &self,
+        q: &Features,
+        query: &FrameImage<'_>,
+        cfw: &Rigid,
+        prefer: &[usize],
+    ) -> (Vec<Correspondence>, Vec<usize>) {
+        let g = &self.cfg.guided;
+        let wfc = cfw.inverse();
+        let axis = math::mul_mv(&wfc.r, [0.0, 0.0, 1.0]);
+        let cos_max = g.max_angle_deg.to_radians().cos();
+        let mut near: Vec<(f64, usize)> = self
+            .keyframes
+            .iter()
+            .enumerate()
+            .filter_map(|(i, kf)| {
+                let d = math::norm(math::sub(kf.centre, wfc.t));
+                (d <= g.max_distance_m && math::dot(kf.axis, axis) >= cos_max).then_some((d, i))
+            })
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut chosen: Vec<usize> = prefer.iter().copied().take(g.keyframes).collect();
+        for (_, i) in near {
+            if chosen.len() >= g.keyframes {
+                break;
+            }
+            if !chosen.contains(&i) {
+                chosen.push(i);
+            }
+        }
+        const CELL: f64 = 16.0;
+        let (w, h) = (f64::from(query.width_px), f64::from(query.height_px));
+        let gw = ((w / CELL).ceil() as usize).max(1);
+        let gh = ((h / CELL).ceil() as usize).max(1);
+        let mut grid: Vec<Vec<u32>> = vec![Vec::new(); gw * gh];
+        for (i, kp) in q.keypoints.iter().enumerate() {
+            let cx = ((f64::from(kp.x) / CELL).max(0.0) as usize).min(gw - 1);
+            let cy = ((f64::from(kp.y) / CELL).max(0.0) as usize).min(gh - 1);
+            grid[cy * gw + cx].push(i as u32);
+        }
+        let k = &query.intrinsics;
+        let r = g.radius_px.max(1.0);
+        let ln_scale = f64::from(self.cfg.orb.scale_factor).ln().max(1e-3);
+        // Per query feature: (distance, world point).
+        let mut best: Vec<Option<(u32, V3)>> = vec![None; q.len()];
+        for &ki in &chosen {
+            let kf = &self.keyframes[ki];
+            for (j, p) in kf.points.iter().enumerate() {
+                let pw = p.map(f64::from);
+                let pc = cfw.apply(pw);
+                if pc[2] < self.cfg.min_depth_m {
+                    continue;
+                }
+                let u = k.fx_px * pc[0] / pc[2] + k.cx_px;
+                let v = k.fy_px * pc[1] / pc[2] + k.cy_px;
+                if !(u >= 0.0 && v >= 0.0 && u < w && v < h) {
+                    continue;
+                }
+                let d_kf = math::norm(math::sub(pw, kf.centre));
+                let pred = f64::from(kf.keypoints[j].octave) + (d_kf / math::norm(pc)).ln() / ln_scale;
+                let desc = &kf.descriptors[j];
+                let (mut b, mut b2) = ((u32::MAX, 0u32), u32::MAX);
+                let x0 = ((u - r) / CELL).floor().max(0.0) as usize;
+                let x1 = (((u + r) / CELL).floor() as usize).min(gw - 1);
+                let y0 = ((v - r) / CELL).floor().max(0.0) as usize;
+                let y1 = (((v + r) / CELL).floor() as usize).min(gh - 1);
+                for cy in y0..=y1 {
+                    for cx in x0..=x1 {
+                        for &qi in &grid[cy * gw + cx] {
+                            let kp = &q.keypoints[qi as usize];
+                            let (dx, dy) = (f64::from(kp.x) - u, f64::from(kp.y) - v);
+                            if dx * dx + dy * dy > r * r
+                                || (f64::from(kp.octave) - pred).abs() > g.octave_slack
+                            {
+                                continue;
+                            }
+                            let d = features::hamming(&q.descriptors[qi as usize], desc);
+                            if d < b.0 {
+                                b2 = b.0;
+                                b = (d, qi);
+                            } else if d < b2 {
+                                b2 = d;
+                            }
+                        }
+                    }
+                }
+                if b.0 <= g.max_hamming && (b2 == u32::MAX || (b.0 as f32) < g.ratio * b2 as f32) {
+                    let slot = &mut best[b.1 as usize];
+                    if slot.is_none_or(|(d, _)| b.0 < d) {
+                        *slot = Some((b.0, pw));
+                    }
+                }
+            }
+        }
+        let mut cs = Vec::new();
+        let mut q_of = Vec::new();
+        for (qi, b) in best.iter().enumerate() {
+            if let Some((_, pw)) = b {
+                let kp = q.keypoints[qi];
+                cs.push(Correspondence {
+                    pixel: [f64::from(kp.x), f64::from(kp.y)],
+                    world: *pw,
+                    sigma_px: f64::from(self.cfg.orb.scale_factor).powi(i32::from(kp.octave)),
+                });
+                q_of.push(qi);
+            }
+        }
+        (cs, q_of)
     }
 }
 

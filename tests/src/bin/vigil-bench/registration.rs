@@ -205,6 +205,9 @@ struct Outcome {
     est: Option<Pose>,
     reason: Option<&'static str>,
     err: Option<(f64, f64)>,
+    /// Error of the pose the sanity checks rejected (diagnostics).
+    rejected_err: Option<(f64, f64)>,
+    guided: bool,
     ms: f64,
 }
 
@@ -225,6 +228,12 @@ fn summarise(outcomes: &[Outcome]) -> Value {
     let mut times: Vec<f64> = outcomes.iter().map(|o| o.ms).collect();
     times.sort_by(f64::total_cmp);
     let p90 = times.get(((times.len() as f64 * 0.9).ceil() as usize).saturating_sub(1)).copied();
+    let within = |e: &(f64, f64)| e.0 <= SUCCESS_M && e.1 <= SUCCESS_DEG;
+    let rejected_right = outcomes.iter().filter(|o| o.rejected_err.as_ref().is_some_and(within)).count();
+    let rejected_wrong =
+        outcomes.iter().filter(|o| o.rejected_err.as_ref().is_some_and(|e| !within(e))).count();
+    let textureless = outcomes.iter().filter(|o| o.reason == Some("too_few_features")).count();
+    let textured = n - textureless;
     json!({
         "queries": n,
         "accepted": accepted.len(),
@@ -235,6 +244,11 @@ fn summarise(outcomes: &[Outcome]) -> Value {
         "ms_per_frame": median(outcomes.iter().map(|o| o.ms).collect()),
         "ms_per_frame_p90": p90,
         "failures": reasons,
+        "guided_accepted": good.iter().filter(|o| o.guided).count(),
+        "rejected_candidates_right": rejected_right,
+        "rejected_candidates_wrong": rejected_wrong,
+        "textureless_queries": textureless,
+        "success_rate_textured": if textured > 0 { success as f64 / textured as f64 } else { 0.0 },
     })
 }
 
@@ -311,10 +325,11 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                         Ok(e) => {
                             let (d, a) = pose_error(&e.world_from_camera, &truth);
                             eprintln!(
-                                "{env} {} frame {i}: ok {:.1} cm {:.2} deg, {} of {} inliers, rms {:.2} px, sigma {:.2} cm {:.2} deg, depth {:?}, 3d {:?}, fit3d err {:?}, kf {:?}, {ms:.1} ms",
+                                "{env} {} frame {i}: ok {:.1} cm {:.2} deg, guided {}, {} of {} inliers, rms {:.2} px, sigma {:.2} cm {:.2} deg, depth {:?}, 3d {:?}, fit3d err {:?}, kf {:?}, {ms:.1} ms",
                                 mode.name(),
                                 d * 100.0,
                                 a,
+                                e.guided,
                                 e.inliers,
                                 e.correspondences,
                                 e.rms_px,
@@ -326,7 +341,12 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                                 e.keyframes
                             );
                         }
-                        Err(f) => eprintln!("{env} {} frame {i}: {} ({ms:.1} ms)", mode.name(), f.reason),
+                        Err(f) => eprintln!(
+                            "{env} {} frame {i}: {} ({ms:.1} ms), rejected pose off by {:?}",
+                            mode.name(),
+                            f.reason,
+                            f.candidate.map(|p| pose_error(&p, &truth))
+                        ),
                     }
                 }
                 outcomes.push(match r {
@@ -334,9 +354,18 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                         err: Some(pose_error(&e.world_from_camera, &truth)),
                         est: Some(e.world_from_camera),
                         reason: None,
+                        rejected_err: None,
+                        guided: e.guided,
                         ms,
                     },
-                    Err(f) => Outcome { est: None, reason: Some(f.reason.name()), err: None, ms },
+                    Err(f) => Outcome {
+                        est: None,
+                        reason: Some(f.reason.name()),
+                        err: None,
+                        rejected_err: f.candidate.map(|p| pose_error(&p, &truth)),
+                        guided: false,
+                        ms,
+                    },
                 });
             }
             modes_out.insert(mode.name().to_owned(), summarise(&outcomes));
@@ -418,7 +447,14 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                     for (j, r) in r_idx.iter().zip(&out.results) {
                         let truth = to_agent_pose(&qworld.true_pose(q_frames[*j]));
                         let err = r.pose().map(|p| pose_error(&p, &truth));
-                        outs.push(Outcome { est: r.pose(), reason: None, err, ms: r.ms });
+                        outs.push(Outcome {
+                            est: r.pose(),
+                            reason: None,
+                            err,
+                            rejected_err: None,
+                            guided: false,
+                            ms: r.ms,
+                        });
                     }
                     let s = summarise(&outs);
                     // Our shortlist/naive on exactly the reference's queries, for a like-for-like rate.
