@@ -6,7 +6,8 @@
 //! Layout: `<data_dir>/sites/<site>/<run>/run.json` (the [`RunManifest`], rewritten atomically
 //! through a temporary file), `keyframes.jsonl` (one [`KeyframeRecord`] per line, appended
 //! after the keyframe's image files are written, so a crash leaves at worst a torn last line,
-//! which readers skip and count) and `kf/<index>.jpg|.png`.
+//! which readers skip and count), `kf/<index>.jpg|.png`, and for a baseline the
+//! registration's vocabulary tree `vocabulary.bin` ([`vocabulary_path`]).
 //!
 //! Writing happens on the archive's own thread behind a bounded queue
 //! (`archive.queue_keyframes`): the mission never waits on the disk. Policy at the bounds:
@@ -199,6 +200,12 @@ impl KeyframeImages {
     pub fn bytes(&self) -> u64 {
         (self.color.len() + self.depth.len() * 2) as u64
     }
+}
+
+/// Where a baseline's vocabulary tree (registration) is saved: beside its keyframes,
+/// `<data_dir>/sites/<site>/<run>/vocabulary.bin`.
+pub fn vocabulary_path(data_dir: &Path, site: &str, run: &str) -> PathBuf {
+    run_dir(data_dir, site, run).join("vocabulary.bin")
 }
 
 fn run_dir(data_dir: &Path, site: &str, run: &str) -> PathBuf {

@@ -53,6 +53,8 @@ pub struct AgentConfig {
     pub vlm: crate::vlm::VlmConfig,
     /// Run logs (MCAP).
     pub record: crate::record::RecordConfig,
+    /// Registration of unregistered runs into their baseline's frame.
+    pub registration: crate::registration::RegistrationConfig,
 }
 
 /// Shared-memory services.

@@ -40,6 +40,7 @@ use crate::ingest::{RejectReason, Sequence, StreamTracker, ValidFrame, payload_c
 use crate::keyframe::{Decision, KeyframeSelector};
 use crate::ratelog::RateLimiter;
 use crate::record::{self, DetectionOutcome, DetectionRecord, KeyframeRecord, RecordItem, Recorder};
+use crate::registration::online::OnlineRegistration;
 use crate::status::{Counters, Extra, snapshot, status_line};
 use crate::verdicts::{VerdictTable, change_event};
 
@@ -47,6 +48,9 @@ use crate::verdicts::{VerdictTable, change_event};
 const MAX_VERDICTS: usize = 20_000;
 /// Batches kept for the change worker while its queue is full.
 const MAX_PENDING_BATCHES: usize = 4;
+
+/// The vocabulary training thread of a stopped baseline: the saved file and keyframes used.
+type VocabularyJob = std::thread::JoinHandle<Result<(std::path::PathBuf, usize), String>>;
 
 /// Finished runs remembered in memory.
 const RUN_HISTORY: usize = 64;
@@ -134,6 +138,12 @@ struct State {
     last_record_status: Instant,
     last_record_points: Instant,
     record_points_turn: usize,
+    /// Registration of the active (or last) unregistered run (see `registration::online`).
+    registration: Option<OnlineRegistration>,
+    /// Vocabulary training of the last stopped baseline (one at a time).
+    vocabulary_job: Option<VocabularyJob>,
+    /// Vocabularies saved / failed / not trained because one was still training.
+    vocabularies: [u64; 3],
 }
 
 impl State {
@@ -208,6 +218,9 @@ impl State {
             last_record_status: Instant::now(),
             last_record_points: Instant::now(),
             record_points_turn: 0,
+            registration: None,
+            vocabulary_job: None,
+            vocabularies: [0; 3],
             cfg,
             names,
         }
@@ -308,6 +321,9 @@ impl State {
                         depth,
                         color: payload[frame.color.clone()].to_vec(),
                     };
+                    if let Some(r) = &mut self.registration {
+                        r.offer(frame.world_from_camera, &geometry);
+                    }
                     if let Some(archive) = &self.archive {
                         archive.offer(
                             std::sync::Arc::new(geometry.clone()),
@@ -477,7 +493,8 @@ impl State {
         let (record_fill, record_counters) = self.recorder.fill();
         bounded.push(record_fill);
         counters.extend(record_counters);
-        snapshot(
+        self.registration_status(&mut bounded, &mut counters);
+        let mut status = snapshot(
             &self.counters,
             Extra {
                 service_prefix: self.names.prefix().to_owned(),
@@ -491,7 +508,9 @@ impl State {
                 clusters,
                 clusters_total,
             },
-        )
+        );
+        status.registration = self.registration.as_ref().map(OnlineRegistration::report);
+        status
     }
 
     /// Handles one control request. Returns the response and, for a query change, the new set
@@ -500,9 +519,21 @@ impl State {
         let fail = |e: ControlError| (ControlResponse::Error(e), None);
         match request {
             ControlRequest::GetStatus => (ControlResponse::Status(Box::new(self.status())), None),
-            ControlRequest::StartRun { kind, site, baseline } => match self.runs.start(kind, &site, baseline)
+            ControlRequest::StartRun { kind: ipc_types::RunKind::Baseline, unregistered: true, .. } => {
+                fail(ControlError::BadRequest(
+                    "a baseline defines its site's frame: only a patrol can be unregistered".into(),
+                ))
+            }
+            ControlRequest::StartRun { kind, site, baseline, unregistered } => match self
+                .runs
+                .start(kind, &site, baseline)
             {
                 Ok(run) => {
+                    if let Err(e) = self.start_registration(&run, unregistered) {
+                        let _ = self.runs.stop();
+                        warn!(run = %run.name, "run not started: {e}");
+                        return fail(e);
+                    }
                     if let Err(e) = self.start_archive(&run) {
                         // Without its archive a baseline is useless and a patrol cannot be
                         // compared: refuse the run.
@@ -513,7 +544,7 @@ impl State {
                     // Keyframes and maps are per run: the new run keeps its own views.
                     self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
                     self.fusion.reset();
-                    info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, "run started");
+                    info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, unregistered, "run started");
                     self.recorder.start_run(self.run_info(&run));
                     (ControlResponse::Ok { message: format!("started {}", run.name), run: Some(run) }, None)
                 }
@@ -531,6 +562,7 @@ impl State {
                             m.keyframes, m.keyframes_lost
                         ));
                     }
+                    message.push_str(&self.stop_registration(&run, archived.as_ref()));
                     if run.kind == ipc_types::RunKind::Patrol {
                         let n = self.queue_assessment(&run, true);
                         message.push_str(&format!("; {n} clusters queued for the change filter"));
@@ -757,6 +789,154 @@ impl State {
         }
     }
 
+    /// Starts relocalising an unregistered patrol against its baseline (nothing for a
+    /// registered run). Refused for a baseline or a patrol without one.
+    fn start_registration(
+        &mut self,
+        run: &ipc_types::RunStatus,
+        unregistered: bool,
+    ) -> Result<(), ControlError> {
+        self.registration = None;
+        if !unregistered {
+            return Ok(());
+        }
+        let Some(baseline) = run.baseline.clone() else {
+            return Err(ControlError::Conflict(format!(
+                "site {} has no baseline to register the run against",
+                run.site
+            )));
+        };
+        info!(run = %run.name, %baseline, "unregistered run: keyframes held until it is aligned to its baseline");
+        self.registration = Some(OnlineRegistration::start(
+            self.cfg.archive.data_dir.clone(),
+            run.site.clone(),
+            baseline,
+            self.cfg.registration.clone(),
+        ));
+        Ok(())
+    }
+
+    /// At a run's end: fuses what an aligned run still holds (or drops it, unaligned), and
+    /// starts training a stopped baseline's vocabulary. Returns a note for the stop message.
+    fn stop_registration(&mut self, run: &ipc_types::RunStatus, archived: Option<&RunManifest>) -> String {
+        let mut note = String::new();
+        if self.registration.is_some() {
+            self.registration_tick();
+            if let Some(r) = &mut self.registration {
+                let n = r.discard_held();
+                let state = r.report().state;
+                note = format!("; registration {state}");
+                if n > 0 {
+                    warn!(run = %run.name, held = n, "run ended unaligned: its held keyframes were not fused");
+                    note.push_str(&format!(", {n} held keyframes not fused"));
+                }
+            }
+        }
+        if run.kind == ipc_types::RunKind::Baseline && archived.is_some_and(|m| m.keyframes > 0) {
+            if self.vocabulary_job.as_ref().is_some_and(|j| !j.is_finished()) {
+                self.vocabularies[2] += 1;
+                warn!(run = %run.name, "vocabulary of the previous baseline still training: none trained for this one (an unregistered patrol trains its own)");
+            } else {
+                self.registration_tick();
+                let (dir, site, name, cfg) = (
+                    self.cfg.archive.data_dir.clone(),
+                    run.site.clone(),
+                    run.name.clone(),
+                    self.cfg.registration.clone(),
+                );
+                let job = std::thread::Builder::new().name("vigil-vocabulary".into()).spawn(move || {
+                    crate::registration::online::train_and_save_vocabulary(&dir, &site, &name, &cfg)
+                        .map_err(|e| e.to_string())
+                });
+                match job {
+                    Ok(j) => {
+                        self.vocabulary_job = Some(j);
+                        note.push_str("; vocabulary training started");
+                    }
+                    Err(e) => {
+                        self.vocabularies[1] += 1;
+                        warn!("vocabulary training thread not started: {e}");
+                    }
+                }
+            }
+        }
+        note
+    }
+
+    /// Registration housekeeping on each tick: the vocabulary job, the worker's results, and
+    /// the held keyframes fused once the run is aligned.
+    fn registration_tick(&mut self) {
+        if self.vocabulary_job.as_ref().is_some_and(|j| j.is_finished())
+            && let Some(j) = self.vocabulary_job.take()
+        {
+            match j.join() {
+                Ok(Ok((path, keyframes))) => {
+                    self.vocabularies[0] += 1;
+                    info!(path = %path.display(), keyframes, "registration vocabulary saved with the baseline");
+                }
+                Ok(Err(e)) => {
+                    self.vocabularies[1] += 1;
+                    warn!("registration vocabulary not saved: {e}");
+                }
+                Err(_) => {
+                    self.vocabularies[1] += 1;
+                    error!("registration vocabulary training panicked");
+                }
+            }
+        }
+        let Some(r) = &mut self.registration else { return };
+        r.poll();
+        let released = r.release_held();
+        if !released.is_empty() {
+            info!(keyframes = released.len(), "registration: held keyframes fused with the alignment");
+        }
+        for (joined, header, masks) in released {
+            self.fusion.fuse_joined(&joined, &header, &masks);
+        }
+    }
+
+    /// One detection: joined with its keyframe and fused; for an unregistered run the pose
+    /// is put into the baseline's frame first, or the pair is held until the run is aligned.
+    fn fuse_detection(
+        &mut self,
+        header: &DetectionHeader,
+        payload: &[u8],
+        now: Instant,
+    ) -> Result<usize, crate::fusion::JoinReject> {
+        let Some(r) = &mut self.registration else {
+            return self.fusion.on_detection(header, payload, &self.queries, now);
+        };
+        let mut joined = self.fusion.join_detection(header, payload, &self.queries, now)?;
+        match r.apply(&joined.keyframe.world_from_camera) {
+            Some(p) => {
+                joined.keyframe.world_from_camera = p;
+                Ok(self.fusion.fuse_joined(&joined, header, payload))
+            }
+            None => {
+                r.hold(joined, *header, payload);
+                Ok(0)
+            }
+        }
+    }
+
+    /// Registration's counters and bound fills for status.
+    fn registration_status(&self, bounded: &mut Vec<QueueFill>, counters: &mut Vec<CounterEntry>) {
+        for (name, v) in [
+            "registration_vocabularies_saved",
+            "registration_vocabularies_failed",
+            "registration_vocabularies_skipped",
+        ]
+        .iter()
+        .zip(self.vocabularies)
+        {
+            counters.push(CounterEntry { name: (*name).into(), count: v });
+        }
+        if let Some(r) = &self.registration {
+            bounded.extend(r.fills());
+            counters.extend(r.counters());
+        }
+    }
+
     fn maybe_status_line(&mut self, now: Instant) {
         let interval = self.cfg.status.interval_s;
         if interval > 0.0 && now.duration_since(self.last_status_line).as_secs_f64() >= interval {
@@ -858,7 +1038,7 @@ impl Ports {
                 Ok(Some(sample)) => {
                     let header = *sample.user_header();
                     let now = Instant::now();
-                    let result = state.fusion.on_detection(&header, sample.payload(), &state.queries, now);
+                    let result = state.fuse_detection(&header, sample.payload(), now);
                     match result {
                         Ok(points) => debug!(frame_id = header.frame_id, points, "detection fused"),
                         Err(reason) => {
@@ -979,6 +1159,7 @@ pub fn run(
                 debug!("query publisher connection update failed: {e:?}");
             }
             state.fusion.tick(Instant::now());
+            state.registration_tick();
             state.change_tick(Instant::now());
             ports.publish_events(&mut state);
             ports.serve_control(&mut state);

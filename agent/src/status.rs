@@ -133,6 +133,7 @@ pub fn snapshot(c: &Counters, extra: Extra) -> AgentStatus {
         fusion: extra.fusion,
         clusters: extra.clusters,
         clusters_total: extra.clusters_total,
+        registration: None,
     }
 }
 
@@ -158,5 +159,10 @@ pub fn status_line(s: &AgentStatus) -> String {
         s.counter("join_joined"),
         s.clusters_total,
         run
-    )
+    ) + &s.registration.as_ref().map_or_else(String::new, |r| {
+        format!(
+            " registration={} pairs={} inliers={} rms={:.3}m/{:.2}deg recent={:.3}m/{:.2}deg",
+            r.state, r.pairs, r.inliers, r.rms_m, r.rms_deg, r.recent_m, r.recent_deg
+        )
+    })
 }

@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Version of the control message encoding.
-pub const CONTROL_PROTOCOL_VERSION: u16 = 3;
+pub const CONTROL_PROTOCOL_VERSION: u16 = 4;
 
 /// Kind of a mission run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -32,6 +32,10 @@ pub enum ControlRequest {
         site: String,
         /// Baseline run to compare with (patrol only).
         baseline: Option<String>,
+        /// The run's poses are not in the baseline's frame (patrol only): its keyframes are
+        /// relocalised against the baseline and fused once the run is aligned.
+        #[serde(default)]
+        unregistered: bool,
     },
     /// Stop the active run.
     StopRun,
@@ -238,6 +242,33 @@ pub struct AgentStatus {
     pub clusters: Vec<ClusterStatus>,
     /// Number of hypotheses in total.
     pub clusters_total: u64,
+    /// Registration of the active (or last) unregistered run; `None` for registered runs.
+    #[serde(default)]
+    pub registration: Option<RegistrationStatus>,
+}
+
+/// Where the alignment of an unregistered run into its baseline's frame stands.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RegistrationStatus {
+    /// `loading` (baseline index being built), `load_failed`, `unaligned`, `aligned`, or
+    /// `stale` (the newest keyframes no longer fit the alignment: drift).
+    pub state: String,
+    /// `baseline_from_run` translation, metres (once estimated).
+    pub baseline_from_run_translation_m: Option<[f64; 3]>,
+    /// `baseline_from_run` rotation, unit quaternion `x, y, z, w` (once estimated).
+    pub baseline_from_run_quat_xyzw: Option<[f64; 4]>,
+    /// Relocalised keyframes that agree with the alignment.
+    pub inliers: u64,
+    /// Relocalised keyframes held by the aligner.
+    pub pairs: u64,
+    /// RMS camera-centre residual of the inliers, metres (NaN before the alignment).
+    pub rms_m: f64,
+    /// RMS orientation residual of the inliers, degrees (NaN before the alignment).
+    pub rms_deg: f64,
+    /// Median residual of the newest keyframes when stale, metres (NaN otherwise).
+    pub recent_m: f64,
+    /// Median residual of the newest keyframes when stale, degrees (NaN otherwise).
+    pub recent_deg: f64,
 }
 
 impl AgentStatus {
@@ -363,6 +394,7 @@ mod tests {
                 vlm_votes: [4, 5],
             }],
             clusters_total: 1,
+            registration: None,
         }
     }
 
@@ -370,11 +402,17 @@ mod tests {
     fn round_trip_every_variant() {
         let reqs = vec![
             ControlRequest::GetStatus,
-            ControlRequest::StartRun { kind: RunKind::Baseline, site: "home".into(), baseline: None },
+            ControlRequest::StartRun {
+                kind: RunKind::Baseline,
+                site: "home".into(),
+                baseline: None,
+                unregistered: false,
+            },
             ControlRequest::StartRun {
                 kind: RunKind::Patrol,
                 site: "home".into(),
                 baseline: Some("b1".into()),
+                unregistered: true,
             },
             ControlRequest::StopRun,
             ControlRequest::SetQueries { texts: vec!["trash".into(), "dishes".into()] },

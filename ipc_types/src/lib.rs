@@ -21,7 +21,7 @@ pub mod text;
 
 pub use control::{
     AgentStatus, ClusterStatus, ControlError, ControlRequest, ControlResponse, CounterEntry, QueryFill,
-    QueueFill, RunKind, RunStatus,
+    QueueFill, RegistrationStatus, RunKind, RunStatus,
 };
 pub use detection::{DetectionHeader, MASK_FORMAT_U8_LIKELIHOOD};
 pub use events::{ChangeEvent, ChangeState};

@@ -32,7 +32,15 @@ fn ok(client: &ControlClient, request: ControlRequest) {
 
 fn begin(client: &ControlClient) {
     ok(client, ControlRequest::SetQueries { texts: QUERIES.iter().map(|q| q.to_string()).collect() });
-    ok(client, ControlRequest::StartRun { kind: RunKind::Baseline, site: "office".into(), baseline: None });
+    ok(
+        client,
+        ControlRequest::StartRun {
+            kind: RunKind::Baseline,
+            site: "office".into(),
+            baseline: None,
+            unregistered: false,
+        },
+    );
 }
 
 /// Stops the run and the agent; returns the clusters (sorted) and the run log.

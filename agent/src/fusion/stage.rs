@@ -17,7 +17,7 @@ use ipc_types::{ClusterStatus, CounterEntry, DetectionHeader, QueryFill, QuerySe
 use tracing::debug;
 
 use super::backproject::{BackprojectConfig, KeyframeGeometry, backproject};
-use super::join::{Join, JoinConfig, JoinReject};
+use super::join::{Join, JoinConfig, JoinReject, Joined};
 use super::views::{KeyframeStore, View};
 use super::voxel::{ClusterSummary, VoxelConfig, VoxelMap};
 use crate::cluster::DbscanParams;
@@ -114,7 +114,26 @@ impl FusionStage {
         queries: &QuerySet,
         now: Instant,
     ) -> Result<usize, JoinReject> {
-        let joined = self.join.on_detection(header, payload.len(), queries.version, queries.len(), now)?;
+        let joined = self.join_detection(header, payload, queries, now)?;
+        Ok(self.fuse_joined(&joined, header, payload))
+    }
+
+    /// The join half of [`FusionStage::on_detection`]: the keyframe this detection belongs
+    /// to, checked against the query set, without fusing it (a run waiting for its
+    /// registration holds the pair and fuses it later with [`FusionStage::fuse_joined`]).
+    pub fn join_detection(
+        &mut self,
+        header: &DetectionHeader,
+        payload: &[u8],
+        queries: &QuerySet,
+        now: Instant,
+    ) -> Result<Joined, JoinReject> {
+        self.join.on_detection(header, payload.len(), queries.version, queries.len(), now)
+    }
+
+    /// The fusion half of [`FusionStage::on_detection`]: back-projects a joined keyframe's
+    /// masks into the maps (the keyframe's pose as given); returns the points fused.
+    pub fn fuse_joined(&mut self, joined: &Joined, header: &DetectionHeader, payload: &[u8]) -> usize {
         let (mw, mh) = (header.mask_width_px, header.mask_height_px);
         let mask_len = mw as usize * mh as usize;
         let bp = BackprojectConfig {
@@ -168,7 +187,7 @@ impl FusionStage {
         // The keyframe observed something: keep what its views need.
         self.store.add(&joined.keyframe);
         self.detections_fused += 1;
-        Ok(points)
+        points
     }
 
     /// Whether a cluster passes the hypothesis filter.

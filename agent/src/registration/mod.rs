@@ -10,8 +10,9 @@
 //! RANSAC with an iteration count from a confidence level, Levenberg-Marquardt on all
 //! inliers) → sanity checks that turn every doubtful pose into a [`Failure`] with its
 //! reason → [`align`] (RANSAC over per-frame estimates, least squares, staleness check).
-//! [`math`] holds the small linear algebra. Pure library code: nothing here knows the
-//! mission loop.
+//! [`math`] holds the small linear algebra. [`online`] runs all this for the mission: the
+//! vocabulary trained when a baseline ends, and an unregistered run relocalised on a worker
+//! thread while its keyframes wait for the alignment.
 
 // Small fixed-size linear algebra reads best with explicit indices (row, column, axis).
 #![allow(clippy::needless_range_loop)]
@@ -20,6 +21,7 @@ pub mod align;
 pub mod features;
 pub mod index;
 pub mod math;
+pub mod online;
 pub mod pnp;
 pub mod vocab;
 
@@ -27,7 +29,10 @@ use serde::{Deserialize, Serialize};
 
 pub use align::{Alignment, AlignmentStatus, RunAligner, RunAlignerConfig};
 pub use features::{MatchConfig, OrbConfig};
-pub use index::{Estimate, Failure, FailureReason, FrameImage, Mode, RegistrationIndex, RegistrationStats};
+pub use index::{
+    Estimate, Failure, FailureReason, FrameImage, Mode, PreparedKeyframe, RegistrationIndex,
+    RegistrationStats,
+};
 pub use vocab::{Vocabulary, VocabularyConfig, VocabularyError};
 
 /// Everything registration can be configured with (a section of the agent's config file).
@@ -44,6 +49,10 @@ pub struct RegistrationConfig {
     pub vocabulary: VocabularyConfig,
     /// Run alignment.
     pub align: RunAlignerConfig,
+    /// The guided second matching pass.
+    pub guided: GuidedConfig,
+    /// Online registration of an unregistered run in the mission.
+    pub online: online::OnlineConfig,
     /// Tree level of the direct index (matching only compares features under the same node
     /// of this level; 0 = compare all).
     pub direct_index_level: u32,
@@ -102,6 +111,8 @@ impl Default for RegistrationConfig {
             matching: MatchConfig::default(),
             vocabulary: VocabularyConfig::default(),
             align: RunAlignerConfig::default(),
+            guided: GuidedConfig::default(),
+            online: online::OnlineConfig::default(),
             direct_index_level: 2,
             shortlist_size: 8,
             pnp_keyframes: 3,
@@ -124,6 +135,53 @@ impl Default for RegistrationConfig {
             min_depth_agreement: 0.6,
             max_3d_disagreement_m: 0.10,
             max_3d_disagreement_deg: 3.0,
+        }
+    }
+}
+
+/// The guided second pass: the first pass' pose (even a weak one) projects the 3D points of
+/// the keyframes around it into the query, and matching is restricted to features near each
+/// projection. The result replaces the first pass' when it has more inliers; all sanity
+/// checks apply to it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuidedConfig {
+    /// Run the guided pass.
+    pub enabled: bool,
+    /// Fewest first-pass matches to try PnP for a seed pose (an accepted pose still needs
+    /// [`RegistrationConfig::min_inliers`]).
+    pub min_seed_matches: usize,
+    /// Fewest first-pass inliers of a seed pose.
+    pub min_seed_inliers: usize,
+    /// Keyframes whose points are projected (the first pass' best first, then the nearest).
+    pub keyframes: usize,
+    /// Nearest keyframes: camera centre within this distance of the seed pose, metres…
+    pub max_distance_m: f64,
+    /// …and optical axis within this angle of the seed's, degrees.
+    pub max_angle_deg: f64,
+    /// Search radius around a projection, pixels.
+    pub radius_px: f64,
+    /// Pyramid levels a query feature may differ from a point's predicted level.
+    pub octave_slack: f64,
+    /// Largest Hamming distance of a guided match.
+    pub max_hamming: u32,
+    /// Ratio test among the features within the radius.
+    pub ratio: f32,
+}
+
+impl Default for GuidedConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            min_seed_matches: 12,
+            min_seed_inliers: 10,
+            keyframes: 8,
+            max_distance_m: 2.0,
+            max_angle_deg: 60.0,
+            radius_px: 12.0,
+            octave_slack: 2.0,
+            max_hamming: 64,
+            ratio: 0.9,
         }
     }
 }

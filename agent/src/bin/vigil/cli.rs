@@ -106,6 +106,9 @@ pub enum RunAction {
         /// Baseline run to compare with (patrol; default: the site's latest).
         #[arg(long)]
         baseline: Option<String>,
+        /// The patrol's poses are not in the baseline's frame: relocalise and align it first.
+        #[arg(long)]
+        unregistered: bool,
     },
     /// Stop the active run.
     Stop,

@@ -242,7 +242,10 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         let t = Instant::now();
         println!(
             "\n{run}: {}",
-            command(&client, ControlRequest::StartRun { kind, site: "office".into(), baseline: None })?
+            command(
+                &client,
+                ControlRequest::StartRun { kind, site: "office".into(), baseline: None, unregistered: false }
+            )?
         );
         let n = drive_run(&dir, &prefix, run, &args, &client, &logs.join(format!("sensor-{run}.log")))?;
         // Let the last keyframes' detections arrive before the run stops.

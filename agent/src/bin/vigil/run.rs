@@ -11,13 +11,14 @@ use crate::cli::{Kind, RunAction, RunArgs};
 pub fn run(prefix: &str, args: RunArgs) -> anyhow::Result<()> {
     let client = ControlClient::connect(prefix).context("connecting to the agent")?;
     let request = match args.action {
-        RunAction::Start { kind, site, baseline } => ControlRequest::StartRun {
+        RunAction::Start { kind, site, baseline, unregistered } => ControlRequest::StartRun {
             kind: match kind {
                 Kind::Baseline => RunKind::Baseline,
                 Kind::Patrol => RunKind::Patrol,
             },
             site,
             baseline,
+            unregistered,
         },
         RunAction::Stop => ControlRequest::StopRun,
     };
