@@ -149,6 +149,10 @@ pub fn start_agent(prefix: &str, extra: &[&str]) -> (Proc, ControlClient) {
     if !extra.contains(&"--data-dir") {
         agent.scratch.push(std::path::PathBuf::from(&data_dir));
     }
+    // The run logs (~100 MB per multi-run test) go with the process too.
+    if !extra.contains(&"--record-dir") {
+        agent.scratch.push(std::path::PathBuf::from(&logs));
+    }
     let client = ControlClient::connect(prefix).expect("control client");
     let up = wait_for(Duration::from_secs(20), || client.status(Duration::from_millis(200)).ok());
     assert!(up.is_some(), "vigil-agent did not answer on {prefix} (running: {})", agent.running());

@@ -1,0 +1,177 @@
+//! An unregistered patrol in the mission, as separate processes: `vigil-sensor`,
+//! `vigil-sim-detector` and `vigil-agent`. A baseline of the synthetic office is recorded
+//! (its vocabulary tree trained and saved with it when it stops); the patrol `change1` runs
+//! once with its true poses and once with its odometry in another frame (`--pose-offset`),
+//! declared unregistered. The second run must be aligned to the baseline (status) and give
+//! the same clusters as the first: same count per query, centroids within a few centimetres.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::time::Duration;
+
+use agent::client::ControlClient;
+use ipc_types::{AgentStatus, ClusterStatus, ControlRequest, ControlResponse, RunKind};
+use tests::{Proc, sensor_summary, start_agent, status_when, unique_prefix};
+
+/// Frames per run (the first part of the office lap), published at `FPS`: slow enough that
+/// a loaded 2-core machine loses few frames, whose keyframes would make the runs differ.
+const FRAMES: u64 = 300;
+const FPS: &str = "15";
+const QUERIES: [&str; 3] = ["small items", "electronics", "general clutter"];
+
+fn command(client: &ControlClient, r: ControlRequest) -> ControlResponse {
+    let resp = client.command(&r, Duration::from_secs(5)).unwrap();
+    assert!(matches!(resp, ControlResponse::Ok { .. }), "{r:?} -> {resp:?}");
+    resp
+}
+
+fn start(client: &ControlClient, kind: RunKind, unregistered: bool) {
+    command(client, ControlRequest::StartRun { kind, site: "office".into(), baseline: None, unregistered });
+}
+
+/// Publishes `FRAMES` frames of `source` and waits until they are fused.
+fn publish(prefix: &str, client: &ControlClient, source: &str, extra: &[&str]) -> AgentStatus {
+    let before = client.status(Duration::from_secs(2)).unwrap();
+    let frames = FRAMES.to_string();
+    let mut args = vec![
+        "--prefix",
+        prefix,
+        "--source",
+        source,
+        "--frames",
+        &frames,
+        "--fps",
+        FPS,
+        "--wait-for-subscriber",
+        "10",
+    ];
+    args.extend_from_slice(extra);
+    let mut sensor = Proc::spawn("vigil-sensor", &args);
+    let exit = sensor.wait_exit(Duration::from_secs(60)).expect("sensor did not finish");
+    assert!(exit.success());
+    let published = sensor_summary(&sensor.stdout())["frames_published"].as_u64().unwrap();
+    assert_eq!(published, FRAMES);
+    let kf0 = before.keyframes;
+    let done0 = before.counter("join_joined") + before.counter("join_expired");
+    status_when(client, Duration::from_secs(20), |s| {
+        s.frames_received >= before.frames_received + published
+            && s.counter("join_joined") + s.counter("join_expired") >= done0 + (s.keyframes - kf0) * 95 / 100
+    })
+}
+
+/// Per query: (voxels, centroid) of its clusters (for the log).
+type Summary = Vec<(String, Vec<(u64, [f64; 3])>)>;
+
+fn by_query(c: &[ClusterStatus]) -> Summary {
+    QUERIES
+        .iter()
+        .map(|q| {
+            (q.to_string(), c.iter().filter(|k| k.query == *q).map(|k| (k.voxels, k.centroid_m)).collect())
+        })
+        .collect()
+}
+
+#[test]
+fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
+    let prefix = unique_prefix("registration");
+    let (mut agent, client) = start_agent(&prefix, &[]);
+    let mut detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
+    command(&client, ControlRequest::SetQueries { texts: QUERIES.iter().map(|q| q.to_string()).collect() });
+
+    // A baseline cannot be unregistered: it defines the frame.
+    let r = client.command(
+        &ControlRequest::StartRun {
+            kind: RunKind::Baseline,
+            site: "office".into(),
+            baseline: None,
+            unregistered: true,
+        },
+        Duration::from_secs(5),
+    );
+    assert!(matches!(r, Err(agent::client::ClientError::Refused(_))), "{r:?}");
+
+    start(&client, RunKind::Baseline, false);
+    publish(&prefix, &client, "world:office:baseline", &[]);
+    command(&client, ControlRequest::StopRun);
+    let s = status_when(&client, Duration::from_secs(60), |s| {
+        s.counter("registration_vocabularies_saved") + s.counter("registration_vocabularies_failed") > 0
+    });
+    assert_eq!(s.counter("registration_vocabularies_saved"), 1, "{:?}", s.counters);
+
+    // The patrol with its true poses.
+    start(&client, RunKind::Patrol, false);
+    let s = publish(&prefix, &client, "world:office:change1", &[]);
+    assert!(s.registration.is_none());
+    let truth = client.clusters(None, Duration::from_secs(2)).unwrap();
+    command(&client, ControlRequest::StopRun);
+
+    // The same patrol, its odometry rotated 70° and shifted by metres, declared unregistered.
+    start(&client, RunKind::Patrol, true);
+    let s = publish(&prefix, &client, "world:office:change1", &["--pose-offset", "3.0,-2.0,0.1,70"]);
+    let s = if s.registration.as_ref().is_some_and(|r| r.state == "aligned") {
+        s
+    } else {
+        status_when(&client, Duration::from_secs(20), |s| {
+            s.registration.as_ref().is_some_and(|r| r.state == "aligned")
+                && s.bounded.iter().any(|b| b.name == "registration_held_keyframes" && b.len == 0)
+        })
+    };
+    let reg = s.registration.clone().expect("registration status of an unregistered run");
+    eprintln!("registration: {reg:?}");
+    let counters: Vec<_> = s.counters.iter().filter(|c| c.name.starts_with("registration")).collect();
+    eprintln!("{counters:?}");
+    assert_eq!(reg.state, "aligned", "{reg:?} {counters:?}");
+    assert!(s.counter("registration_relocalised") >= 10, "{counters:?}");
+    assert!(s.counter("registration_held_fused") > 0, "keyframes waited for the alignment: {counters:?}");
+    assert_eq!(s.counter("registration_held_evicted"), 0, "{counters:?}");
+    // The alignment undoes the offset (baseline_from_run = offset⁻¹): a yaw of -70°.
+    let q = reg.baseline_from_run_quat_xyzw.unwrap();
+    let yaw = 2.0 * q[2].atan2(q[3]).to_degrees();
+    assert!((yaw + 70.0).abs() < 1.0, "alignment yaw {yaw} deg, expected -70");
+    assert!(reg.rms_m < 0.03, "{reg:?}");
+    let aligned = client.clusters(None, Duration::from_secs(2)).unwrap();
+    command(&client, ControlRequest::StopRun);
+
+    eprintln!("true poses: {:?}\naligned: {:?}", by_query(&truth), by_query(&aligned));
+    assert!(truth.iter().filter(|c| c.voxels >= 50).count() >= 5, "too few clusters to compare: {truth:?}");
+    // Frames lost on a loaded machine change which keyframes a run keeps, and with them the
+    // small clusters at the detector's noise floor and where neighbouring ones merge (seen
+    // between two runs with true poses too). The hypotheses of substance (≥ 50 voxels) must
+    // agree: as many per query (±15 %, at least ±2); each lies where the other run has one
+    // (centroid within 5 cm of the other's centroid, or inside its box grown by 5 cm); and the
+    // query's voxels in total within 10 %. A misalignment of a few centimetres fails this.
+    const SUBSTANTIAL: u64 = 50;
+    let matches = |c: &ClusterStatus, other: &[ClusterStatus]| {
+        other.iter().filter(|o| o.query == c.query).any(|o| {
+            let d2: f64 = (0..3).map(|i| (c.centroid_m[i] - o.centroid_m[i]).powi(2)).sum();
+            let inside =
+                (0..3).all(|i| c.centroid_m[i] >= o.min_m[i] - 0.05 && c.centroid_m[i] <= o.max_m[i] + 0.05);
+            d2.sqrt() <= 0.05 || inside
+        })
+    };
+    for q in QUERIES {
+        let sa: Vec<_> = truth.iter().filter(|c| c.query == q && c.voxels >= SUBSTANTIAL).collect();
+        let sb: Vec<_> = aligned.iter().filter(|c| c.query == q && c.voxels >= SUBSTANTIAL).collect();
+        let slack = (sa.len() * 15 / 100).max(2);
+        assert!(
+            sa.len().abs_diff(sb.len()) <= slack,
+            "query {q}: {} vs {} substantial clusters",
+            sa.len(),
+            sb.len()
+        );
+        for c in &sa {
+            assert!(matches(c, &aligned), "query {q}: true-pose cluster {c:?} has no aligned counterpart");
+        }
+        for c in &sb {
+            assert!(matches(c, &truth), "query {q}: aligned cluster {c:?} has no true-pose counterpart");
+        }
+        let voxels = |v: &[ClusterStatus]| v.iter().filter(|c| c.query == q).map(|c| c.voxels).sum::<u64>();
+        let (va, vb) = (voxels(&truth), voxels(&aligned));
+        assert!(va.abs_diff(vb) * 10 <= va.max(vb), "query {q}: {va} vs {vb} voxels");
+        eprintln!("query {q}: {} / {} substantial clusters, {va} / {vb} voxels: agree", sa.len(), sb.len());
+    }
+
+    detector.signal(libc::SIGTERM);
+    assert!(detector.wait_exit(Duration::from_secs(3)).is_some());
+    agent.signal(libc::SIGTERM);
+    assert!(agent.wait_exit(Duration::from_secs(3)).is_some());
+}
