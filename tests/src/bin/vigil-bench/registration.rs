@@ -95,6 +95,15 @@ pub struct RegistrationArgs {
     /// Override how many best-matching keyframes feed PnP.
     #[arg(long)]
     pub pnp_keyframes: Option<usize>,
+    /// Override the keyframes the guided pass projects.
+    #[arg(long)]
+    pub guided_keyframes: Option<usize>,
+    /// Override the shortlist size.
+    #[arg(long)]
+    pub shortlist_size: Option<usize>,
+    /// Disable the guided second pass (for comparison).
+    #[arg(long)]
+    pub no_guided: bool,
     /// Print one line per query on stderr.
     #[arg(long)]
     pub verbose: bool,
@@ -112,6 +121,9 @@ fn to_agent_intrinsics(k: &sensors::Intrinsics) -> Intrinsics {
 struct Rendered {
     color: Vec<u8>,
     depth: Vec<u8>,
+    /// Share of the pixels showing a person (a transient of the change run: nothing of the
+    /// baseline to localise against).
+    person_frac: f64,
 }
 
 fn render(world: &World, i: u64) -> Result<Rendered> {
@@ -120,7 +132,28 @@ fn render(world: &World, i: u64) -> Result<Rendered> {
     let mut depth = vec![0u8; n * 2];
     let mut ids = vec![0u16; n];
     world.render(i, &mut color, &mut depth, &mut ids).with_context(|| format!("rendering frame {i}"))?;
-    Ok(Rendered { color, depth })
+    let people: std::collections::HashSet<u16> = world
+        .objects()
+        .objects
+        .iter()
+        .filter(|o| o.change == sensors::classes::ChangeKind::Transient)
+        .map(|o| o.id)
+        .collect();
+    let person = ids.iter().filter(|id| people.contains(id)).count();
+    Ok(Rendered { color, depth, person_frac: person as f64 / n.max(1) as f64 })
+}
+
+/// A query is unlocalisable when a person fills at least this share of the view…
+const OCCLUDED_FRAC: f64 = 0.5;
+/// …or the image has fewer ORB corners than an accepted pose needs inliers (a blank view;
+/// FAST at its lowest threshold).
+fn unlocalisable(r: &Rendered, cfg: &RegistrationConfig, c: &WorldConfig) -> Option<&'static str> {
+    if r.person_frac >= OCCLUDED_FRAC {
+        return Some("occluded_by_person");
+    }
+    let gray = agent::registration::features::rgb_to_gray(&r.color, c.width_px, c.height_px).ok()?;
+    let f = agent::registration::features::extract(&gray, c.width_px, c.height_px, &cfg.orb).ok()?;
+    (f.len() < cfg.min_inliers).then_some("textureless")
 }
 
 /// Frames kept as keyframes by the agent's rule, judged on `pose(i)`.
@@ -205,6 +238,8 @@ struct Outcome {
     est: Option<Pose>,
     reason: Option<&'static str>,
     err: Option<(f64, f64)>,
+    /// Why the query cannot be localised from the image, if so (occluded, textureless).
+    unlocalisable: Option<&'static str>,
     /// Error of the pose the sanity checks rejected (diagnostics).
     rejected_err: Option<(f64, f64)>,
     guided: bool,
@@ -232,8 +267,22 @@ fn summarise(outcomes: &[Outcome]) -> Value {
     let rejected_right = outcomes.iter().filter(|o| o.rejected_err.as_ref().is_some_and(within)).count();
     let rejected_wrong =
         outcomes.iter().filter(|o| o.rejected_err.as_ref().is_some_and(|e| !within(e))).count();
-    let textureless = outcomes.iter().filter(|o| o.reason == Some("too_few_features")).count();
-    let textured = n - textureless;
+    let localisable: Vec<&Outcome> = outcomes.iter().filter(|o| o.unlocalisable.is_none()).collect();
+    let localisable_ok = localisable.iter().filter(|o| ok(o)).count();
+    let mut unloc = serde_json::Map::new();
+    for o in outcomes {
+        if let Some(r) = o.unlocalisable {
+            let e = unloc.entry(r.to_owned()).or_insert(json!(0));
+            *e = json!(e.as_u64().unwrap_or(0) + 1);
+        }
+    }
+    let mut loc_reasons = serde_json::Map::new();
+    for o in &localisable {
+        if let Some(r) = o.reason {
+            let e = loc_reasons.entry(r.to_owned()).or_insert(json!(0));
+            *e = json!(e.as_u64().unwrap_or(0) + 1);
+        }
+    }
     json!({
         "queries": n,
         "accepted": accepted.len(),
@@ -247,8 +296,9 @@ fn summarise(outcomes: &[Outcome]) -> Value {
         "guided_accepted": good.iter().filter(|o| o.guided).count(),
         "rejected_candidates_right": rejected_right,
         "rejected_candidates_wrong": rejected_wrong,
-        "textureless_queries": textureless,
-        "success_rate_textured": if textured > 0 { success as f64 / textured as f64 } else { 0.0 },
+        "unlocalisable_queries": unloc,
+        "success_rate_localisable": if localisable.is_empty() { 0.0 } else { localisable_ok as f64 / localisable.len() as f64 },
+        "failures_localisable": loc_reasons,
     })
 }
 
@@ -267,6 +317,15 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
     }
     if let Some(v) = args.pnp_keyframes {
         cfg.pnp_keyframes = v;
+    }
+    if let Some(v) = args.guided_keyframes {
+        cfg.guided.keyframes = v;
+    }
+    if let Some(v) = args.shortlist_size {
+        cfg.shortlist_size = v;
+    }
+    if args.no_guided {
+        cfg.guided.enabled = false;
     }
     let mut envs_out = serde_json::Map::new();
     let mut meets = true;
@@ -310,6 +369,10 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
         for &i in &q_frames {
             q_imgs.push(render(&qworld, i)?);
         }
+        let unloc: Vec<Option<&'static str>> =
+            q_imgs.iter().map(|r| unlocalisable(r, &cfg, &base_cfg)).collect();
+        let unloc_of =
+            |img: &Rendered| q_imgs.iter().position(|r| std::ptr::eq(r, img)).and_then(|j| unloc[j]);
         let mut modes_out = serde_json::Map::new();
         let mut shortlist_outcomes = Vec::new();
         for mode in [Mode::Shortlist, Mode::Naive] {
@@ -342,10 +405,12 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                             );
                         }
                         Err(f) => eprintln!(
-                            "{env} {} frame {i}: {} ({ms:.1} ms), rejected pose off by {:?}",
+                            "{env} {} frame {i}: {} ({ms:.1} ms), rejected pose off by {:?}, person {:.2}, {:?}",
                             mode.name(),
                             f.reason,
-                            f.candidate.map(|p| pose_error(&p, &truth))
+                            f.candidate.map(|p| pose_error(&p, &truth)),
+                            img.person_frac,
+                            unlocalisable(img, &cfg, &base_cfg)
                         ),
                     }
                 }
@@ -354,6 +419,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                         err: Some(pose_error(&e.world_from_camera, &truth)),
                         est: Some(e.world_from_camera),
                         reason: None,
+                        unlocalisable: unloc_of(img),
                         rejected_err: None,
                         guided: e.guided,
                         ms,
@@ -361,6 +427,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                     Err(f) => Outcome {
                         est: None,
                         reason: Some(f.reason.name()),
+                        unlocalisable: unloc_of(img),
                         err: None,
                         rejected_err: f.candidate.map(|p| pose_error(&p, &truth)),
                         guided: false,
@@ -450,6 +517,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                         outs.push(Outcome {
                             est: r.pose(),
                             reason: None,
+                            unlocalisable: None,
                             err,
                             rejected_err: None,
                             guided: false,
