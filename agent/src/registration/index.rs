@@ -590,8 +590,6 @@ impl RegistrationIndex {
 
     fn run(&self, query: &FrameImage<'_>, mode: Mode) -> Result<Estimate, Failure> {
         let fail = |reason| Failure { reason, candidate: None };
-        let reject =
-            |reason: FailureReason, cfw: &Rigid| Failure { reason, candidate: Some(cfw.inverse().to_pose()) };
         let k = &query.intrinsics;
         if ![k.fx_px, k.fy_px, k.cx_px, k.cy_px].iter().all(|v| v.is_finite())
             || k.fx_px <= 0.0
@@ -653,9 +651,35 @@ impl RegistrationIndex {
             candidates.iter().map(|&k| (k, self.match_keyframe(&q, &q_nodes, &self.keyframes[k]))).collect();
         matched.sort_by(|a, b| b.1.len().cmp(&a.1.len()).then(a.0.cmp(&b.0)));
         matched.truncate(self.cfg.pnp_keyframes.max(1));
+        // Matches of several keyframes together first; when no pose passes the checks, each
+        // keyframe's matches alone seed another try (a keyframe of the wrong place can spoil
+        // the joint seed). Every try faces the same checks; the joint try's failure is
+        // reported when all fail.
+        let first = self.solve(query, &q, &matched);
+        if first.is_ok() || !self.cfg.guided.per_keyframe_seeds || matched.len() < 2 {
+            return first;
+        }
+        for m in &matched {
+            if let Ok(e) = self.solve(query, &q, std::slice::from_ref(m)) {
+                return Ok(e);
+            }
+        }
+        first
+    }
+
+    /// PnP, the guided pass and the sanity checks on the matches of `matched` keyframes.
+    fn solve(
+        &self,
+        query: &FrameImage<'_>,
+        q: &Features,
+        matched: &[(usize, Vec<Match>)],
+    ) -> Result<Estimate, Failure> {
+        let fail = |reason| Failure { reason, candidate: None };
+        let reject =
+            |reason: FailureReason, cfw: &Rigid| Failure { reason, candidate: Some(cfw.inverse().to_pose()) };
         // One correspondence per query feature: its closest match over the chosen keyframes.
         let mut best: Vec<Option<(u32, usize, u32)>> = vec![None; q.len()];
-        for (k, ms) in &matched {
+        for (k, ms) in matched {
             for m in ms {
                 let slot = &mut best[m.query as usize];
                 if slot.is_none_or(|(d, _, _)| m.distance < d) {

@@ -167,6 +167,9 @@ pub struct GuidedConfig {
     pub max_hamming: u32,
     /// Ratio test among the features within the radius.
     pub ratio: f32,
+    /// When the joint seed of the best keyframes gives no accepted pose, seed from each
+    /// keyframe's matches alone.
+    pub per_keyframe_seeds: bool,
 }
 
 impl Default for GuidedConfig {
@@ -182,6 +185,7 @@ impl Default for GuidedConfig {
             octave_slack: 2.0,
             max_hamming: 64,
             ratio: 0.9,
+            per_keyframe_seeds: true,
         }
     }
 }
