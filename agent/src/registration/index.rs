@@ -732,7 +732,7 @@ impl RegistrationIndex {
                 .all(|a| seed_w.t[a] >= self.bounds_min[a] - m && seed_w.t[a] <= self.bounds_max[a] + m);
             if inside && res.camera_from_world.is_finite() {
                 let prefer: Vec<usize> = matched.iter().map(|(k, _)| *k).collect();
-                let (gcs, gq) = self.guided_correspondences(&q, query, &res.camera_from_world, &prefer);
+                let (gcs, gq) = self.guided_correspondences(q, query, &res.camera_from_world, &prefer);
                 if gcs.len() >= self.cfg.min_inliers {
                     let gp = RansacParams { seed: params.seed ^ 0x9e37_79b9, ..params };
                     if let Some(g) = pnp::solve_pnp_ransac(&query.intrinsics, &gcs, &gp)
