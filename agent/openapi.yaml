@@ -217,6 +217,7 @@ components:
         site: { type: string, pattern: "^[A-Za-z0-9_.-]{1,128}$" }
         queries: { type: array, items: { type: string } }
         baseline: { type: string, nullable: true, description: Baseline run (patrol; default the latest). }
+        unregistered: { type: boolean, default: false, description: "Patrol poses are not in the baseline's frame: relocalise and align the run first." }
     CommandResult:
       type: object
       properties:

@@ -91,8 +91,10 @@ fn main() -> anyhow::Result<()> {
         let m = ok(control.command(&ControlRequest::SetQueries { texts: args.queries.clone() }, t)?)?;
         eprintln!("patrol-runtime: {m}");
     }
-    let started =
-        control.command(&ControlRequest::StartRun { kind, site: args.site.clone(), baseline: None }, t)?;
+    let started = control.command(
+        &ControlRequest::StartRun { kind, site: args.site.clone(), baseline: None, unregistered: false },
+        t,
+    )?;
     let run = match started {
         ControlResponse::Ok { run: Some(r), message } => {
             eprintln!("patrol-runtime: {message}");

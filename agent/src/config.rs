@@ -55,6 +55,8 @@ pub struct AgentConfig {
     pub record: crate::record::RecordConfig,
     /// Operator HTTP API.
     pub api: crate::api::ApiConfig,
+    /// Registration of unregistered runs into their baseline's frame.
+    pub registration: crate::registration::RegistrationConfig,
 }
 
 /// Shared-memory services.

@@ -239,6 +239,10 @@ pub struct StartRun {
     /// Baseline run to compare with (patrol; default the site's latest).
     #[serde(default)]
     pub baseline: Option<String>,
+    /// The patrol's poses are not in the baseline's frame: relocalise its keyframes against
+    /// the baseline and align the run before fusing (patrol only).
+    #[serde(default)]
+    pub unregistered: bool,
 }
 
 /// `PUT /v1/queries`.

@@ -387,7 +387,12 @@ async fn start_run(s: &Shared, b: model::StartRun) -> Resp {
             return set;
         }
     }
-    let req = ControlRequest::StartRun { kind: b.kind.into(), site: b.site, baseline: b.baseline };
+    let req = ControlRequest::StartRun {
+        kind: b.kind.into(),
+        site: b.site,
+        baseline: b.baseline,
+        unregistered: b.unregistered,
+    };
     command(s, req, StatusCode::CREATED).await
 }
 

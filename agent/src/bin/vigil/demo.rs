@@ -262,7 +262,10 @@ pub fn run(args: DemoArgs, json: bool) -> anyhow::Result<()> {
         let t = Instant::now();
         say!(
             "\n{run}: {}",
-            command(&client, ControlRequest::StartRun { kind, site: "office".into(), baseline: None })?
+            command(
+                &client,
+                ControlRequest::StartRun { kind, site: "office".into(), baseline: None, unregistered: false }
+            )?
         );
         let n = drive_run(&dir, &prefix, run, &args, &client, &logs.join(format!("sensor-{run}.log")))?;
         // Let the last keyframes' detections arrive before the run stops.

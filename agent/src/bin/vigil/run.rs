@@ -9,9 +9,9 @@ use crate::http::Api;
 
 pub fn run(api: &Api, args: RunArgs, json: bool) -> anyhow::Result<()> {
     let r: CommandResult = match args.action {
-        RunAction::Start { baseline, patrol: _, site, queries, against } => {
+        RunAction::Start { baseline, patrol: _, site, queries, against, unregistered } => {
             let kind = if baseline { Kind::Baseline } else { Kind::Patrol };
-            let body = StartRun { kind, site, queries, baseline: against };
+            let body = StartRun { kind, site, queries, baseline: against, unregistered };
             api.call(Method::POST, "/v1/runs", Some(&body))?
         }
         RunAction::Stop => api.call(Method::POST, "/v1/runs/current/stop", None::<&()>)?,
