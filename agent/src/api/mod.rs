@@ -3,7 +3,7 @@
 //! routes and their shapes are documented in `agent/openapi.yaml` (a test keeps the two equal).
 //!
 //! Architecture (why it stays out of the mission loop):
-//! - The API runs on its own thread with a current-thread tokio runtime ([`server`]); the
+//! - The API runs on its own thread with a current-thread tokio runtime (`server`); the
 //!   single-threaded mission loop is untouched but for starting and stopping it.
 //! - Status, runs, queries and clusters go to the mission through the same iceoryx2 `control`
 //!   service every local program uses ([`bridge`]: one thread owning a control client behind a
