@@ -12,23 +12,29 @@ pub struct Pose {
 impl Pose {
     /// The pose with rotation matrix `r` (rows; proper rotation) and translation `t`.
     pub fn from_rotation(t: [f64; 3], r: &[[f64; 3]; 3]) -> Pose {
-        // Shepperd's method: pivot on the largest of the trace and the diagonal.
-        let tr = r[0][0] + r[1][1] + r[2][2];
-        let q = if tr > 0.0 {
-            let s = (tr + 1.0).sqrt() * 2.0;
-            [(r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s, 0.25 * s]
-        } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
-            let s = (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt() * 2.0;
-            [0.25 * s, (r[0][1] + r[1][0]) / s, (r[0][2] + r[2][0]) / s, (r[2][1] - r[1][2]) / s]
-        } else if r[1][1] > r[2][2] {
-            let s = (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt() * 2.0;
-            [(r[0][1] + r[1][0]) / s, 0.25 * s, (r[1][2] + r[2][1]) / s, (r[0][2] - r[2][0]) / s]
-        } else {
-            let s = (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt() * 2.0;
-            [(r[0][2] + r[2][0]) / s, (r[1][2] + r[2][1]) / s, 0.25 * s, (r[1][0] - r[0][1]) / s]
-        };
-        Pose { translation_m: t, quat_xyzw: quat_normalized(&q) }
+        Pose { translation_m: t, quat_xyzw: quat_from_rotation(r) }
     }
+}
+
+/// Unit quaternion `x, y, z, w` (sign chosen so that `w >= 0`) of a rotation matrix (rows;
+/// proper rotation), by Shepperd's method: pivot on the largest of the trace and the diagonal.
+pub fn quat_from_rotation(r: &[[f64; 3]; 3]) -> [f64; 4] {
+    let tr = r[0][0] + r[1][1] + r[2][2];
+    let q = if tr > 0.0 {
+        let s = (tr + 1.0).sqrt() * 2.0;
+        [(r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s, 0.25 * s]
+    } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
+        let s = (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt() * 2.0;
+        [0.25 * s, (r[0][1] + r[1][0]) / s, (r[0][2] + r[2][0]) / s, (r[2][1] - r[1][2]) / s]
+    } else if r[1][1] > r[2][2] {
+        let s = (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt() * 2.0;
+        [(r[0][1] + r[1][0]) / s, 0.25 * s, (r[1][2] + r[2][1]) / s, (r[0][2] - r[2][0]) / s]
+    } else {
+        let s = (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt() * 2.0;
+        [(r[0][2] + r[2][0]) / s, (r[1][2] + r[2][1]) / s, 0.25 * s, (r[1][0] - r[0][1]) / s]
+    };
+    let q = quat_normalized(&q);
+    if q[3] < 0.0 { [-q[0], -q[1], -q[2], -q[3]] } else { q }
 }
 
 /// Euclidean norm of a quaternion.

@@ -82,25 +82,9 @@ pub fn quat_to_mat(q: &[f64; 4]) -> M3 {
     ]
 }
 
-/// Unit quaternion `x, y, z, w` (w ≥ 0) of a rotation matrix (Shepperd's method).
+/// Unit quaternion `x, y, z, w` (w ≥ 0) of a rotation matrix.
 pub fn mat_to_quat(m: &M3) -> [f64; 4] {
-    let tr = m[0][0] + m[1][1] + m[2][2];
-    let q = if tr > 0.0 {
-        let s = (tr + 1.0).sqrt() * 2.0;
-        [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s]
-    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
-        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-        [0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s, (m[2][1] - m[1][2]) / s]
-    } else if m[1][1] > m[2][2] {
-        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-        [(m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s, (m[0][2] - m[2][0]) / s]
-    } else {
-        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-        [(m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s, (m[1][0] - m[0][1]) / s]
-    };
-    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    let s = if q[3] < 0.0 { -1.0 / n } else { 1.0 / n };
-    [q[0] * s, q[1] * s, q[2] * s, q[3] * s]
+    crate::geometry::quat_from_rotation(m)
 }
 
 /// Rotation by the axis-angle vector `w` (Rodrigues).
