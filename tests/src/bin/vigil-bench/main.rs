@@ -14,6 +14,7 @@ mod clock;
 mod fusion;
 mod host;
 mod ipc;
+mod pyref;
 mod record;
 mod registration;
 mod render;

@@ -10,18 +10,14 @@
 //! Open3D cannot be imported).
 
 use std::fs::File;
-use std::io::{BufWriter, Read, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
-/// Python interpreter: `VIGIL_INTEROP_PYTHON`, else `python3`.
-pub fn python() -> String {
-    std::env::var("VIGIL_INTEROP_PYTHON").unwrap_or_else(|_| "python3".to_owned())
-}
+pub use crate::pyref::python;
 
 /// The script: `VIGIL_INTEROP_SCRIPT`, else `tests/interop/open3d_fusion.py` of this source tree.
 pub fn script() -> PathBuf {
@@ -220,59 +216,14 @@ pub struct ScriptOutput {
     pub timing: String,
 }
 
-#[derive(Debug, Deserialize)]
-struct ScriptError {
-    error: String,
-}
-
 /// Runs the script on `manifest` (in `dir`), waiting at most `timeout`. Any failure — no
 /// interpreter, no Open3D, a crash, garbage on stdout — is an error saying which.
 pub fn run_script(dir: &Path, timeout: Duration) -> Result<ScriptOutput> {
-    let python = python();
     let script = script();
     if !script.is_file() {
         bail!("the interop script {} is missing", script.display());
     }
-    let mut child = Command::new(&python)
-        .arg(&script)
-        .arg(dir.join("manifest.json"))
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .with_context(|| {
-            format!("cannot start `{python}` (set VIGIL_INTEROP_PYTHON to a Python with open3d)")
-        })?;
-    let mut stdout = child.stdout.take().context("no stdout pipe")?;
-    let reader = std::thread::spawn(move || {
-        let mut s = String::new();
-        stdout.read_to_string(&mut s).map(|_| s)
-    });
-    let started = Instant::now();
-    let status = loop {
-        if let Some(status) = child.try_wait().context("waiting for the interop script")? {
-            break status;
-        }
-        if started.elapsed() > timeout {
-            // Ours to end: started above, by its id.
-            let _ = child.kill();
-            let _ = child.wait();
-            bail!("`{python} {}` ran longer than {} s and was killed", script.display(), timeout.as_secs());
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let out = reader
-        .join()
-        .map_err(|_| anyhow::anyhow!("the stdout reader panicked"))?
-        .context("reading the script's stdout")?;
-    let line = out.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
-    if let Ok(e) = serde_json::from_str::<ScriptError>(line) {
-        bail!("{}", e.error);
-    }
-    if !status.success() {
-        bail!("`{python} {}` failed ({status}); its stderr is above", script.display());
-    }
-    serde_json::from_str(line).with_context(|| format!("parsing the script's output {line:?}"))
+    crate::pyref::run_json(&script, &dir.join("manifest.json"), timeout, "open3d")
 }
 
 /// A scratch folder removed on drop (unless kept).

@@ -10,10 +10,8 @@
 //! thesis' naive pipeline), and prints one JSON object (`{"error": ...}` when OpenCV cannot
 //! be imported).
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use agent::geometry::Pose;
 use agent::registration::RegistrationConfig;
@@ -23,11 +21,6 @@ use anyhow::{Context, Result, bail};
 use sensors::world::{DEPTH_M_PER_UNIT, WorldConfig};
 use serde::Deserialize;
 use serde_json::json;
-
-/// Python interpreter: `VIGIL_INTEROP_PYTHON`, else `python3`.
-fn python() -> String {
-    std::env::var("VIGIL_INTEROP_PYTHON").unwrap_or_else(|_| "python3".to_owned())
-}
 
 /// The script: `VIGIL_REGISTRATION_SCRIPT`, else `tests/interop/opencv_registration.py`.
 fn script() -> PathBuf {
@@ -73,11 +66,6 @@ pub struct ScriptOutput {
     pub results: Vec<QueryResult>,
     /// How the timings were taken.
     pub timing: String,
-}
-
-#[derive(Debug, Deserialize)]
-struct ScriptError {
-    error: String,
 }
 
 /// Writes the work files of one environment, runs the script and reads its answer.
@@ -149,48 +137,7 @@ pub fn run_reference(
 }
 
 fn run_script(script: &Path, dir: &Path, timeout: Duration, queries: usize) -> Result<ScriptOutput> {
-    let python = python();
-    let mut child = Command::new(&python)
-        .arg(script)
-        .arg(dir.join("manifest.json"))
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .with_context(|| {
-            format!("cannot start `{python}` (set VIGIL_INTEROP_PYTHON to a Python with opencv)")
-        })?;
-    let mut stdout = child.stdout.take().context("no stdout pipe")?;
-    let reader = std::thread::spawn(move || {
-        let mut s = String::new();
-        stdout.read_to_string(&mut s).map(|_| s)
-    });
-    let started = Instant::now();
-    let status = loop {
-        if let Some(status) = child.try_wait().context("waiting for the interop script")? {
-            break status;
-        }
-        if started.elapsed() > timeout {
-            // Ours to end: started above, by its id.
-            let _ = child.kill();
-            let _ = child.wait();
-            bail!("`{python} {}` ran longer than {} s and was killed", script.display(), timeout.as_secs());
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let out = reader
-        .join()
-        .map_err(|_| anyhow::anyhow!("the stdout reader panicked"))?
-        .context("reading the script's stdout")?;
-    let line = out.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
-    if let Ok(e) = serde_json::from_str::<ScriptError>(line) {
-        bail!("{}", e.error);
-    }
-    if !status.success() {
-        bail!("`{python} {}` failed ({status}); its stderr is above", script.display());
-    }
-    let parsed: ScriptOutput =
-        serde_json::from_str(line).with_context(|| format!("parsing the script's output {line:?}"))?;
+    let parsed: ScriptOutput = crate::pyref::run_json(script, &dir.join("manifest.json"), timeout, "opencv")?;
     if parsed.results.len() != queries {
         bail!("the script answered {} queries of {queries}", parsed.results.len());
     }
