@@ -650,7 +650,9 @@ impl RegistrationIndex {
         let mut matched: Vec<(usize, Vec<Match>)> =
             candidates.iter().map(|&k| (k, self.match_keyframe(&q, &q_nodes, &self.keyframes[k]))).collect();
         matched.sort_by(|a, b| b.1.len().cmp(&a.1.len()).then(a.0.cmp(&b.0)));
-        matched.truncate(self.cfg.pnp_keyframes.max(1));
+        let joint = self.cfg.pnp_keyframes.max(1);
+        matched.truncate(joint.max(self.cfg.guided.seed_keyframes));
+        let fallback = matched.split_off(joint.min(matched.len()));
         // Matches of several keyframes together first; when no pose passes the checks, each
         // keyframe's matches alone seed another try (a keyframe of the wrong place can spoil
         // the joint seed). Every try faces the same checks; the joint try's failure is
@@ -659,7 +661,8 @@ impl RegistrationIndex {
         if first.is_ok() || !self.cfg.guided.per_keyframe_seeds || matched.len() < 2 {
             return first;
         }
-        for m in &matched {
+        let min_seed = self.cfg.guided.min_seed_matches;
+        for m in matched.iter().chain(fallback.iter().filter(|m| m.1.len() >= min_seed)) {
             if let Ok(e) = self.solve(query, &q, std::slice::from_ref(m)) {
                 return Ok(e);
             }
@@ -1093,6 +1096,29 @@ mod tests {
             assert_eq!(index.stats().accepted.load(Ordering::Relaxed), 2);
             assert_eq!(index.stats().failed.load(Ordering::Relaxed), 1);
         }
+    }
+
+    #[test]
+    fn an_uncertain_pose_is_rejected_with_its_candidate() {
+        let poses: Vec<Pose> = (0..6).map(|i| pose_at(-0.3 + 0.12 * f64::from(i), 0.0, 0.0)).collect();
+        let imgs: Vec<(Vec<u8>, Vec<u8>)> = poses.iter().map(|p| view(p, 5)).collect();
+        let kfs: Vec<(FrameImage<'_>, Pose)> =
+            imgs.iter().zip(&poses).map(|(i, p)| (frame(i, true), *p)).collect();
+        let truth = pose_at(0.05, 0.04, 0.05);
+        let q = view(&truth, 5);
+        let ok = RegistrationIndex::build(&kfs, &small_cfg(Mode::Shortlist)).unwrap();
+        let e = ok.relocalise(&frame(&q, true)).unwrap();
+        assert!(e.position_sigma_m > 0.0 && e.position_sigma_m <= 0.025, "{}", e.position_sigma_m);
+        // The same pose faces limits below its own uncertainty: rejected, the candidate kept.
+        let strict = RegistrationConfig {
+            max_position_sigma_m: e.position_sigma_m / 2.0,
+            ..small_cfg(Mode::Shortlist)
+        };
+        let index = RegistrationIndex::build(&kfs, &strict).unwrap();
+        let f = index.relocalise(&frame(&q, true)).unwrap_err();
+        assert!(matches!(f.reason, FailureReason::Uncertain { .. }), "{f}");
+        assert!(f.candidate.is_some());
+        assert_eq!(index.stats().rejected_by_sanity.load(Ordering::Relaxed), 1);
     }
 
     #[test]

@@ -72,9 +72,13 @@ pub struct RegistrationConfig {
     pub min_inliers: usize,
     /// Sanity: lowest inlier ratio (inliers / correspondences) of an accepted pose.
     pub min_inlier_ratio: f64,
-    /// Sanity: largest camera-centre standard deviation of an accepted pose, metres.
+    /// Sanity: largest camera-centre standard deviation of an accepted pose, metres (from the
+    /// refined pose's covariance; the default 2.5 cm keeps 2σ within the 5 cm a relocalised
+    /// pose must meet — two map voxels — so a weakly constrained pose, e.g. every inlier on
+    /// one far wall, is rejected as uncertain rather than accepted a few cm off).
     pub max_position_sigma_m: f64,
-    /// Sanity: largest orientation standard deviation of an accepted pose, degrees.
+    /// Sanity: largest orientation standard deviation of an accepted pose, degrees (2σ within
+    /// 5° by default).
     pub max_rotation_sigma_deg: f64,
     /// Sanity: how far outside the box of the baseline's camera centres a pose may lie, m.
     pub bounds_margin_m: f64,
@@ -122,8 +126,8 @@ impl Default for RegistrationConfig {
             inlier_threshold_px: 3.0,
             min_inliers: 30,
             min_inlier_ratio: 0.25,
-            max_position_sigma_m: 1.0,
-            max_rotation_sigma_deg: 10.0,
+            max_position_sigma_m: 0.025,
+            max_rotation_sigma_deg: 2.5,
             bounds_margin_m: 1.0,
             min_depth_m: 0.3,
             max_depth_m: 6.0,
@@ -170,6 +174,9 @@ pub struct GuidedConfig {
     /// When the joint seed of the best keyframes gives no accepted pose, seed from each
     /// keyframe's matches alone.
     pub per_keyframe_seeds: bool,
+    /// How many keyframes, best-matched first, seed alone when the joint seed fails (at
+    /// least [`RegistrationConfig::pnp_keyframes`]; each needs `min_seed_matches`).
+    pub seed_keyframes: usize,
 }
 
 impl Default for GuidedConfig {
@@ -186,6 +193,7 @@ impl Default for GuidedConfig {
             max_hamming: 64,
             ratio: 0.9,
             per_keyframe_seeds: true,
+            seed_keyframes: 24,
         }
     }
 }
