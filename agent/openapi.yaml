@@ -257,6 +257,20 @@ components:
         query_version: { type: integer }
         queries: { type: array, items: { type: string } }
         run: { $ref: "#/components/schemas/Run" }
+        registration:
+          type: object
+          nullable: true
+          description: Alignment of an unregistered run into its baseline's frame (null for registered runs).
+          properties:
+            state: { type: string, enum: [loading, load_failed, unaligned, aligned, stale] }
+            pairs: { type: integer }
+            inliers: { type: integer }
+            baseline_from_run_translation_m: { type: array, nullable: true, items: { type: number } }
+            baseline_from_run_quat_xyzw: { type: array, nullable: true, items: { type: number } }
+            rms_m: { type: number, nullable: true }
+            rms_deg: { type: number, nullable: true }
+            recent_m: { type: number, nullable: true }
+            recent_deg: { type: number, nullable: true }
         bounds:
           type: array
           items:

@@ -265,9 +265,11 @@ pub struct RegistrationStatus {
     pub rms_m: f64,
     /// RMS orientation residual of the inliers, degrees (NaN before the alignment).
     pub rms_deg: f64,
-    /// Median residual of the newest keyframes when stale, metres (NaN otherwise).
+    /// Median residual of the newest keyframes against the alignment, metres (above the stale
+    /// limit: stale; NaN before the run is aligned).
     pub recent_m: f64,
-    /// Median residual of the newest keyframes when stale, degrees (NaN otherwise).
+    /// Median residual of the newest keyframes against the alignment, degrees (NaN before the
+    /// run is aligned).
     pub recent_deg: f64,
 }
 

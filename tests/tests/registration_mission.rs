@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use agent::client::ControlClient;
 use ipc_types::{AgentStatus, ClusterStatus, ControlRequest, ControlResponse, RunKind};
-use tests::{Proc, sensor_summary, start_agent, status_when, unique_prefix};
+use tests::{Proc, bin, free_port, sensor_summary, start_agent, status_when, unique_prefix};
 
 /// Frames per run (the first part of the office lap), published at `FPS`: slow enough that
 /// a loaded 2-core machine loses few frames, whose keyframes would make the runs differ.
@@ -73,7 +73,9 @@ fn by_query(c: &[ClusterStatus]) -> Summary {
 #[test]
 fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
     let prefix = unique_prefix("registration");
-    let (mut agent, client) = start_agent(&prefix, &[]);
+    let bind = format!("127.0.0.1:{}", free_port());
+    let url = format!("http://{bind}");
+    let (mut agent, client) = start_agent(&prefix, &["--api-bind", &bind]);
     let mut detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
     command(&client, ControlRequest::SetQueries { texts: QUERIES.iter().map(|q| q.to_string()).collect() });
 
@@ -128,6 +130,23 @@ fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
     let yaw = 2.0 * q[2].atan2(q[3]).to_degrees();
     assert!((yaw + 70.0).abs() < 1.0, "alignment yaw {yaw} deg, expected -70");
     assert!(reg.rms_m < 0.03, "{reg:?}");
+    // The operator sees it: the HTTP status and `vigil status`.
+    let out =
+        std::process::Command::new(bin("vigil")).args(["--url", &url, "--json", "status"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let api: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(api["registration"]["state"], "aligned", "{}", api["registration"]);
+    assert!(api["registration"]["recent_m"].as_f64().is_some_and(|m| m < 0.03), "{}", api["registration"]);
+    let out = std::process::Command::new(bin("vigil")).args(["--url", &url, "status"]).output().unwrap();
+    let screen = String::from_utf8_lossy(&out.stdout);
+    let line = screen.lines().find(|l| l.starts_with("register  ")).unwrap_or_else(|| panic!("{screen}"));
+    eprintln!("{line}");
+    let shown_yaw: f64 = line
+        .split("yaw ")
+        .nth(1)
+        .and_then(|r| r.trim_end_matches('°').trim().parse().ok())
+        .unwrap_or_else(|| panic!("no yaw in {line}"));
+    assert!(line.starts_with("register  aligned:") && (shown_yaw + 70.0).abs() < 1.0, "{line}");
     let aligned = client.clusters(None, Duration::from_secs(2)).unwrap();
     command(&client, ControlRequest::StopRun);
 

@@ -30,6 +30,48 @@ pub struct BoundFill {
     pub dropped: u64,
 }
 
+/// Where the alignment of an unregistered run into its baseline's frame stands (figures not
+/// yet known are `null`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RegistrationInfo {
+    /// `loading`, `load_failed`, `unaligned`, `aligned` or `stale` (the newest keyframes drift
+    /// from the alignment).
+    pub state: String,
+    /// Relocalised keyframes held by the aligner.
+    pub pairs: u64,
+    /// Of those, the ones that agree with the alignment.
+    pub inliers: u64,
+    /// `baseline_from_run` translation, metres.
+    pub baseline_from_run_translation_m: Option<[f64; 3]>,
+    /// `baseline_from_run` rotation, unit quaternion `x, y, z, w`.
+    pub baseline_from_run_quat_xyzw: Option<[f64; 4]>,
+    /// RMS camera-centre residual of the inliers, metres.
+    pub rms_m: Option<f64>,
+    /// RMS orientation residual of the inliers, degrees.
+    pub rms_deg: Option<f64>,
+    /// Median residual of the newest keyframes, metres (above the stale limit: stale).
+    pub recent_m: Option<f64>,
+    /// Median residual of the newest keyframes, degrees.
+    pub recent_deg: Option<f64>,
+}
+
+impl From<ipc_types::RegistrationStatus> for RegistrationInfo {
+    fn from(r: ipc_types::RegistrationStatus) -> Self {
+        let known = |v: f64| v.is_finite().then_some(v);
+        Self {
+            state: r.state,
+            pairs: r.pairs,
+            inliers: r.inliers,
+            baseline_from_run_translation_m: r.baseline_from_run_translation_m,
+            baseline_from_run_quat_xyzw: r.baseline_from_run_quat_xyzw,
+            rms_m: known(r.rms_m),
+            rms_deg: known(r.rms_deg),
+            recent_m: known(r.recent_m),
+            recent_deg: known(r.recent_deg),
+        }
+    }
+}
+
 /// The VLM link.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct VlmInfo {
@@ -126,6 +168,9 @@ pub struct Status {
     pub queries: Vec<String>,
     /// Active or last run.
     pub run: Option<RunStatus>,
+    /// Registration of the active or last unregistered run (`null` for registered runs).
+    #[serde(default)]
+    pub registration: Option<RegistrationInfo>,
     /// Every bounded structure with its fill.
     pub bounds: Vec<BoundFill>,
     /// Every named counter.
@@ -190,6 +235,7 @@ impl Status {
             query_version: s.queries.0,
             queries: s.queries.1,
             run: s.run,
+            registration: s.registration.map(RegistrationInfo::from),
             bounds,
             counters: s.counters,
             fusion: s.fusion,

@@ -221,17 +221,22 @@ impl RunAligner {
         math::absolute_orientation(&src, &dst, None)
     }
 
+    /// Median residual (metres, degrees) of the newest `stale_window` pairs under
+    /// `alignment`: what the stale check compares with its limits.
+    pub fn recent_residual(&self, alignment: &Alignment) -> (f64, f64) {
+        let t = Rigid::from_pose(&alignment.baseline_from_run);
+        let w = self.cfg.stale_window.max(1).min(self.pairs.len());
+        let (mut ds, mut as_): (Vec<f64>, Vec<f64>) =
+            self.pairs.iter().rev().take(w).map(|(r, b)| residual(&t, r, b)).unzip();
+        (median(&mut ds), median(&mut as_))
+    }
+
     /// The estimate, checked against the newest pairs.
     pub fn status(&self) -> AlignmentStatus {
         let Some(alignment) = self.estimate() else {
             return AlignmentStatus::Unaligned { pairs: self.pairs.len() };
         };
-        let t = Rigid::from_pose(&alignment.baseline_from_run);
-        let w = self.cfg.stale_window.max(1).min(self.pairs.len());
-        let (mut ds, mut as_): (Vec<f64>, Vec<f64>) =
-            self.pairs.iter().rev().take(w).map(|(r, b)| residual(&t, r, b)).unzip();
-        let recent_m = median(&mut ds);
-        let recent_deg = median(&mut as_);
+        let (recent_m, recent_deg) = self.recent_residual(&alignment);
         if recent_m > self.cfg.stale_m || recent_deg > self.cfg.stale_deg {
             AlignmentStatus::Stale { alignment, recent_m, recent_deg }
         } else {

@@ -401,8 +401,8 @@ impl OnlineRegistration {
             AlignmentStatus::Unaligned { .. } => {}
             AlignmentStatus::Aligned(a) => {
                 self.transform = Some(Rigid::from_pose(&a.baseline_from_run));
+                self.recent = Some(self.aligner.recent_residual(&a));
                 self.alignment = Some(a);
-                self.recent = None;
                 self.phase = Phase::Aligned;
             }
             AlignmentStatus::Stale { alignment, recent_m, recent_deg } => {

@@ -48,6 +48,35 @@ pub fn render(s: &Status, url: &str, seen: Option<f64>) -> String {
         None => "none".into(),
     };
     let _ = writeln!(o, "run       {run}");
+    if let Some(r) = &s.registration {
+        let cm_deg = |m: Option<f64>, d: Option<f64>| match (m, d) {
+            (Some(m), Some(d)) => format!("{:.1} cm / {d:.2}°", m * 100.0),
+            _ => "-".into(),
+        };
+        let transform = match (r.baseline_from_run_translation_m, r.baseline_from_run_quat_xyzw) {
+            (Some(t), Some(q)) => {
+                let yaw = (2.0 * (q[3] * q[2] + q[0] * q[1])).atan2(1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]));
+                format!(
+                    "  baseline_from_run t [{:.3}, {:.3}, {:.3}] m yaw {:.2}°",
+                    t[0],
+                    t[1],
+                    t[2],
+                    yaw.to_degrees()
+                )
+            }
+            _ => String::new(),
+        };
+        let _ = writeln!(
+            o,
+            "register  {}{}: {} of {} relocalised keyframes agree, rms {}, newest {}{transform}",
+            r.state,
+            if r.state == "stale" { " (the newest keyframes drift from the alignment)" } else { "" },
+            r.inliers,
+            r.pairs,
+            cm_deg(r.rms_m, r.rms_deg),
+            cm_deg(r.recent_m, r.recent_deg),
+        );
+    }
     let _ = writeln!(
         o,
         "queries   v{}: {}",
