@@ -6,8 +6,12 @@
 //! Layout: `<data_dir>/sites/<site>/<run>/run.json` (the [`RunManifest`], rewritten atomically
 //! through a temporary file), `keyframes.jsonl` (one [`KeyframeRecord`] per line, appended
 //! after the keyframe's image files are written, so a crash leaves at worst a torn last line,
-//! which readers skip and count), `kf/<index>.jpg|.png`, and for a baseline the
-//! registration's vocabulary tree `vocabulary.bin` ([`vocabulary_path`]).
+//! which readers skip and count), `kf/<index>.jpg|.png`, for a baseline the
+//! registration's vocabulary tree `vocabulary.bin` ([`vocabulary_path`]), and for an
+//! unregistered patrol `registration.json` ([`write_registration`]): its keyframe poses stay
+//! in the run's own odometry frame as the sensor gave them, and this file holds the
+//! `baseline_from_run` alignment (state, inliers, residuals) that maps them into the
+//! baseline's frame, as it stood when the run stopped.
 //!
 //! Writing happens on the archive's own thread behind a bounded queue
 //! (`archive.queue_keyframes`): the mission never waits on the disk. Policy at the bounds:
@@ -206,6 +210,27 @@ impl KeyframeImages {
 /// `<data_dir>/sites/<site>/<run>/vocabulary.bin`.
 pub fn vocabulary_path(data_dir: &Path, site: &str, run: &str) -> PathBuf {
     run_dir(data_dir, site, run).join("vocabulary.bin")
+}
+
+/// Where an unregistered patrol's alignment is saved: `<data_dir>/sites/<site>/<run>/registration.json`.
+pub fn registration_path(data_dir: &Path, site: &str, run: &str) -> PathBuf {
+    run_dir(data_dir, site, run).join("registration.json")
+}
+
+/// Saves an unregistered patrol's alignment beside its keyframes (atomically; unknown
+/// figures are `null`). The run's folder must exist (it has archived keyframes).
+pub fn write_registration(
+    data_dir: &Path,
+    site: &str,
+    run: &str,
+    status: &ipc_types::RegistrationStatus,
+) -> Result<PathBuf, ArchiveError> {
+    let path = registration_path(data_dir, site, run);
+    let mut bytes = serde_json::to_vec_pretty(status)
+        .map_err(|e| ArchiveError::Format { path: path.clone(), detail: e.to_string() })?;
+    bytes.push(b'\n');
+    write_atomic(&path, &bytes)?;
+    Ok(path)
 }
 
 fn run_dir(data_dir: &Path, site: &str, run: &str) -> PathBuf {

@@ -151,6 +151,8 @@ struct State {
     vocabulary_job: Option<VocabularyJob>,
     /// Vocabularies saved / failed / not trained because one was still training.
     vocabularies: [u64; 3],
+    /// Alignments saved with / not saved with an unregistered patrol's archive.
+    registrations_archived: [u64; 2],
 }
 
 impl State {
@@ -230,6 +232,7 @@ impl State {
             registration: None,
             vocabulary_job: None,
             vocabularies: [0; 3],
+            registrations_archived: [0; 2],
             cfg,
             names,
         }
@@ -884,8 +887,26 @@ impl State {
             self.registration_tick();
             if let Some(r) = &mut self.registration {
                 let n = r.discard_held();
-                let state = r.report().state;
-                note = format!("; registration {state}");
+                let report = r.report();
+                note = format!("; registration {}", report.state);
+                // The archive keeps the run's own poses; the alignment goes beside them.
+                if let Some(m) = archived.filter(|m| m.keyframes > 0) {
+                    match crate::archive::write_registration(
+                        &self.cfg.archive.data_dir,
+                        &m.site,
+                        &m.name,
+                        &report,
+                    ) {
+                        Ok(path) => {
+                            self.registrations_archived[0] += 1;
+                            info!(path = %path.display(), state = %report.state, "registration saved with the patrol's archive");
+                        }
+                        Err(e) => {
+                            self.registrations_archived[1] += 1;
+                            warn!(run = %run.name, "registration not saved with the archive: {e}");
+                        }
+                    }
+                }
                 if n > 0 {
                     warn!(run = %run.name, held = n, "run ended unaligned: its held keyframes were not fused");
                     note.push_str(&format!(", {n} held keyframes not fused"));
@@ -988,7 +1009,11 @@ impl State {
         ]
         .iter()
         .zip(self.vocabularies)
-        {
+        .chain(
+            ["registration_archive_saved", "registration_archive_failed"]
+                .iter()
+                .zip(self.registrations_archived),
+        ) {
             counters.push(CounterEntry { name: (*name).into(), count: v });
         }
         if let Some(r) = &self.registration {

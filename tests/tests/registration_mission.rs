@@ -148,7 +148,16 @@ fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
         .unwrap_or_else(|| panic!("no yaw in {line}"));
     assert!(line.starts_with("register  aligned:") && (shown_yaw + 70.0).abs() < 1.0, "{line}");
     let aligned = client.clusters(None, Duration::from_secs(2)).unwrap();
+    let patrol = s.run.as_ref().expect("the patrol").name.clone();
     command(&client, ControlRequest::StopRun);
+    // The patrol's archive keeps its own poses and, beside them, the alignment.
+    let data_dir = std::env::temp_dir().join(format!("vigil-test-data-{}", prefix.replace('/', "-")));
+    let saved = data_dir.join("sites/office").join(&patrol).join("registration.json");
+    let saved: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&saved).unwrap_or_else(|e| panic!("{}: {e}", saved.display())))
+            .unwrap();
+    assert_eq!(saved["state"], "aligned", "{saved}");
+    assert_eq!(saved["baseline_from_run_quat_xyzw"].as_array().map(Vec::len), Some(4), "{saved}");
 
     eprintln!("true poses: {:?}\naligned: {:?}", by_query(&truth), by_query(&aligned));
     assert!(truth.iter().filter(|c| c.voxels >= 50).count() >= 5, "too few clusters to compare: {truth:?}");
