@@ -1068,10 +1068,15 @@ mod tests {
         }
     }
 
+    /// Six keyframes of the wall along x, 12 cm apart: images (RGB, depth) and poses.
+    fn wall_keyframes() -> (Vec<(Vec<u8>, Vec<u8>)>, Vec<Pose>) {
+        let poses: Vec<Pose> = (0..6).map(|i| pose_at(-0.3 + 0.12 * f64::from(i), 0.0, 0.0)).collect();
+        (poses.iter().map(|p| view(p, 5)).collect(), poses)
+    }
+
     #[test]
     fn relocalises_a_known_view_of_a_textured_wall() {
-        let poses: Vec<Pose> = (0..6).map(|i| pose_at(-0.3 + 0.12 * f64::from(i), 0.0, 0.0)).collect();
-        let imgs: Vec<(Vec<u8>, Vec<u8>)> = poses.iter().map(|p| view(p, 5)).collect();
+        let (imgs, poses) = wall_keyframes();
         let kfs: Vec<(FrameImage<'_>, Pose)> =
             imgs.iter().zip(&poses).map(|(i, p)| (frame(i, true), *p)).collect();
         for mode in [Mode::Shortlist, Mode::Naive] {
@@ -1100,8 +1105,7 @@ mod tests {
 
     #[test]
     fn an_uncertain_pose_is_rejected_with_its_candidate() {
-        let poses: Vec<Pose> = (0..6).map(|i| pose_at(-0.3 + 0.12 * f64::from(i), 0.0, 0.0)).collect();
-        let imgs: Vec<(Vec<u8>, Vec<u8>)> = poses.iter().map(|p| view(p, 5)).collect();
+        let (imgs, poses) = wall_keyframes();
         let kfs: Vec<(FrameImage<'_>, Pose)> =
             imgs.iter().zip(&poses).map(|(i, p)| (frame(i, true), *p)).collect();
         let truth = pose_at(0.05, 0.04, 0.05);
