@@ -1068,8 +1068,11 @@ mod tests {
         }
     }
 
-    /// Six keyframes of the wall along x, 12 cm apart: images (RGB, depth) and poses.
-    fn wall_keyframes() -> (Vec<(Vec<u8>, Vec<u8>)>, Vec<Pose>) {
+    /// An RGB8 image and its little-endian u16 depth.
+    type Rgbd = (Vec<u8>, Vec<u8>);
+
+    /// Six keyframes of the wall along x, 12 cm apart: images and poses.
+    fn wall_keyframes() -> (Vec<Rgbd>, Vec<Pose>) {
         let poses: Vec<Pose> = (0..6).map(|i| pose_at(-0.3 + 0.12 * f64::from(i), 0.0, 0.0)).collect();
         (poses.iter().map(|p| view(p, 5)).collect(), poses)
     }
