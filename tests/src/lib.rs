@@ -185,6 +185,37 @@ pub fn sensor_summary(out: &str) -> serde_json::Value {
     serde_json::from_str(line).unwrap_or(serde_json::Value::Null)
 }
 
+/// Runs `vigil-sensor` to the end: `frames` frames of `source` at `fps` (waiting up to 10 s for
+/// the agent to subscribe), `extra` arguments after those; asserts a clean exit within
+/// `timeout` and returns the frames it published.
+pub fn publish_frames(
+    prefix: &str,
+    source: &str,
+    frames: u64,
+    fps: &str,
+    extra: &[&str],
+    timeout: Duration,
+) -> u64 {
+    let frames = frames.to_string();
+    let mut args = vec![
+        "--prefix",
+        prefix,
+        "--source",
+        source,
+        "--frames",
+        &frames,
+        "--fps",
+        fps,
+        "--wait-for-subscriber",
+        "10",
+    ];
+    args.extend_from_slice(extra);
+    let mut sensor = Proc::spawn("vigil-sensor", &args);
+    let exit = sensor.wait_exit(timeout).unwrap_or_else(|| panic!("sensor {source} did not finish"));
+    assert!(exit.success(), "sensor {source} failed: {exit}");
+    sensor_summary(&sensor.stdout())["frames_published"].as_u64().expect("the sensor's summary")
+}
+
 /// Path of a workspace example program (`cargo test --workspace` builds the examples; for a
 /// single test binary run `cargo build -p agent --examples` first).
 pub fn example(name: &str) -> PathBuf {

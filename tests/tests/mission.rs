@@ -15,10 +15,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use tests::{Proc, Scratch, bin, free_port, sensor_summary, start_agent, unique_prefix, wait_for};
+use tests::{Proc, Scratch, bin, free_port, publish_frames, start_agent, unique_prefix, wait_for};
 
 const QUERIES: [&str; 4] = ["electronics", "general clutter", "small items", "trash"];
-const FRAMES: &str = "450";
+const FRAMES: u64 = 450;
 const FPS: &str = "45";
 
 struct Cli {
@@ -137,25 +137,7 @@ impl CutProxy {
 }
 
 fn publish(prefix: &str, run: &str) -> u64 {
-    let source = format!("world:office:{run}");
-    let mut sensor = Proc::spawn(
-        "vigil-sensor",
-        &[
-            "--prefix",
-            prefix,
-            "--source",
-            &source,
-            "--frames",
-            FRAMES,
-            "--fps",
-            FPS,
-            "--wait-for-subscriber",
-            "10",
-        ],
-    );
-    let exit = sensor.wait_exit(Duration::from_secs(120)).expect("sensor did not finish");
-    assert!(exit.success(), "sensor {run} failed");
-    sensor_summary(&sensor.stdout())["frames_published"].as_u64().unwrap()
+    publish_frames(prefix, &format!("world:office:{run}"), FRAMES, FPS, &[], Duration::from_secs(120))
 }
 
 /// Waits (through the CLI) until the agent took the published frames and most detections.

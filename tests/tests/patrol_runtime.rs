@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use serde_json::Value;
-use tests::{Proc, example, start_agent, status_when, unique_prefix};
+use tests::{Proc, example, publish_frames, start_agent, status_when, unique_prefix};
 
 fn runtime(prefix: &str, kind: &str) -> std::process::Child {
     Command::new(example("patrol_runtime"))
@@ -20,23 +20,7 @@ fn runtime(prefix: &str, kind: &str) -> std::process::Child {
 }
 
 fn sensor(prefix: &str, run: &str) {
-    let source = format!("world:office:{run}");
-    let mut s = Proc::spawn(
-        "vigil-sensor",
-        &[
-            "--prefix",
-            prefix,
-            "--source",
-            &source,
-            "--frames",
-            "300",
-            "--fps",
-            "45",
-            "--wait-for-subscriber",
-            "10",
-        ],
-    );
-    assert!(s.wait_exit(Duration::from_secs(90)).expect("sensor did not finish").success());
+    publish_frames(prefix, &format!("world:office:{run}"), 300, "45", &[], Duration::from_secs(90));
 }
 
 #[test]

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use agent::client::ControlClient;
 use ipc_types::{AgentStatus, ClusterStatus, ControlRequest, ControlResponse, RunKind};
-use tests::{Proc, bin, free_port, sensor_summary, start_agent, status_when, unique_prefix};
+use tests::{Proc, bin, free_port, publish_frames, start_agent, status_when, unique_prefix};
 
 /// Frames per run (the first part of the office lap), published at `FPS`: slow enough that
 /// a loaded 2-core machine loses few frames, whose keyframes would make the runs differ.
@@ -31,24 +31,7 @@ fn start(client: &ControlClient, kind: RunKind, unregistered: bool) {
 /// Publishes `FRAMES` frames of `source` and waits until they are fused.
 fn publish(prefix: &str, client: &ControlClient, source: &str, extra: &[&str]) -> AgentStatus {
     let before = client.status(Duration::from_secs(2)).unwrap();
-    let frames = FRAMES.to_string();
-    let mut args = vec![
-        "--prefix",
-        prefix,
-        "--source",
-        source,
-        "--frames",
-        &frames,
-        "--fps",
-        FPS,
-        "--wait-for-subscriber",
-        "10",
-    ];
-    args.extend_from_slice(extra);
-    let mut sensor = Proc::spawn("vigil-sensor", &args);
-    let exit = sensor.wait_exit(Duration::from_secs(60)).expect("sensor did not finish");
-    assert!(exit.success());
-    let published = sensor_summary(&sensor.stdout())["frames_published"].as_u64().unwrap();
+    let published = publish_frames(prefix, source, FRAMES, FPS, extra, Duration::from_secs(60));
     assert_eq!(published, FRAMES);
     let kf0 = before.keyframes;
     let done0 = before.counter("join_joined") + before.counter("join_expired");
