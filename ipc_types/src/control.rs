@@ -71,6 +71,9 @@ pub enum ControlError {
     /// The agent failed while carrying out the request.
     #[error("internal error: {0}")]
     Internal(String),
+    /// The agent's disk is full (or its budget spent): nothing was changed.
+    #[error("insufficient storage: {0}")]
+    InsufficientStorage(String),
 }
 
 /// The agent's answer.
