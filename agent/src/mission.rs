@@ -32,6 +32,7 @@ use ipc_types::{
 use tracing::{debug, error, info, warn};
 
 use crate::archive::{ARCHIVE_VERSION, ArchiveWriter, RunManifest, list_runs};
+use crate::change::camera::RunFrame;
 use crate::change::worker::{Batch, ChangeWorker, ClusterJob};
 use crate::config::AgentConfig;
 use crate::control::{RunRegistry, next_query_set};
@@ -650,6 +651,18 @@ impl State {
     /// assessment) into a batch for the change worker; returns how many clusters it holds.
     fn queue_assessment(&mut self, run: &ipc_types::RunStatus, all: bool) -> usize {
         let Some(baseline) = run.baseline.clone() else { return 0 };
+        // An unregistered patrol's archive keeps its own poses: the change filter puts them into
+        // the baseline's frame with the newest alignment (refinements since fusion included).
+        let frame = match &self.registration {
+            None => RunFrame::default(),
+            Some(r) => match r.transform() {
+                Some(t) => RunFrame { baseline_from_run: Some(t.to_pose()) },
+                None => {
+                    debug!(run = %run.name, "unaligned run: nothing to compare with the baseline yet");
+                    return 0;
+                }
+            },
+        };
         let jobs: Vec<ClusterJob> = self
             .fusion
             .hypotheses()
@@ -673,6 +686,7 @@ impl State {
             site: run.site.clone(),
             run: run.name.clone(),
             baseline,
+            frame,
             jobs,
         };
         if self.pending_batches.len() >= MAX_PENDING_BATCHES {

@@ -3,12 +3,19 @@
 //! (its vocabulary tree trained and saved with it when it stops); the patrol `change1` runs
 //! once with its true poses and once with its odometry in another frame (`--pose-offset`),
 //! declared unregistered. The second run must be aligned to the baseline (status) and give
-//! the same clusters as the first: same count per query, centroids within a few centimetres.
+//! the same clusters as the first: same count per query, centroids within a few centimetres;
+//! and, what the operator cares about, the same **verdicts**: the same changed clusters by
+//! query and place, the same prefilter decisions for at least 90 % of the clusters, and every
+//! evidence image pairing the patrol view with a baseline keyframe taken from near the same
+//! viewpoint (the patrol camera put into the baseline's frame with the saved alignment).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::time::Duration;
 
+use agent::archive::ArchivedRun;
+use agent::change::worker::EvidencePair;
 use agent::client::ControlClient;
+use agent::geometry::{Pose, rotation_angle_between};
 use ipc_types::{AgentStatus, ClusterStatus, ControlRequest, ControlResponse, RunKind};
 use tests::{Proc, bin, free_port, publish_frames, start_agent, status_when, unique_prefix};
 
@@ -53,6 +60,35 @@ fn by_query(c: &[ClusterStatus]) -> Summary {
         .collect()
 }
 
+/// Stops the active patrol and waits until every cluster of it has its verdict.
+fn stop_and_judge(client: &ControlClient) -> Vec<ClusterStatus> {
+    command(client, ControlRequest::StopRun);
+    let mut last = Vec::new();
+    let judged = tests::wait_for(Duration::from_secs(120), || {
+        let s = client.status(Duration::from_secs(2)).ok()?;
+        let idle = s.bounded.iter().any(|b| b.name == "change_queue_batches" && b.len == 0);
+        let c = client.clusters(None, Duration::from_secs(2)).ok()?;
+        let done = idle && !c.is_empty() && c.iter().all(|k| k.state != ipc_types::ChangeState::Candidate);
+        last = c.clone();
+        done.then_some(c)
+    });
+    judged.unwrap_or_else(|| panic!("clusters still without a verdict: {last:?}"))
+}
+
+/// Where two clusters of the same query are the same place: centroid within 5 cm of the
+/// other's, or inside its box grown by 5 cm.
+fn same_place(c: &ClusterStatus, o: &ClusterStatus) -> bool {
+    let d2: f64 = (0..3).map(|i| (c.centroid_m[i] - o.centroid_m[i]).powi(2)).sum();
+    let inside = (0..3).all(|i| c.centroid_m[i] >= o.min_m[i] - 0.05 && c.centroid_m[i] <= o.max_m[i] + 0.05);
+    c.query == o.query && (d2.sqrt() <= 0.05 || inside)
+}
+
+/// The counterpart of `c` in `other`: the nearest cluster of its query at the same place.
+fn counterpart<'a>(c: &ClusterStatus, other: &'a [ClusterStatus]) -> Option<&'a ClusterStatus> {
+    let d2 = |o: &ClusterStatus| (0..3).map(|i| (c.centroid_m[i] - o.centroid_m[i]).powi(2)).sum::<f64>();
+    other.iter().filter(|o| same_place(c, o)).min_by(|a, b| d2(a).total_cmp(&d2(b)))
+}
+
 #[test]
 fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
     let prefix = unique_prefix("registration");
@@ -87,7 +123,7 @@ fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
     let s = publish(&prefix, &client, "world:office:change1", &[]);
     assert!(s.registration.is_none());
     let truth = client.clusters(None, Duration::from_secs(2)).unwrap();
-    command(&client, ControlRequest::StopRun);
+    let truth_verdicts = stop_and_judge(&client);
 
     // The same patrol, its odometry rotated 70° and shifted by metres, declared unregistered.
     start(&client, RunKind::Patrol, true);
@@ -132,7 +168,8 @@ fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
     assert!(line.starts_with("register  aligned:") && (shown_yaw + 70.0).abs() < 1.0, "{line}");
     let aligned = client.clusters(None, Duration::from_secs(2)).unwrap();
     let patrol = s.run.as_ref().expect("the patrol").name.clone();
-    command(&client, ControlRequest::StopRun);
+    let baseline = s.run.as_ref().and_then(|r| r.baseline.clone()).expect("the patrol's baseline");
+    let aligned_verdicts = stop_and_judge(&client);
     // The patrol's archive keeps its own poses and, beside them, the alignment.
     let data_dir = std::env::temp_dir().join(format!("vigil-test-data-{}", prefix.replace('/', "-")));
     let saved = data_dir.join("sites/office").join(&patrol).join("registration.json");
@@ -180,6 +217,108 @@ fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
         assert!(va.abs_diff(vb) * 10 <= va.max(vb), "query {q}: {va} vs {vb} voxels");
         eprintln!("query {q}: {} / {} substantial clusters, {va} / {vb} voxels: agree", sa.len(), sb.len());
     }
+
+    // The verdicts. Substantial clusters only, as above: the noise floor differs between runs.
+    let decisions = |v: &[ClusterStatus]| {
+        let mut d: Vec<_> =
+            v.iter().filter(|c| c.voxels >= SUBSTANTIAL).map(|c| c.prefilter.clone()).collect();
+        d.sort();
+        d
+    };
+    eprintln!("prefilter decisions, true poses: {:?}", decisions(&truth_verdicts));
+    eprintln!("prefilter decisions, unregistered: {:?}", decisions(&aligned_verdicts));
+    let changed = |v: &[ClusterStatus]| -> Vec<ClusterStatus> {
+        v.iter()
+            .filter(|c| c.voxels >= SUBSTANTIAL && c.state == ipc_types::ChangeState::Changed)
+            .cloned()
+            .collect()
+    };
+    let (changed_t, changed_a) = (changed(&truth_verdicts), changed(&aligned_verdicts));
+    eprintln!(
+        "changed, true poses: {:?}\nchanged, unregistered: {:?}",
+        changed_t.iter().map(|c| (&c.query, c.centroid_m, &c.prefilter)).collect::<Vec<_>>(),
+        changed_a.iter().map(|c| (&c.query, c.centroid_m, &c.prefilter)).collect::<Vec<_>>()
+    );
+    assert!(!changed_t.is_empty(), "the true-pose patrol of change1 reports no change: {truth_verdicts:?}");
+    for c in &changed_t {
+        assert!(
+            counterpart(c, &changed_a).is_some(),
+            "changed with true poses, not unregistered: {} at {:?} ({})",
+            c.query,
+            c.centroid_m,
+            c.prefilter
+        );
+    }
+    for c in &changed_a {
+        assert!(
+            counterpart(c, &changed_t).is_some(),
+            "changed unregistered, not with true poses: {} at {:?} ({})",
+            c.query,
+            c.centroid_m,
+            c.prefilter
+        );
+    }
+    let judged: Vec<_> = truth_verdicts.iter().filter(|c| c.voxels >= SUBSTANTIAL).collect();
+    let same = judged
+        .iter()
+        .filter(|c| counterpart(c, &aligned_verdicts).is_some_and(|o| o.prefilter == c.prefilter))
+        .count();
+    eprintln!("prefilter decisions agree for {same} of {} substantial clusters", judged.len());
+    assert!(same * 10 >= judged.len() * 9, "prefilter decisions agree for only {same} of {}", judged.len());
+    let unknown = aligned_verdicts.iter().filter(|c| c.prefilter == "unknown").count();
+    assert!(
+        unknown < aligned_verdicts.len(),
+        "the prefilter knows nothing of any cluster: {aligned_verdicts:?}"
+    );
+
+    // Every evidence pair: the baseline keyframe was taken near the patrol view, both in the
+    // baseline's frame. The patrol's pose is its archived odometry pose mapped with the
+    // alignment saved beside it (not the agent's own figure of it).
+    let vec3 = |v: &serde_json::Value| -> [f64; 3] {
+        let a: Vec<f64> = v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        [a[0], a[1], a[2]]
+    };
+    let baseline_from_run = Pose {
+        translation_m: vec3(&saved["baseline_from_run_translation_m"]),
+        quat_xyzw: {
+            let a: Vec<f64> = saved["baseline_from_run_quat_xyzw"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect();
+            [a[0], a[1], a[2], a[3]]
+        },
+    };
+    let patrol_run = ArchivedRun::open(&data_dir, "office", &patrol).unwrap();
+    let baseline_run = ArchivedRun::open(&data_dir, "office", &baseline).unwrap();
+    let evidence_dir = data_dir.join("sites/office").join(&patrol).join("evidence");
+    let (mut pairs, mut worst) = (0, (0.0f64, 0.0f64));
+    for entry in std::fs::read_dir(&evidence_dir).unwrap().flatten() {
+        if entry.path().extension().is_none_or(|e| e != "json") {
+            continue;
+        }
+        let listed: Vec<EvidencePair> =
+            serde_json::from_slice(&std::fs::read(entry.path()).unwrap()).unwrap();
+        for p in listed {
+            let cur = baseline_from_run.compose(&patrol_run.record(p.current_keyframe).unwrap().pose());
+            let base = baseline_run.record(p.baseline_keyframe).unwrap().pose();
+            let d =
+                (0..3).map(|i| (cur.translation_m[i] - base.translation_m[i]).powi(2)).sum::<f64>().sqrt();
+            let a = rotation_angle_between(&cur.quat_xyzw, &base.quat_xyzw).to_degrees();
+            assert!(
+                d <= 0.5 && a <= 20.0,
+                "{}: patrol keyframe {} paired with baseline keyframe {} {d:.2} m and {a:.1}° away",
+                entry.path().display(),
+                p.current_keyframe,
+                p.baseline_keyframe
+            );
+            pairs += 1;
+            worst = (worst.0.max(d), worst.1.max(a));
+        }
+    }
+    eprintln!("{pairs} evidence pairs, the farthest {:.2} m / {:.1}° from the patrol view", worst.0, worst.1);
+    assert!(pairs >= 5, "too few evidence pairs in {}", evidence_dir.display());
 
     detector.signal(libc::SIGTERM);
     assert!(detector.wait_exit(Duration::from_secs(3)).is_some());

@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::archive::{ArchiveError, ArchivedRun, ImageCache, KeyframeImages};
 use crate::fusion::{ClusterSummary, View};
-use camera::Camera;
+use camera::{Camera, RunFrame};
 use compose::Rgb;
 use matching::{BaselineIndex, MatchParams};
 use photometric::{ImageView, PhotometricParams, PhotometricResult};
@@ -143,6 +143,8 @@ pub struct ClusterCase<'a> {
 pub struct Sources<'a> {
     /// The current run's archive (its keyframes as written so far).
     pub current: &'a ArchivedRun,
+    /// How the current run's archived poses map into the baseline's frame.
+    pub current_frame: RunFrame,
     /// The baseline run's archive.
     pub baseline: &'a ArchivedRun,
     /// The baseline's cameras.
@@ -224,13 +226,8 @@ fn box_samples(s: &ClusterSummary) -> Vec<[f64; 3]> {
     out
 }
 
-fn image_view(img: &KeyframeImages) -> ImageView<'_> {
-    ImageView {
-        camera: Camera::of_record(&img.record),
-        color: &img.color,
-        depth: &img.depth,
-        depth_m_per_unit: img.record.depth_m_per_unit,
-    }
+fn image_view(img: &KeyframeImages, camera: Camera) -> ImageView<'_> {
+    ImageView { camera, color: &img.color, depth: &img.depth, depth_m_per_unit: img.record.depth_m_per_unit }
 }
 
 /// Assesses one cluster against the baseline.
@@ -240,12 +237,23 @@ pub fn assess(case: ClusterCase<'_>, src: &mut Sources<'_>, cfg: &ChangeConfig) 
     let mut pairs = Vec::new();
     let mut used_baseline: Vec<u32> = Vec::new();
     let mut photo_scores = Vec::new();
-    for view in sample_views(case.views, cfg.views_per_cluster, cfg.seed, s.cluster_id) {
+    // The paper pairs a view with baseline keyframes that see the cluster's centroid; a view
+    // that does not see it itself (the cluster cut by the image border) would be paired with a
+    // baseline keyframe from elsewhere. Views that see the centroid are sampled; the others
+    // only when none does.
+    let sees_centroid = |v: &View| {
+        src.current.record(v.keyframe_index).is_some_and(|r| {
+            src.current_frame.camera(r).sees(&s.centroid_m, 0.1, cfg.matching.image_margin_px).is_some()
+        })
+    };
+    let centred: Vec<View> = case.views.iter().filter(|v| sees_centroid(v)).cloned().collect();
+    let candidates = if centred.is_empty() { case.views } else { &centred[..] };
+    for view in sample_views(candidates, cfg.views_per_cluster, cfg.seed, s.cluster_id) {
         let Some(rec) = src.current.record(view.keyframe_index) else {
             image_errors += 1;
             continue;
         };
-        let cam = Camera::of_record(rec);
+        let cam = src.current_frame.camera(rec);
         let Some(m) = src.index.best_match(&cam, &s.centroid_m, &cfg.matching) else { continue };
         let (cur, base) = match (
             src.cache.get(src.current, view.keyframe_index),
@@ -258,11 +266,11 @@ pub fn assess(case: ClusterCase<'_>, src: &mut Sources<'_>, cfg: &ChangeConfig) 
             }
         };
         let photometric = photometric::compare(
-            &image_view(&cur),
+            &image_view(&cur, src.current_frame.camera(&cur.record)),
             view.box_px,
             &s.min_m,
             &s.max_m,
-            &image_view(&base),
+            &image_view(&base, Camera::of_record(&base.record)),
             &cfg.photometric,
         );
         if photometric.score.is_finite() {

@@ -8,8 +8,11 @@
 //! in its own bounded [`ImageCache`] and the last baseline's camera index.
 //!
 //! Evidence (composed pairs, JPEG) is written under the current run's directory
-//! (`evidence/<query>-<cluster>-<k>.jpg`) for clusters the mission asks it for, at most
-//! `change.max_evidence_clusters` per run (counted beyond).
+//! (`evidence/<query>-<cluster>-<k>.jpg`, and `evidence/<query>-<cluster>.json` naming the
+//! keyframes of each pair with both cameras in the baseline's frame) for clusters the mission
+//! asks it for, at most `change.max_evidence_clusters` per run (counted beyond; past the
+//! bound, clusters the prefilter cannot decide still get their evidence in memory for the VLM
+//! and the run log).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -52,6 +55,9 @@ pub struct Batch {
     pub run: String,
     /// Baseline run name.
     pub baseline: String,
+    /// How the run's archived poses map into the baseline's frame (an unregistered patrol's
+    /// alignment as it stood when the batch was made).
+    pub frame: super::camera::RunFrame,
     /// The clusters.
     pub jobs: Vec<ClusterJob>,
 }
@@ -185,6 +191,59 @@ fn slug(s: &str) -> String {
     s.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '-' }).collect()
 }
 
+/// One evidence image's pair, as `evidence/<query>-<cluster>.json` lists it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EvidencePair {
+    /// The composed image's file name (beside the JSON file).
+    pub image: Option<String>,
+    /// Current run's keyframe index.
+    pub current_keyframe: u32,
+    /// Baseline keyframe index.
+    pub baseline_keyframe: u32,
+    /// The paper's camera similarity `S` of the two.
+    pub similarity: f64,
+    /// The cluster's box in the current image, pixels `u0, v0, u1, v1`.
+    pub box_px: [u32; 4],
+    /// The current keyframe's camera centre in the baseline's frame, metres.
+    pub current_translation_m: [f64; 3],
+    /// Its orientation in the baseline's frame, `x, y, z, w`.
+    pub current_quat_xyzw: [f64; 4],
+    /// The baseline keyframe's camera centre, metres.
+    pub baseline_translation_m: [f64; 3],
+    /// Its orientation, `x, y, z, w`.
+    pub baseline_quat_xyzw: [f64; 4],
+    /// The pair's photometric score (NaN written as `null`).
+    pub photometric: Option<f32>,
+}
+
+fn describe(pair: &super::Pair, src: &Sources<'_>, image: Option<&Path>) -> EvidencePair {
+    let cur = src.current.record(pair.current_keyframe).map(|r| src.current_frame.pose(r));
+    let base = src.baseline.record(pair.baseline_keyframe).map(|r| r.pose());
+    let nan3 = [f64::NAN; 3];
+    let nan4 = [f64::NAN; 4];
+    EvidencePair {
+        image: image.and_then(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned()),
+        current_keyframe: pair.current_keyframe,
+        baseline_keyframe: pair.baseline_keyframe,
+        similarity: pair.similarity,
+        box_px: pair.box_px,
+        current_translation_m: cur.map_or(nan3, |p| p.translation_m),
+        current_quat_xyzw: cur.map_or(nan4, |p| p.quat_xyzw),
+        baseline_translation_m: base.map_or(nan3, |p| p.translation_m),
+        baseline_quat_xyzw: base.map_or(nan4, |p| p.quat_xyzw),
+        photometric: pair.photometric.score.is_finite().then_some(pair.photometric.score),
+    }
+}
+
+/// Writes the pairs of one cluster's evidence (temporary file, then rename).
+fn write_pairs(path: &Path, pairs: &[EvidencePair]) -> std::io::Result<()> {
+    let mut bytes = serde_json::to_vec_pretty(pairs).map_err(std::io::Error::other)?;
+    bytes.push(b'\n');
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, &bytes)?;
+    std::fs::rename(&tmp, path)
+}
+
 impl Worker {
     fn baseline(&mut self, data_dir: &Path, site: &str, name: &str) -> Result<(), String> {
         let key = format!("{site}/{name}");
@@ -227,7 +286,13 @@ impl Worker {
         };
         let Some((_, baseline, index)) = self.baseline.as_ref() else { return };
         for job in batch.jobs {
-            let mut src = Sources { current: &current, baseline, index, cache: &mut self.cache };
+            let mut src = Sources {
+                current: &current,
+                current_frame: batch.frame,
+                baseline,
+                index,
+                cache: &mut self.cache,
+            };
             let case = ClusterCase { summary: &job.summary, voxels: &job.voxels, views: &job.views };
             let a = assess(case, &mut src, &self.cfg);
             let (mut evidence_jpegs, mut files) = (Vec::new(), Vec::new());
@@ -243,23 +308,34 @@ impl Worker {
                         &mut self.evidence_runs[last]
                     }
                 };
+                // Past the per-run bound of files on disk, a cluster the prefilter cannot decide
+                // still gets its evidence in memory: the VLM (and the run log) need it, and a
+                // cluster the VLM is never shown would wait for ever.
+                let vlm_needs = !(a.prefilter_confident && self.cfg.prefilter_skips_vlm);
                 if written.1 >= self.cfg.max_evidence_clusters {
                     self.counters.evidence_skipped.fetch_add(a.pairs.len() as u64, Ordering::Relaxed);
+                    if vlm_needs {
+                        for pair in &a.pairs {
+                            match evidence(pair, &mut src, self.cfg.evidence_jpeg_quality) {
+                                Ok(jpg) => evidence_jpegs.push(jpg),
+                                Err(e) => warn!("evidence not composed: {e}"),
+                            }
+                        }
+                    }
                 } else {
                     written.1 += 1;
                     let dir = current.dir().join("evidence");
                     let _ = std::fs::create_dir_all(&dir);
+                    let stem = format!("{}-{}", slug(&job.query), job.summary.cluster_id);
+                    let mut described = Vec::with_capacity(a.pairs.len());
                     for (k, pair) in a.pairs.iter().enumerate() {
                         match evidence(pair, &mut src, self.cfg.evidence_jpeg_quality) {
                             Ok(jpg) => {
-                                let path = dir.join(format!(
-                                    "{}-{}-{k}.jpg",
-                                    slug(&job.query),
-                                    job.summary.cluster_id
-                                ));
+                                let path = dir.join(format!("{stem}-{k}.jpg"));
                                 match std::fs::write(&path, &jpg) {
                                     Ok(()) => {
                                         self.counters.evidence_written.fetch_add(1, Ordering::Relaxed);
+                                        described.push(describe(pair, &src, Some(&path)));
                                         files.push(path);
                                     }
                                     Err(e) => {
@@ -274,6 +350,12 @@ impl Worker {
                                 warn!("evidence not composed: {e}");
                             }
                         }
+                    }
+                    // Which keyframes each image pairs, with both cameras in the baseline's
+                    // frame: the analyst (and the tests) can check the views really match.
+                    let path = dir.join(format!("{stem}.json"));
+                    if let Err(e) = write_pairs(&path, &described) {
+                        warn!("evidence pairs not written: {}: {e}", path.display());
                     }
                 }
             }

@@ -255,8 +255,14 @@ pub fn evaluate_env(
         for (query, summary, _retired) in fusion.hypotheses() {
             let voxels = fusion.cluster_voxels(&query, summary.cluster_id);
             let views = fusion.views(&summary);
-            let mut src =
-                Sources { current: &current, baseline: &baseline, index: &index, cache: &mut cache };
+            // True poses: the run is in the baseline's frame.
+            let mut src = Sources {
+                current: &current,
+                current_frame: Default::default(),
+                baseline: &baseline,
+                index: &index,
+                cache: &mut cache,
+            };
             let assessment = assess(
                 ClusterCase { summary: &summary, voxels: &voxels, views: &views },
                 &mut src,
