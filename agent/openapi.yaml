@@ -257,6 +257,10 @@ components:
         query_version: { type: integer }
         queries: { type: array, items: { type: string } }
         run: { $ref: "#/components/schemas/Run" }
+        warnings:
+          type: array
+          description: What the operator must know now, one sentence each (every detection of the run refused, a baseline only partly archived); empty when all is well.
+          items: { type: string }
         registration:
           type: object
           nullable: true

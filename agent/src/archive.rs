@@ -110,6 +110,20 @@ pub enum ArchiveError {
     BadName(String),
 }
 
+impl ArchiveError {
+    /// Whether the disk (or the file system's quota) is full: the caller answers "insufficient
+    /// storage", not an internal error.
+    pub fn is_storage_full(&self) -> bool {
+        match self {
+            ArchiveError::Io { source, .. } => {
+                matches!(source.kind(), std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded)
+                    || matches!(source.raw_os_error(), Some(libc::ENOSPC) | Some(libc::EDQUOT))
+            }
+            _ => false,
+        }
+    }
+}
+
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ArchiveError + '_ {
     move |source| ArchiveError::Io { path: path.to_owned(), source }
 }
@@ -233,6 +247,47 @@ pub fn write_registration(
     Ok(path)
 }
 
+/// The active query set as the archive keeps it (`<data_dir>/queries.json`), so a restarted
+/// agent asks the same questions as before: the detector still holds the set it last got.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SavedQueries {
+    /// The set's version.
+    pub version: u64,
+    /// Its texts, in order.
+    pub texts: Vec<String>,
+}
+
+/// Where the active query set is kept.
+pub fn queries_path(data_dir: &Path) -> PathBuf {
+    data_dir.join("queries.json")
+}
+
+/// Saves the active query set (atomically).
+pub fn save_queries(data_dir: &Path, set: &ipc_types::QuerySet) -> Result<(), ArchiveError> {
+    let path = queries_path(data_dir);
+    fs::create_dir_all(data_dir).map_err(io(data_dir))?;
+    let saved = SavedQueries { version: set.version, texts: set.to_vec() };
+    let mut bytes = serde_json::to_vec_pretty(&saved)
+        .map_err(|e| ArchiveError::Format { path: path.clone(), detail: e.to_string() })?;
+    bytes.push(b'\n');
+    write_atomic(&path, &bytes)
+}
+
+/// The query set saved by [`save_queries`]; `Ok(None)` when none was saved.
+pub fn load_queries(data_dir: &Path) -> Result<Option<ipc_types::QuerySet>, ArchiveError> {
+    let path = queries_path(data_dir);
+    let bytes = match fs::read(&path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(ArchiveError::Io { path, source: e }),
+    };
+    let saved: SavedQueries = serde_json::from_slice(&bytes)
+        .map_err(|e| ArchiveError::Format { path: path.clone(), detail: e.to_string() })?;
+    ipc_types::QuerySet::new(saved.version, &saved.texts)
+        .map(Some)
+        .map_err(|e| ArchiveError::Format { path, detail: e.to_string() })
+}
+
 fn run_dir(data_dir: &Path, site: &str, run: &str) -> PathBuf {
     data_dir.join("sites").join(site).join(run)
 }
@@ -258,6 +313,11 @@ fn read_manifest(dir: &Path) -> Result<RunManifest, ArchiveError> {
     let path = dir.join("run.json");
     let text = fs::read(&path).map_err(io(&path))?;
     serde_json::from_slice(&text).map_err(|e| ArchiveError::Format { path, detail: e.to_string() })
+}
+
+/// Bytes the archive holds (every site's runs), as the disk budget counts them.
+pub fn archive_bytes(data_dir: &Path) -> u64 {
+    dir_bytes(&data_dir.join("sites"))
 }
 
 /// Bytes under `dir` (files only, not following links).
@@ -351,8 +411,16 @@ impl ArchiveWriter {
         check_name(&manifest.name)?;
         let dir = run_dir(&cfg.data_dir, &manifest.site, &manifest.name);
         let kf = dir.join("kf");
-        fs::create_dir_all(&kf).map_err(io(&kf))?;
-        write_manifest(&dir, &manifest)?;
+        // A start that fails leaves nothing behind: no folder a later listing would mistake
+        // for a run (run names are unique, so the folder is this start's own).
+        let fresh = !dir.exists();
+        let created = fs::create_dir_all(&kf).map_err(io(&kf)).and_then(|()| write_manifest(&dir, &manifest));
+        if let Err(e) = created {
+            if fresh {
+                let _ = fs::remove_dir_all(&dir);
+            }
+            return Err(e);
+        }
         let counters = Arc::new(ArchiveCounters::default());
         counters.bytes_used.store(dir_bytes(&cfg.data_dir.join("sites")), Ordering::Relaxed);
         let (tx, rx) = std::sync::mpsc::sync_channel(cfg.queue_keyframes.max(1));

@@ -123,6 +123,12 @@ impl RunRegistry {
         Ok(run)
     }
 
+    /// Forgets the active run without remembering it: its start could not be completed
+    /// (archive refused, disk full), so the last finished run stays the last one.
+    pub fn abort(&mut self) -> Option<RunStatus> {
+        self.active.take()
+    }
+
     /// Remembers a finished run found on disk (baselines survive agent restarts). The
     /// history bound applies; ids of new runs stay above every remembered one.
     pub fn remember(&mut self, run: RunStatus) {
@@ -174,6 +180,12 @@ mod tests {
             Err(ControlError::Conflict(_))
         ));
         assert!(matches!(r.start(RunKind::Baseline, "bad site", None), Err(ControlError::BadRequest(_))));
+        // A start that could not be completed leaves the last run the last one.
+        let last = r.current_or_last().cloned();
+        r.start(RunKind::Baseline, "home", None).unwrap();
+        assert!(r.abort().is_some());
+        assert_eq!(r.current_or_last().cloned(), last);
+        assert!(r.active().is_none());
         // Bounded history: a third finished run evicts the first.
         r.start(RunKind::Baseline, "office", None).unwrap();
         r.stop().unwrap();

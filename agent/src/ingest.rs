@@ -252,10 +252,12 @@ pub enum Sequence {
 #[derive(Debug)]
 pub struct StreamTracker {
     capacity: usize,
-    last: HashMap<u64, (u64, u64)>, // stream -> (last frame id, last-seen tick)
+    last: HashMap<u64, (u64, u64, u64)>, // stream -> (last frame id, last-seen tick, rejected since)
     tick: u64,
-    /// Frames of tracked streams never received: gaps, and the frames a stream had sent
-    /// before the first one we got (frame ids start at 0).
+    /// Frames of tracked streams never received: gaps between frames we got, less the frames
+    /// received there but rejected (counted by their reason, not lost). What a stream sent
+    /// before its first frame we got is not counted: an agent (re)started while a sensor
+    /// runs has missed nothing of its own.
     pub lost: u64,
     /// Distinct streams seen (including forgotten ones).
     pub streams_seen: u64,
@@ -291,31 +293,41 @@ impl StreamTracker {
         self.capacity
     }
 
+    /// A frame of `stream_id` was received but rejected: the next gap of that stream is
+    /// smaller by one (the frame arrived; its reason counts it). Its frame id is not trusted
+    /// (a lying header must not move the stream's sequence).
+    pub fn note_rejected(&mut self, stream_id: u64) {
+        if let Some((_, _, rejected)) = self.last.get_mut(&stream_id) {
+            *rejected += 1;
+        }
+    }
+
     /// Records `frame_id` of `stream_id`.
     pub fn observe(&mut self, stream_id: u64, frame_id: u64) -> Sequence {
         self.tick += 1;
         match self.last.get_mut(&stream_id) {
-            Some((last, seen)) => {
+            Some((last, seen, rejected)) => {
                 if frame_id <= *last {
                     return Sequence::Stale;
                 }
-                let lost = frame_id - *last - 1;
+                let lost = (frame_id - *last - 1).saturating_sub(*rejected);
                 *last = frame_id;
                 *seen = self.tick;
+                *rejected = 0;
                 self.lost += lost;
                 Sequence::InOrder { lost, new_stream: false }
             }
             None => {
                 if self.last.len() >= self.capacity
-                    && let Some(oldest) = self.last.iter().min_by_key(|(_, (_, seen))| *seen).map(|(k, _)| *k)
+                    && let Some(oldest) =
+                        self.last.iter().min_by_key(|(_, (_, seen, _))| *seen).map(|(k, _)| *k)
                 {
                     self.last.remove(&oldest);
                     self.evicted += 1;
                 }
-                self.last.insert(stream_id, (frame_id, self.tick));
+                self.last.insert(stream_id, (frame_id, self.tick, 0));
                 self.streams_seen += 1;
-                self.lost += frame_id;
-                Sequence::InOrder { lost: frame_id, new_stream: true }
+                Sequence::InOrder { lost: 0, new_stream: true }
             }
         }
     }
@@ -385,12 +397,29 @@ mod tests {
         assert_eq!(t.observe(1, 0), Sequence::InOrder { lost: 0, new_stream: true });
         assert_eq!(t.observe(1, 3), Sequence::InOrder { lost: 2, new_stream: false });
         assert_eq!(t.observe(1, 3), Sequence::Stale);
-        assert_eq!(t.observe(2, 10), Sequence::InOrder { lost: 10, new_stream: true });
+        // A stream first seen at frame 10 (the agent started late) has lost nothing.
+        assert_eq!(t.observe(2, 10), Sequence::InOrder { lost: 0, new_stream: true });
         assert_eq!(t.observe(3, 0), Sequence::InOrder { lost: 0, new_stream: true });
         assert_eq!(t.len(), 2);
         assert_eq!(t.evicted, 1);
-        assert_eq!(t.lost, 12);
+        assert_eq!(t.lost, 2);
         assert_eq!(t.streams_seen, 3);
+    }
+
+    #[test]
+    fn rejected_frames_are_not_lost() {
+        let mut t = StreamTracker::new(4);
+        t.observe(1, 100);
+        // Frames 101 and 102 arrive but are rejected; 103 is accepted: nothing was lost.
+        t.note_rejected(1);
+        t.note_rejected(1);
+        assert_eq!(t.observe(1, 103), Sequence::InOrder { lost: 0, new_stream: false });
+        // Frame 104 rejected, 105 never arrives, 106 accepted: one lost.
+        t.note_rejected(1);
+        assert_eq!(t.observe(1, 106), Sequence::InOrder { lost: 1, new_stream: false });
+        // A rejection of an untracked stream changes nothing.
+        t.note_rejected(9);
+        assert_eq!(t.lost, 1);
     }
 
     proptest! {

@@ -55,6 +55,8 @@ type VocabularyJob = std::thread::JoinHandle<Result<(std::path::PathBuf, usize),
 
 /// Finished runs remembered in memory.
 const RUN_HISTORY: usize = 64;
+/// Refused detections, none fused, after which a run is said to detect nothing.
+const DETECTIONS_REFUSED_ALERT: u64 = 8;
 
 /// Errors that stop the mission from starting or running.
 #[derive(Debug, thiserror::Error)]
@@ -139,6 +141,8 @@ struct State {
     vlm_refused: u64,
     /// VLM answers whose cluster the verdict table no longer holds.
     vlm_orphaned: u64,
+    /// Clusters pushed out of the VLM queue and decided by the local scorer instead.
+    vlm_evicted_local: u64,
     /// Run log (MCAP); see the recording hooks at the end of this file.
     recorder: Recorder,
     /// A stopped patrol's log is still open for the verdicts its stop produces.
@@ -154,6 +158,16 @@ struct State {
     vocabularies: [u64; 3],
     /// Alignments saved with / not saved with an unregistered patrol's archive.
     registrations_archived: [u64; 2],
+    /// Query sets that could not be saved with the archive.
+    queries_save_failed: u64,
+    /// Detections of the active run: fused, refused.
+    detections_run: [u64; 2],
+    /// The last refusal of the active run: why, and the query set version it carried.
+    detection_last_refusal: Option<(crate::fusion::JoinReject, u64)>,
+    /// Said while the active or last patrol's baseline is only partly archived.
+    baseline_warning: Option<String>,
+    /// The alignment last written to the run log (`world → odom`).
+    alignment_recorded: Option<crate::geometry::Pose>,
 }
 
 impl State {
@@ -203,9 +217,31 @@ impl State {
                 }
             }
         };
+        // The query set of the agent that ran before (the detector still holds it).
+        let queries = match crate::archive::load_queries(&cfg.archive.data_dir) {
+            Ok(Some(set)) => {
+                info!(version = set.version, queries = ?set.to_vec(), "query set restored from the archive");
+                set
+            }
+            Ok(None) => QuerySet::default(),
+            Err(e) => {
+                error!("saved query set unreadable, none active until one is set: {e}");
+                QuerySet::default()
+            }
+        };
+        let mut fusion = FusionStage::new(cfg.fusion.clone());
+        if !queries.is_empty() {
+            fusion.set_queries(&queries);
+        }
         Self {
             vlm,
             vlm_refused: 0,
+            vlm_evicted_local: 0,
+            queries_save_failed: 0,
+            detections_run: [0; 2],
+            detection_last_refusal: None,
+            baseline_warning: None,
+            alignment_recorded: None,
             vlm_orphaned: 0,
             archive: None,
             archive_counters: None,
@@ -222,8 +258,8 @@ impl State {
             selector: KeyframeSelector::new(cfg.keyframes.clone()),
             reject_log: RateLimiter::new(Duration::from_secs_f64(cfg.ingest.reject_log_interval_s)),
             runs,
-            queries: QuerySet::default(),
-            fusion: FusionStage::new(cfg.fusion.clone()),
+            queries,
+            fusion,
             counters: Counters::default(),
             last_status_line: Instant::now(),
             recorder: start_recorder(&cfg),
@@ -241,6 +277,10 @@ impl State {
 
     fn reject(&mut self, reason: RejectReason, header: &FrameHeader) {
         self.counters.reject(reason);
+        if reason != RejectReason::StaleFrameId {
+            // It arrived: the stream's next gap must not count it as lost too.
+            self.tracker.note_rejected(header.stream_id);
+        }
         if let Some(suppressed) = self.reject_log.check(reason, Instant::now()) {
             warn!(
                 reason = reason.name(),
@@ -279,6 +319,15 @@ impl State {
         }
         self.counters.frames_accepted += 1;
         self.counters.last_frame = Some((frame.stream_id, frame.frame_id));
+        if self.runs.active().is_none() {
+            // Between runs: no keyframe, no detection, no archive, no map. The stopped run's
+            // clusters and verdicts stay exactly as the run left them.
+            self.counters.frames_outside_run += 1;
+            if self.counters.frames_outside_run.is_power_of_two() {
+                debug!(count = self.counters.frames_outside_run, "frames while no run is active: not used");
+            }
+            return None;
+        }
         let notice = self.select(&frame, payload);
         if let Some(n) = &notice {
             self.record_keyframe(header, &frame, payload, n.keyframe_index);
@@ -464,6 +513,10 @@ impl State {
         });
         counters
             .push(CounterEntry { name: "frame_receive_errors".into(), count: self.counters.receive_errors });
+        counters.push(CounterEntry {
+            name: "frames_outside_run".into(),
+            count: self.counters.frames_outside_run,
+        });
         if let Some(c) = &self.archive_counters {
             for (name, v) in [
                 ("archive_keyframes_written", &c.written),
@@ -498,10 +551,15 @@ impl State {
                 ("vlm_median_latency_ms", st.median_latency_ms.unwrap_or(0)),
                 ("vlm_in_flight", st.in_flight as u64),
                 ("vlm_answers_orphaned", self.vlm_orphaned),
+                ("vlm_refused_decided_locally", self.vlm_refused),
+                ("vlm_evicted_decided_locally", self.vlm_evicted_local),
             ] {
                 counters.push(CounterEntry { name: name.into(), count: v });
             }
         }
+        counters.push(CounterEntry { name: "queries_save_failed".into(), count: self.queries_save_failed });
+        counters.push(CounterEntry { name: "run_detections_fused".into(), count: self.detections_run[0] });
+        counters.push(CounterEntry { name: "run_detections_refused".into(), count: self.detections_run[1] });
         counters.push(CounterEntry { name: "change_events_published".into(), count: self.events_published });
         counters.push(CounterEntry { name: "change_events_failed".into(), count: self.events_failed });
         let (record_fill, record_counters) = self.recorder.fill();
@@ -521,10 +579,63 @@ impl State {
                 fusion: self.fusion.query_fill(),
                 clusters,
                 clusters_total,
+                warnings: self.warnings(),
             },
         );
         status.registration = self.registration.as_ref().map(OnlineRegistration::report);
         status
+    }
+
+    /// What the operator must know now (status, status line, CLI).
+    fn warnings(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        let [fused, refused] = self.detections_run;
+        if let Some(run) = self.runs.current_or_last()
+            && fused == 0
+            && refused >= DETECTIONS_REFUSED_ALERT
+        {
+            let why = match self.detection_last_refusal {
+                Some((crate::fusion::JoinReject::QueryVersion, v)) => format!(
+                    ": the detector answers query set v{v}, the agent's is v{} (set the queries again)",
+                    self.queries.version
+                ),
+                Some((r, _)) => format!(": {}", r.name()),
+                None => String::new(),
+            };
+            w.push(format!("run {}: every detection refused ({refused} of {refused}){why}", run.name));
+        }
+        if let Some(note) = &self.baseline_warning {
+            w.push(note.clone());
+        }
+        w
+    }
+
+    /// Counts one detection of the active run and says it loudly when none is usable.
+    fn note_detection(
+        &mut self,
+        header: &DetectionHeader,
+        result: &Result<usize, crate::fusion::JoinReject>,
+    ) {
+        if self.runs.active().is_none() {
+            return;
+        }
+        match result {
+            Ok(_) => self.detections_run[0] += 1,
+            Err(r) => {
+                self.detections_run[1] += 1;
+                self.detection_last_refusal = Some((*r, header.query_set_version));
+                let [fused, refused] = self.detections_run;
+                if fused == 0 && refused >= DETECTIONS_REFUSED_ALERT && refused.is_power_of_two() {
+                    warn!(
+                        refused,
+                        reason = r.name(),
+                        detector_query_version = header.query_set_version,
+                        agent_query_version = self.queries.version,
+                        "every detection of this run was refused: the run detects nothing"
+                    );
+                }
+            }
+        }
     }
 
     /// Handles one control request. Returns the response and, for a query change, the new set
@@ -538,36 +649,55 @@ impl State {
                     "a baseline defines its site's frame: only a patrol can be unregistered".into(),
                 ))
             }
-            ControlRequest::StartRun { kind, site, baseline, unregistered } => match self
-                .runs
-                .start(kind, &site, baseline)
-            {
-                Ok(run) => {
-                    if let Err(e) = self.start_registration(&run, unregistered) {
-                        let _ = self.runs.stop();
+            ControlRequest::StartRun { kind, site, baseline, unregistered } => {
+                // A start that fails changes nothing: the last run stays the last one, with its
+                // clusters, verdicts, evidence and registration.
+                let run = match self.runs.start(kind, &site, baseline) {
+                    Ok(run) => run,
+                    Err(e) => return fail(e),
+                };
+                let registration = match self.new_registration(&run, unregistered) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        self.runs.abort();
                         warn!(run = %run.name, "run not started: {e}");
                         return fail(e);
                     }
-                    if let Err(e) = self.start_archive(&run) {
-                        // Without its archive a baseline is useless and a patrol cannot be
-                        // compared: refuse the run.
-                        let _ = self.runs.stop();
-                        error!(run = %run.name, "run not started: {e}");
-                        return fail(ControlError::Internal(format!("run archive: {e}")));
-                    }
-                    // Keyframes and maps are per run: the new run keeps its own views.
-                    self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
-                    self.fusion.reset();
-                    info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, unregistered, "run started");
-                    self.post_run_log_open = false;
-                    self.recorder.start_run(self.run_info(&run));
-                    (ControlResponse::Ok { message: format!("started {}", run.name), run: Some(run) }, None)
+                };
+                if let Err(e) = self.start_archive(&run) {
+                    // Without its archive a baseline is useless and a patrol cannot be
+                    // compared: refuse the run.
+                    self.runs.abort();
+                    error!(run = %run.name, "run not started: {e}");
+                    return fail(if e.is_storage_full() {
+                        ControlError::InsufficientStorage(format!("run archive: {e}"))
+                    } else {
+                        ControlError::Internal(format!("run archive: {e}"))
+                    });
                 }
-                Err(e) => fail(e),
-            },
+                self.registration = registration;
+                self.alignment_recorded = None;
+                self.detections_run = [0; 2];
+                self.detection_last_refusal = None;
+                self.baseline_warning = run.baseline.as_ref().and_then(|b| self.baseline_note(&run.site, b));
+                if let Some(w) = &self.baseline_warning {
+                    warn!(run = %run.name, "{w}");
+                }
+                // Keyframes and maps are per run: the new run keeps its own views.
+                self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
+                self.fusion.reset();
+                info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, unregistered, "run started");
+                self.post_run_log_open = false;
+                self.recorder.start_run(self.run_info(&run));
+                (ControlResponse::Ok { message: format!("started {}", run.name), run: Some(run) }, None)
+            }
             ControlRequest::StopRun => match self.runs.stop() {
                 Ok(run) => {
                     self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
+                    let late = self.fusion.end_run();
+                    if late > 0 {
+                        debug!(run = %run.name, keyframes = late, "keyframes without their detection at the stop: dropped");
+                    }
                     // The archive writes what is queued (bounded) before the change filter reads it.
                     let archived = self.archive.take().and_then(|w| w.finish(now_ms()));
                     let mut message = format!("stopped {}", run.name);
@@ -606,6 +736,11 @@ impl State {
             }
             ControlRequest::SetQueries { texts } => match next_query_set(&self.queries, &texts) {
                 Ok(set) => {
+                    // Kept with the archive: a restarted agent restores and re-publishes it.
+                    if let Err(e) = crate::archive::save_queries(&self.cfg.archive.data_dir, &set) {
+                        self.queries_save_failed += 1;
+                        warn!("query set not saved (a restarted agent would not restore it): {e}");
+                    }
                     self.queries = set;
                     self.fusion.set_queries(&set);
                     info!(version = set.version, queries = ?set.to_vec(), "query set changed");
@@ -620,6 +755,22 @@ impl State {
                 Err(e) => fail(e),
             },
         }
+    }
+
+    /// A warning when the baseline a patrol is compared with was only partly archived
+    /// (keyframes lost to the disk budget, a full queue or write errors): the comparison then
+    /// has blind spots where the baseline saw the place but kept no keyframe.
+    fn baseline_note(&self, site: &str, baseline: &str) -> Option<String> {
+        let m = list_runs(&self.cfg.archive.data_dir)
+            .into_iter()
+            .find(|m| m.site == site && m.name == baseline)?;
+        let seen = m.keyframes + m.keyframes_lost;
+        (m.keyframes_lost > 0).then(|| {
+            format!(
+                "baseline {baseline} is only partly archived: {} of {seen} keyframes kept ({} lost); places it saw without keeping a keyframe read as unseen",
+                m.keyframes, m.keyframes_lost
+            )
+        })
     }
 
     /// Opens the run's keyframe archive.
@@ -739,7 +890,6 @@ impl State {
         });
         let outcomes = worker.poll();
         let stamp = now_ns();
-        let vlm_on = self.vlm.is_some();
         // A query's index in the active set, as events carry it.
         let queries = self.queries.to_vec();
         let query_index = |q: &str| queries.iter().position(|x| x == q).unwrap_or(0) as u32;
@@ -747,32 +897,10 @@ impl State {
             if let Err(e) = &o.assessment {
                 debug!(cluster = o.summary.cluster_id, "cluster not assessed: {e}");
             }
-            if let Some(v) = self.verdicts.apply(&o, &self.cfg.change, vlm_on) {
-                self.recorder.try_record(RecordItem::Verdict(record::Verdict {
-                    cluster_id: o.summary.cluster_id,
-                    query: o.query.clone(),
-                    likelihood: v.likelihood,
-                    state: v.state,
-                    prefilter_score: v.prefilter_score.is_finite().then_some(v.prefilter_score),
-                }));
-                for jpeg in &o.evidence {
-                    self.recorder.try_record(RecordItem::EvidenceImage(Box::new(record::EvidenceImage {
-                        cluster_id: o.summary.cluster_id,
-                        query: o.query.clone(),
-                        jpeg: jpeg.clone(),
-                    })));
-                }
-                self.events_out.push(change_event(
-                    o.run_id,
-                    &o.query,
-                    query_index(&o.query),
-                    &o.summary,
-                    &v,
-                    stamp,
-                ));
-                debug!(cluster = o.summary.cluster_id, query = %o.query, state = ?v.state, by = v.decided_by, "verdict");
-            }
-            // Clusters the prefilter could not decide go to the VLM with their evidence.
+            // Clusters the prefilter could not decide go to the VLM with their evidence. One the
+            // VLM will not be asked about (no evidence composed, its queue refused it) is
+            // decided by the local scorer, as without a VLM: never left undecided.
+            let mut asked = false;
             if let (Some(vlm), Ok(a)) = (&self.vlm, &o.assessment)
                 && !(a.prefilter_confident && self.cfg.change.prefilter_skips_vlm)
                 && !o.evidence.is_empty()
@@ -791,11 +919,39 @@ impl State {
                     prompt: String::new(),
                     views: o.evidence.clone(),
                 };
-                if let Err(e) = vlm.submit(job) {
-                    // The cluster stays unverified (never dropped); counted.
-                    self.vlm_refused += 1;
-                    debug!(cluster = o.summary.cluster_id, "VLM job not queued: {e}");
+                match vlm.submit(job) {
+                    Ok(_) => asked = true,
+                    Err(e) => {
+                        self.vlm_refused += 1;
+                        debug!(
+                            cluster = o.summary.cluster_id,
+                            "VLM job not queued, the local scorer decides: {e}"
+                        );
+                    }
                 }
+            }
+            if let Some(v) = self.verdicts.apply(&o, &self.cfg.change, asked) {
+                self.recorder.try_record(RecordItem::Verdict(record::Verdict::of(
+                    o.summary.cluster_id,
+                    &o.query,
+                    &v,
+                )));
+                for jpeg in &o.evidence {
+                    self.recorder.try_record(RecordItem::EvidenceImage(Box::new(record::EvidenceImage {
+                        cluster_id: o.summary.cluster_id,
+                        query: o.query.clone(),
+                        jpeg: jpeg.clone(),
+                    })));
+                }
+                self.events_out.push(change_event(
+                    o.run_id,
+                    &o.query,
+                    query_index(&o.query),
+                    &o.summary,
+                    &v,
+                    stamp,
+                ));
+                debug!(cluster = o.summary.cluster_id, query = %o.query, state = ?v.state, by = v.decided_by, "verdict");
             }
         }
         if let Some(vlm) = &self.vlm {
@@ -803,6 +959,31 @@ impl State {
                 vlm.release();
             }
             for r in vlm.poll() {
+                if r.status == crate::vlm::ClusterStatus::Evicted {
+                    // Pushed out of the full VLM queue: the local scorer decides, as without a VLM.
+                    let threshold = self.cfg.change.threshold;
+                    if let Some((v, changed)) =
+                        self.verdicts.decide_locally(r.run_id, &r.query, r.cluster_id, threshold)
+                    {
+                        self.vlm_evicted_local += 1;
+                        self.recorder.try_record(RecordItem::Verdict(record::Verdict::of(
+                            r.cluster_id,
+                            &r.query,
+                            &v,
+                        )));
+                        if changed && let Some(s) = self.fusion.hypothesis(&r.query, r.cluster_id) {
+                            self.events_out.push(change_event(
+                                r.run_id,
+                                &r.query,
+                                query_index(&r.query),
+                                &s,
+                                &v,
+                                stamp,
+                            ));
+                        }
+                    }
+                    continue;
+                }
                 if r.status != crate::vlm::ClusterStatus::Completed {
                     debug!(cluster = r.cluster_id, status = ?r.status, "VLM job not completed: cluster stays unverified");
                     continue;
@@ -829,13 +1010,11 @@ impl State {
                     debug!(cluster = r.cluster_id, run = r.run_id, "VLM answer for a cluster no longer held");
                     continue;
                 };
-                self.recorder.try_record(RecordItem::Verdict(record::Verdict {
-                    cluster_id: r.cluster_id,
-                    query: r.query.clone(),
-                    likelihood: v.likelihood,
-                    state: v.state,
-                    prefilter_score: v.prefilter_score.is_finite().then_some(v.prefilter_score),
-                }));
+                self.recorder.try_record(RecordItem::Verdict(record::Verdict::of(
+                    r.cluster_id,
+                    &r.query,
+                    &v,
+                )));
                 if changed
                     && v.assessment.is_some()
                     && let Some(s) = self.fusion.hypothesis(&r.query, r.cluster_id)
@@ -866,16 +1045,15 @@ impl State {
         }
     }
 
-    /// Starts relocalising an unregistered patrol against its baseline (nothing for a
-    /// registered run). Refused for a baseline or a patrol without one.
-    fn start_registration(
-        &mut self,
+    /// The relocalisation of an unregistered patrol against its baseline (`None` for a
+    /// registered run). Refused for a patrol without a baseline.
+    fn new_registration(
+        &self,
         run: &ipc_types::RunStatus,
         unregistered: bool,
-    ) -> Result<(), ControlError> {
-        self.registration = None;
+    ) -> Result<Option<OnlineRegistration>, ControlError> {
         if !unregistered {
-            return Ok(());
+            return Ok(None);
         }
         let Some(baseline) = run.baseline.clone() else {
             return Err(ControlError::Conflict(format!(
@@ -884,13 +1062,12 @@ impl State {
             )));
         };
         info!(run = %run.name, %baseline, "unregistered run: keyframes held until it is aligned to its baseline");
-        self.registration = Some(OnlineRegistration::start(
+        Ok(Some(OnlineRegistration::start(
             self.cfg.archive.data_dir.clone(),
             run.site.clone(),
             baseline,
             self.cfg.registration.clone(),
-        ));
-        Ok(())
+        )))
     }
 
     /// At a run's end: fuses what an aligned run still holds (or drops it, unaligned), and
@@ -933,14 +1110,15 @@ impl State {
                 warn!(run = %run.name, "vocabulary of the previous baseline still training: none trained for this one (an unregistered patrol trains its own)");
             } else {
                 self.registration_tick();
-                let (dir, site, name, cfg) = (
+                let (dir, site, name, cfg, budget) = (
                     self.cfg.archive.data_dir.clone(),
                     run.site.clone(),
                     run.name.clone(),
                     self.cfg.registration.clone(),
+                    self.cfg.archive.max_bytes,
                 );
                 let job = std::thread::Builder::new().name("vigil-vocabulary".into()).spawn(move || {
-                    crate::registration::online::train_and_save_vocabulary(&dir, &site, &name, &cfg)
+                    crate::registration::online::train_and_save_vocabulary(&dir, &site, &name, &cfg, budget)
                         .map_err(|e| e.to_string())
                 });
                 match job {
@@ -981,6 +1159,20 @@ impl State {
         }
         let Some(r) = &mut self.registration else { return };
         r.poll();
+        // The analyst's view: `world → odom` whenever the alignment is found or refined.
+        let now_t = r.transform().map(|t| t.to_pose());
+        if now_t.is_some() && now_t != self.alignment_recorded {
+            self.alignment_recorded = now_t;
+            if let Some(t) = now_t {
+                self.recorder.try_record(RecordItem::CameraPose(record::PoseRecord {
+                    stamp_ns: now_ns(),
+                    parent_frame: "world",
+                    child_frame: record::RUN_FRAME,
+                    translation_m: t.translation_m,
+                    quat_xyzw: t.quat_xyzw,
+                }));
+            }
+        }
         let released = r.release_held();
         if !released.is_empty() {
             info!(keyframes = released.len(), "registration: held keyframes fused with the alignment");
@@ -1138,6 +1330,7 @@ impl Ports {
                     let header = *sample.user_header();
                     let now = Instant::now();
                     let result = state.fuse_detection(&header, sample.payload(), now);
+                    state.note_detection(&header, &result);
                     match result {
                         Ok(points) => debug!(frame_id = header.frame_id, points, "detection fused"),
                         Err(reason) => {
@@ -1238,6 +1431,13 @@ pub fn run(
     let tick_guard = waitset.attach_interval(tick).map_err(iox("waitset interval"))?;
 
     let mut state = State::new(cfg, names.clone());
+    // A restored query set goes out again at once (history 1): the detector and the agent
+    // agree on the version the detector answers with.
+    if !state.queries.is_empty()
+        && let Err(e) = ports.queries.send_copy(state.queries)
+    {
+        warn!("restored query set not published: {e:?}");
+    }
     let api = start_api(&state)?;
     info!(prefix = names.prefix(), version = crate::VERSION, "agent ready");
     ready(&names);
@@ -1367,7 +1567,11 @@ impl State {
 
     fn record_keyframe(&self, header: &FrameHeader, frame: &ValidFrame, payload: &[u8], index: u64) {
         if self.recorder.recording() {
-            let kf = KeyframeRecord::from_frame(header, frame, payload, index);
+            let mut kf = KeyframeRecord::from_frame(header, frame, payload, index);
+            if self.registration.is_some() {
+                // An unregistered run's own poses: below `odom`, which its alignment places.
+                kf.parent_frame = record::RUN_FRAME;
+            }
             self.recorder.try_record(RecordItem::Keyframe(Box::new(kf)));
         }
     }

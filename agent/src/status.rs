@@ -23,6 +23,9 @@ pub struct Counters {
     pub notice_publish_failures: u64,
     /// Errors from the shared-memory receive call.
     pub receive_errors: u64,
+    /// Valid frames that arrived while no run was active: they touch no run's map, archive
+    /// or keyframes (a sensor under systemd keeps publishing between runs).
+    pub frames_outside_run: u64,
     /// Last accepted (stream, frame).
     pub last_frame: Option<(u64, u64)>,
     rate_mark: (Instant, u64, u64),
@@ -43,6 +46,7 @@ impl Default for Counters {
             keyframes: 0,
             notice_publish_failures: 0,
             receive_errors: 0,
+            frames_outside_run: 0,
             last_frame: None,
             rate_mark: (now, 0, 0),
             frame_rate_hz: 0.0,
@@ -109,6 +113,8 @@ pub struct Extra {
     pub clusters: Vec<ipc_types::ClusterStatus>,
     /// All hypotheses.
     pub clusters_total: u64,
+    /// What the operator must know now.
+    pub warnings: Vec<String>,
 }
 
 /// Builds the wire snapshot.
@@ -134,6 +140,7 @@ pub fn snapshot(c: &Counters, extra: Extra) -> AgentStatus {
         clusters: extra.clusters,
         clusters_total: extra.clusters_total,
         registration: None,
+        warnings: extra.warnings,
     }
 }
 
@@ -164,5 +171,5 @@ pub fn status_line(s: &AgentStatus) -> String {
             " registration={} pairs={} inliers={} rms={:.3}m/{:.2}deg recent={:.3}m/{:.2}deg",
             r.state, r.pairs, r.inliers, r.rms_m, r.rms_deg, r.recent_m, r.recent_deg
         )
-    })
+    }) + &s.warnings.iter().map(|w| format!(" WARNING: {w}")).collect::<String>()
 }

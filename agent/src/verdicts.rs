@@ -62,7 +62,8 @@ pub struct VerdictTable {
     pub evicted: u64,
 }
 
-fn prefilter_name(p: Prefilter) -> &'static str {
+/// The prefilter decision as status, records and the report name it.
+pub fn prefilter_name(p: Prefilter) -> &'static str {
     match p {
         Prefilter::New => "new",
         Prefilter::Present => "present",
@@ -116,7 +117,7 @@ impl VerdictTable {
 
     /// Applies the change worker's outcome; returns the verdict when the state changed (an
     /// event is due).
-    pub fn apply(&mut self, o: &Outcome, cfg: &ChangeConfig, vlm_configured: bool) -> Option<Verdict> {
+    pub fn apply(&mut self, o: &Outcome, cfg: &ChangeConfig, vlm_asked: bool) -> Option<Verdict> {
         let key = (o.run_id, o.query.clone(), o.summary.cluster_id);
         let before = self.map.get(&key).map(|v| v.state);
         let v = match &o.assessment {
@@ -141,7 +142,7 @@ impl VerdictTable {
                     let l =
                         if a.prefilter.score.is_finite() { a.prefilter.score } else { a.local_likelihood };
                     (if new { ChangeState::Changed } else { ChangeState::Unchanged }, l, "prefilter")
-                } else if vlm_configured {
+                } else if vlm_asked {
                     (ChangeState::Unverified, f32::NAN, "none")
                 } else if a.local_likelihood.is_finite() {
                     let changed = a.local_likelihood >= cfg.threshold;
@@ -197,6 +198,30 @@ impl VerdictTable {
             v.likelihood = yes as f32 / answered as f32;
             v.state = if v.likelihood >= threshold { ChangeState::Changed } else { ChangeState::Unchanged };
             v.decided_by = "vlm";
+        }
+        Some((v.clone(), before != v.state))
+    }
+
+    /// Decides a cluster with the local scorer after all (the VLM will not answer it: its job
+    /// was pushed out of the full queue). Returns the verdict and whether its state changed;
+    /// `None` for a cluster not held or already decided by someone else.
+    pub fn decide_locally(
+        &mut self,
+        run_id: u64,
+        query: &str,
+        cluster_id: u64,
+        threshold: f32,
+    ) -> Option<(Verdict, bool)> {
+        let v = self.map.get_mut(&(run_id, query.to_owned(), cluster_id))?;
+        if v.decided_by != "none" || v.assessment.is_none() {
+            return None;
+        }
+        let before = v.state;
+        if v.local_likelihood.is_finite() {
+            v.likelihood = v.local_likelihood;
+            v.state =
+                if v.local_likelihood >= threshold { ChangeState::Changed } else { ChangeState::Unchanged };
+            v.decided_by = "local";
         }
         Some((v.clone(), before != v.state))
     }

@@ -248,6 +248,10 @@ pub struct AgentStatus {
     /// Registration of the active (or last) unregistered run; `None` for registered runs.
     #[serde(default)]
     pub registration: Option<RegistrationStatus>,
+    /// What the operator must know now, one sentence each (e.g. every detection of the run
+    /// refused, a baseline only partly archived); empty when all is well.
+    #[serde(default)]
+    pub warnings: Vec<String>,
 }
 
 /// Where the alignment of an unregistered run into its baseline's frame stands.
@@ -400,6 +404,7 @@ mod tests {
             }],
             clusters_total: 1,
             registration: None,
+            warnings: vec!["every detection of run r refused".into()],
         }
     }
 

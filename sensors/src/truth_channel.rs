@@ -8,6 +8,7 @@
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use ipc_types::services::{Ipc, ServiceError};
 use ipc_types::{FrameLayout, ServiceNameError, ServiceNames};
@@ -220,6 +221,12 @@ impl TruthPublisher {
             ..SimTruthHeader::default()
         };
         sample.send().map_err(|e| TruthError::Iceoryx(format!("truth send: {e:?}")))?;
+        // iceoryx2 hands a late subscriber the history (the object table) only when the
+        // publisher next updates its connections: a detector (re)started mid-stream would
+        // otherwise never get the table and answer no keyframe.
+        if let Err(e) = self.objects.update_connections() {
+            tracing::debug!("object table connection update failed: {e:?}");
+        }
         Ok(())
     }
 }

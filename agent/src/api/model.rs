@@ -168,6 +168,9 @@ pub struct Status {
     pub queries: Vec<String>,
     /// Active or last run.
     pub run: Option<RunStatus>,
+    /// What the operator must know now, one sentence each; empty when all is well.
+    #[serde(default)]
+    pub warnings: Vec<String>,
     /// Registration of the active or last unregistered run (`null` for registered runs).
     #[serde(default)]
     pub registration: Option<RegistrationInfo>,
@@ -235,6 +238,7 @@ impl Status {
             query_version: s.queries.0,
             queries: s.queries.1,
             run: s.run,
+            warnings: s.warnings,
             registration: s.registration.map(RegistrationInfo::from),
             bounds,
             counters: s.counters,

@@ -336,7 +336,9 @@ fn refused(e: &ControlError) -> Resp {
         ControlError::BadRequest(m) => error(StatusCode::BAD_REQUEST, "bad_request", m),
         ControlError::Conflict(m) => error(StatusCode::CONFLICT, "conflict", m),
         ControlError::Internal(m) => error(StatusCode::INTERNAL_SERVER_ERROR, "internal", m),
-        ControlError::InsufficientStorage(m) => error(StatusCode::INSUFFICIENT_STORAGE, "insufficient_storage", m),
+        ControlError::InsufficientStorage(m) => {
+            error(StatusCode::INSUFFICIENT_STORAGE, "insufficient_storage", m)
+        }
     }
 }
 

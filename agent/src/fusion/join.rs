@@ -78,6 +78,8 @@ pub struct JoinCounters {
     pub expired: u64,
     /// Keyframes dropped at `max_pending`.
     pub evicted: u64,
+    /// Keyframes still waiting when their run stopped (dropped).
+    pub dropped_run_ended: u64,
     /// Detections refused, by [`JoinReject::ALL`] index.
     pub rejected: [u64; 6],
 }
@@ -135,6 +137,15 @@ impl Join {
             self.counters.evicted += 1;
         }
         self.pending.push_back(Pending { key: (stream_id, frame_id), since: now, geometry });
+    }
+
+    /// Drops every waiting keyframe (its run ended: a detection arriving later must not
+    /// reach the stopped run's maps); returns how many.
+    pub fn clear(&mut self) -> usize {
+        let n = self.pending.len();
+        self.pending.clear();
+        self.counters.dropped_run_ended += n as u64;
+        n
     }
 
     /// Drops keyframes that waited too long.

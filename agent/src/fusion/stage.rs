@@ -101,6 +101,12 @@ impl FusionStage {
         }
     }
 
+    /// The run stopped: keyframes still waiting for their detection are dropped (counted),
+    /// so late detections cannot grow the stopped run's maps after its clusters were judged.
+    pub fn end_run(&mut self) -> usize {
+        self.join.clear()
+    }
+
     /// Drops keyframes that waited too long.
     pub fn tick(&mut self, now: Instant) {
         self.join.expire(now);
@@ -244,6 +250,7 @@ impl FusionStage {
             CounterEntry { name: "join_joined".into(), count: c.joined },
             CounterEntry { name: "join_expired".into(), count: c.expired },
             CounterEntry { name: "join_evicted".into(), count: c.evicted },
+            CounterEntry { name: "join_dropped_run_ended".into(), count: c.dropped_run_ended },
             CounterEntry { name: "detections_fused".into(), count: self.detections_fused },
         ];
         for (k, r) in JoinReject::ALL.iter().enumerate() {

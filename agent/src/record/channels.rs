@@ -7,7 +7,7 @@
 //! | `/vigil/keyframe/depth` | `foxglove.RawImage` (`16UC1`, decimated by `depth_decimation`) | keyframe |
 //! | `/vigil/keyframe/calibration` | `foxglove.CameraCalibration` | keyframe |
 //! | `/vigil/keyframe` | JSON `vigil.Keyframe` (ids, intrinsics, depth scale, pose) | keyframe |
-//! | `/tf` | `foxglove.FrameTransform` world → camera | keyframe, camera pose |
+//! | `/tf` | `foxglove.FrameTransform` world → camera (odom → camera and world → odom for an unregistered run) | keyframe, camera pose, alignment |
 //! | `/vigil/detections` | JSON `vigil.Detection` (header, queries, outcome, summary) | detection |
 //! | `/vigil/detections/masks` | `foxglove.RawImage` (`mono8`, masks stacked vertically) | detection |
 //! | `/vigil/map_points/<query>` | `foxglove.PointCloud` (x, y, z, cluster) | map points |
@@ -137,7 +137,11 @@ impl JsonSchema {
             JsonSchema::Verdict => json!({
                 "cluster_id": int, "query": string, "likelihood": num,
                 "state": {"type": "string", "enum": ["Candidate", "Changed", "Unchanged", "Unverified"]},
-                "prefilter_score": {"type": ["number", "null"]}
+                "prefilter_score": {"type": ["number", "null"]},
+                "prefilter": {"type": "string", "enum": ["", "new", "present", "unknown"]},
+                "decided_by": {"type": "string", "enum": ["prefilter", "local", "vlm", "none"]},
+                "local_likelihood": {"type": ["number", "null"]},
+                "vlm_votes": {"type": "array", "items": int, "minItems": 2, "maxItems": 2}
             }),
             JsonSchema::VlmExchange => json!({
                 "cluster_id": {"type": ["integer", "null"]}, "model": string, "url": string,
@@ -322,6 +326,8 @@ impl ChannelEncoder {
         out.push(pose(
             &PoseRecord {
                 stamp_ns: k.stamp_ns,
+                parent_frame: k.parent_frame,
+                child_frame: "camera",
                 translation_m: g.world_from_camera.translation_m,
                 quat_xyzw: k.received_quat_xyzw,
             },
@@ -469,8 +475,8 @@ fn json_msg<T: serde::Serialize>(
 fn pose(p: &PoseRecord, sequence: u32) -> Encoded {
     let tf = fg::FrameTransform {
         timestamp: timestamp(p.stamp_ns),
-        parent_frame_id: "world".into(),
-        child_frame_id: "camera".into(),
+        parent_frame_id: p.parent_frame.into(),
+        child_frame_id: p.child_frame.into(),
         translation: Some(vec3(p.translation_m)),
         rotation: Some(quat(p.quat_xyzw)),
     };

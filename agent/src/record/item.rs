@@ -36,6 +36,9 @@ pub struct KeyframeRecord {
     /// The pose quaternion exactly as the frame header carried it (the geometry's is
     /// renormalised); recorded so that a replay feeds the agent bit-identical input.
     pub received_quat_xyzw: [f64; 4],
+    /// The frame of the pose: `world` (the baseline's), or [`RUN_FRAME`] for an unregistered
+    /// run (its poses as received; the alignment places `odom` in the world).
+    pub parent_frame: &'static str,
 }
 
 impl KeyframeRecord {
@@ -53,6 +56,7 @@ impl KeyframeRecord {
             frame_id: frame.frame_id,
             stamp_ns: frame.stamp_ns,
             received_quat_xyzw: header.world_from_camera_quat_xyzw,
+            parent_frame: "world",
             geometry: KeyframeGeometry {
                 keyframe_index: u32::try_from(keyframe_index).unwrap_or(u32::MAX),
                 width_px: frame.width_px,
@@ -97,11 +101,20 @@ pub struct DetectionRecord {
     pub outcome: DetectionOutcome,
 }
 
-/// A camera pose outside keyframes (keyframes carry their own).
+/// The frame an unregistered run's own odometry poses are in (`/tf`: `world → odom` is its
+/// alignment, once found; its keyframes' cameras hang below `odom`).
+pub const RUN_FRAME: &str = "odom";
+
+/// A transform outside keyframes (keyframes carry their own): a camera pose, or an
+/// unregistered run's alignment `world → odom`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoseRecord {
     /// Capture time, ns since the Unix epoch.
     pub stamp_ns: u64,
+    /// Parent frame (`world`, or [`RUN_FRAME`]).
+    pub parent_frame: &'static str,
+    /// Child frame (`camera`, or [`RUN_FRAME`] for an alignment).
+    pub child_frame: &'static str,
     /// Camera centre, world metres.
     pub translation_m: [f64; 3],
     /// `world_from_camera` rotation, unit quaternion x, y, z, w.
@@ -132,6 +145,36 @@ pub struct Verdict {
     pub state: ChangeState,
     /// Score of the geometric prefilter, if it ran.
     pub prefilter_score: Option<f32>,
+    /// The prefilter's decision: `new`, `present` or `unknown` (empty when it did not run).
+    pub prefilter: String,
+    /// Who decided: `prefilter`, `local` (the embedded scorer), `vlm` or `none`.
+    pub decided_by: String,
+    /// The local scorer's likelihood, if it could compare anything.
+    pub local_likelihood: Option<f32>,
+    /// VLM votes: views answered "new", views answered.
+    pub vlm_votes: [u32; 2],
+}
+
+impl Verdict {
+    /// The record of a verdict of the table.
+    pub fn of(cluster_id: u64, query: &str, v: &crate::verdicts::Verdict) -> Self {
+        let finite = |x: f32| x.is_finite().then_some(x);
+        Self {
+            cluster_id,
+            query: query.to_owned(),
+            likelihood: v.likelihood,
+            state: v.state,
+            prefilter_score: finite(v.prefilter_score),
+            prefilter: if v.assessment.is_some() {
+                crate::verdicts::prefilter_name(v.prefilter).to_owned()
+            } else {
+                String::new()
+            },
+            decided_by: v.decided_by.to_owned(),
+            local_likelihood: finite(v.local_likelihood),
+            vlm_votes: v.vlm_votes,
+        }
+    }
 }
 
 /// One request to the VLM and its answer.

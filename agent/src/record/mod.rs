@@ -21,7 +21,7 @@ pub use channels::topics;
 pub use config::RecordConfig;
 pub use item::{
     DetectionOutcome, DetectionRecord, EvidenceImage, KeyframeRecord, LogLevel, LogRecord, MapPointsRecord,
-    PoseRecord, Priority, RecordItem, RunInfo, Verdict, VlmExchange,
+    PoseRecord, Priority, RUN_FRAME, RecordItem, RunInfo, Verdict, VlmExchange,
 };
 pub use log_layer::RecordLayer;
 pub use recorder::{

@@ -52,6 +52,7 @@ fn keyframe(frame_id: u64) -> RecordItem {
         frame_id,
         stamp_ns: 1_700_000_000_000_000_000 + frame_id,
         received_quat_xyzw: [0.0, 0.0, 0.0, 1.0],
+        parent_frame: "world",
         geometry: KeyframeGeometry {
             keyframe_index: frame_id as u32,
             width_px: w,
@@ -137,6 +138,10 @@ fn a_run_is_written_finished_and_reads_back() {
         likelihood: 0.9,
         state: ChangeState::Changed,
         prefilter_score: Some(0.7),
+        prefilter: String::new(),
+        decided_by: "local".into(),
+        local_likelihood: None,
+        vlm_votes: [0, 0],
     }));
     let rgb: Vec<u8> = (0..32 * 24 * 3).map(|i| (i % 256) as u8).collect();
     let jpeg = channels::encode_jpeg(&rgb, 32, 24, 80).unwrap();
@@ -157,6 +162,8 @@ fn a_run_is_written_finished_and_reads_back() {
         error: None,
     })));
     rec.try_record(RecordItem::CameraPose(PoseRecord {
+        parent_frame: "world",
+        child_frame: "camera",
         stamp_ns: 1,
         translation_m: [1.0, 2.0, 3.0],
         quat_xyzw: [0.0, 0.0, 0.0, 1.0],
@@ -250,6 +257,10 @@ fn images_are_dropped_first_at_the_queue_bound() {
             likelihood: 0.5,
             state: ChangeState::Unverified,
             prefilter_score: None,
+            prefilter: String::new(),
+            decided_by: "local".into(),
+            local_likelihood: None,
+            vlm_votes: [0, 0],
         })
     ));
     assert!(recorder::tests_support::push(&inner, detection(2)));
@@ -367,6 +378,10 @@ fn a_stopped_run_keeps_its_file_for_post_run_verdicts_until_finished() {
         likelihood: 0.8,
         state: ChangeState::Changed,
         prefilter_score: None,
+        prefilter: String::new(),
+        decided_by: "local".into(),
+        local_likelihood: None,
+        vlm_votes: [0, 0],
     }));
     rec.try_record(keyframe(2));
     rec.finish_run();
@@ -377,6 +392,10 @@ fn a_stopped_run_keeps_its_file_for_post_run_verdicts_until_finished() {
         likelihood: 0.1,
         state: ChangeState::Unchanged,
         prefilter_score: None,
+        prefilter: String::new(),
+        decided_by: "local".into(),
+        local_likelihood: None,
+        vlm_votes: [0, 0],
     });
     wait_until(|| rec.stats().files_finished >= 1);
     rec.try_record(late);

@@ -70,6 +70,16 @@ pub enum OnlineError {
     /// Building the index or the vocabulary failed.
     #[error(transparent)]
     Index(#[from] super::index::IndexError),
+    /// The vocabulary file would take the archive past its disk budget: not written.
+    #[error("vocabulary of {need} bytes not saved: the archive holds {used} of its {budget} byte budget")]
+    Budget {
+        /// Bytes of the file.
+        need: u64,
+        /// Bytes the archive holds.
+        used: u64,
+        /// The budget.
+        budget: u64,
+    },
     /// Saving or loading the vocabulary failed.
     #[error(transparent)]
     Vocabulary(#[from] super::vocab::VocabularyError),
@@ -119,17 +129,27 @@ fn prepare_archived(
 
 /// Trains the vocabulary tree on a baseline's archived keyframes and saves it beside them.
 /// Returns the file and the number of keyframes it was trained on.
+/// The file counts against the archive's disk budget (`budget_bytes`, `archive.max_bytes`):
+/// when it does not fit it is not written ([`OnlineError::Budget`]); an unregistered patrol
+/// then trains its own vocabulary when it starts.
 pub fn train_and_save_vocabulary(
     data_dir: &Path,
     site: &str,
     baseline: &str,
     cfg: &RegistrationConfig,
+    budget_bytes: u64,
 ) -> Result<(PathBuf, usize), OnlineError> {
     let run = ArchivedRun::open(data_dir, site, baseline)?;
     let (prepared, _) = prepare_archived(&run, cfg)?;
     let vocabulary = RegistrationIndex::train_vocabulary(&prepared, cfg)?;
     let path = vocabulary_path(data_dir, site, baseline);
-    vocabulary.save(&path)?;
+    let bytes = vocabulary.encode(&path)?;
+    let used = crate::archive::archive_bytes(data_dir);
+    let need = bytes.len() as u64;
+    if used.saturating_add(need) > budget_bytes {
+        return Err(OnlineError::Budget { need, used, budget: budget_bytes });
+    }
+    Vocabulary::write(&path, &bytes)?;
     Ok((path, prepared.len()))
 }
 

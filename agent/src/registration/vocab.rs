@@ -348,7 +348,12 @@ impl Vocabulary {
     /// Writes the vocabulary to `path` (magic, version, length, postcard payload, CRC-32),
     /// through a temporary file renamed into place.
     pub fn save(&self, path: &Path) -> Result<(), VocabularyError> {
-        let io = |source| VocabularyError::Io { path: path.to_owned(), source };
+        let buf = self.encode(path)?;
+        Self::write(path, &buf)
+    }
+
+    /// The file's bytes as [`Vocabulary::save`] writes them (`path` names it in errors).
+    pub fn encode(&self, path: &Path) -> Result<Vec<u8>, VocabularyError> {
         let payload = postcard::to_stdvec(self)
             .map_err(|e| VocabularyError::Format { path: path.to_owned(), reason: e.to_string() })?;
         let mut buf = Vec::with_capacity(payload.len() + 24);
@@ -357,9 +362,15 @@ impl Vocabulary {
         buf.extend_from_slice(&(payload.len() as u64).to_le_bytes());
         buf.extend_from_slice(&payload);
         buf.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        Ok(buf)
+    }
+
+    /// Writes encoded bytes atomically (temporary file, sync, rename).
+    pub fn write(path: &Path, buf: &[u8]) -> Result<(), VocabularyError> {
+        let io = |source| VocabularyError::Io { path: path.to_owned(), source };
         let tmp = path.with_extension("tmp");
         let mut f = std::fs::File::create(&tmp).map_err(io)?;
-        f.write_all(&buf).map_err(io)?;
+        f.write_all(buf).map_err(io)?;
         f.sync_all().map_err(io)?;
         std::fs::rename(&tmp, path).map_err(io)
     }

@@ -377,6 +377,20 @@ impl Reader<'_> {
         c.state_at = at;
         c.likelihood = finite(v["likelihood"].as_f64());
         c.prefilter_score = finite(v["prefilter_score"].as_f64());
+        // Who decided and on what (logs written before these fields lack them: kept as read
+        // from the status snapshots then).
+        if let Some(p) = v["prefilter"].as_str().filter(|p| !p.is_empty()) {
+            c.prefilter = p.to_owned();
+        }
+        if let Some(d) = v["decided_by"].as_str().filter(|d| !d.is_empty()) {
+            c.decided_by = d.to_owned();
+        }
+        if let Some(l) = finite(v["local_likelihood"].as_f64()) {
+            c.local_likelihood = Some(l);
+        }
+        if let (Some(a), Some(b)) = (v["vlm_votes"][0].as_u64(), v["vlm_votes"][1].as_u64()) {
+            c.vlm_votes = Some([a as u32, b as u32]);
+        }
         // A new assessment: the evidence images that follow it replace the previous ones.
         let freed: u64 = c.images.iter().map(|i| i.len() as u64).sum();
         c.images.clear();

@@ -102,6 +102,10 @@ fn write_log(dir: &Path) -> PathBuf {
             likelihood,
             state,
             prefilter_score: Some(0.7),
+            prefilter: "unknown".into(),
+            decided_by: "vlm".into(),
+            local_likelihood: Some(0.4),
+            vlm_votes: [3, 5],
         })
     };
     let evidence = |id, query: &str, shade| {
@@ -254,4 +258,35 @@ fn missing_channels_and_bad_files_are_clear() {
     let e = build(&dir.0.join("absent.mcap"), &dir.0.join("a.html"), None, &ReportOptions::default())
         .unwrap_err();
     assert!(matches!(e, ReportError::Log(_)), "{e}");
+}
+
+#[test]
+fn verdict_records_say_who_decided_without_a_status() {
+    // A log cut before any status snapshot (agent killed): the verdict records alone must
+    // say who decided and on what — the page showed "decided by –" before they carried it.
+    let dir = TmpDir::new("who");
+    let opts = FileOptions { dir: dir.0.clone(), chunk_bytes: 64 * 1024, zstd_level: 3 };
+    let mut f = RunFile::create(&opts, &info(), 1_800_000_000, 0).unwrap();
+    let mut enc = ChannelEncoder::new(80, 1);
+    let v = RecordItem::Verdict(Verdict {
+        cluster_id: 3,
+        query: "trash".into(),
+        likelihood: 0.8,
+        state: ChangeState::Changed,
+        prefilter_score: Some(0.55),
+        prefilter: "unknown".into(),
+        decided_by: "vlm".into(),
+        local_likelihood: Some(0.35),
+        vlm_votes: [4, 5],
+    });
+    let t = 1_800_000_000_000_000_000u64;
+    for m in enc.encode(&v, 0).unwrap() {
+        f.write(&m, t, t).unwrap();
+    }
+    let path = f.finish().unwrap();
+    let log = read_run(&path, &ReportOptions::default()).unwrap();
+    let c = &log.clusters[&("trash".to_owned(), 3)];
+    assert_eq!(c.state, State::Changed);
+    assert_eq!((c.decided_by.as_str(), c.prefilter.as_str()), ("vlm", "unknown"));
+    assert_eq!((c.local_likelihood, c.vlm_votes), (Some(0.35), Some([4, 5])));
 }

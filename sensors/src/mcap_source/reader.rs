@@ -294,6 +294,12 @@ impl Recording {
                     match topic {
                         TF => {
                             let tf = fg::FrameTransform::decode(data).map_err(bad)?;
+                            // The keyframe's own camera pose (`world → camera`, or `odom →
+                            // camera` for an unregistered run); an alignment (`world → odom`)
+                            // is the agent's estimate, not input.
+                            if tf.child_frame_id != "camera" {
+                                continue;
+                            }
                             if let (Some(t), Some(r)) = (tf.translation, tf.rotation) {
                                 k.pose = Some(([t.x, t.y, t.z], [r.x, r.y, r.z, r.w]));
                             }

@@ -48,6 +48,9 @@ pub fn render(s: &Status, url: &str, seen: Option<f64>) -> String {
         None => "none".into(),
     };
     let _ = writeln!(o, "run       {run}");
+    for w in &s.warnings {
+        let _ = writeln!(o, "WARNING   {w}");
+    }
     if let Some(r) = &s.registration {
         let cm_deg = |m: Option<f64>, d: Option<f64>| match (m, d) {
             (Some(m), Some(d)) => format!("{:.1} cm / {d:.2}°", m * 100.0),
