@@ -264,3 +264,18 @@ impl Drop for Scratch {
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
+
+/// Starts a baseline run of `site`: frames that arrive while no run is active make no
+/// keyframes, detections or clusters, so a test that expects them starts a run first.
+pub fn start_baseline(client: &ControlClient, site: &str) {
+    let r = client.command(
+        &ipc_types::ControlRequest::StartRun {
+            kind: ipc_types::RunKind::Baseline,
+            site: site.into(),
+            baseline: None,
+            unregistered: false,
+        },
+        Duration::from_secs(5),
+    );
+    assert!(matches!(r, Ok(ipc_types::ControlResponse::Ok { .. })), "baseline of {site} not started: {r:?}");
+}

@@ -57,10 +57,19 @@ fn publish(prefix: &str, client: &ControlClient, source: &str) -> AgentStatus {
     })
 }
 
-/// Stops the active run; for a patrol waits until every cluster has its verdict.
+/// Stops the active run; for a baseline waits until its vocabulary is trained (CPU the next
+/// steps would otherwise share), for a patrol until every cluster has its verdict.
 fn stop(client: &ControlClient, patrol: bool) -> Vec<ClusterStatus> {
+    let vocabularies = |s: &AgentStatus| {
+        s.counter("registration_vocabularies_saved") + s.counter("registration_vocabularies_failed")
+    };
+    let before = client.status(Duration::from_secs(2)).unwrap();
+    let baseline = before.run.as_ref().is_some_and(|r| r.kind == RunKind::Baseline && r.keyframes > 0);
     command(client, ControlRequest::StopRun);
     if !patrol {
+        if baseline {
+            status_when(client, Duration::from_secs(60), |s| vocabularies(s) > vocabularies(&before));
+        }
         return client.clusters(None, Duration::from_secs(2)).unwrap();
     }
     let mut last = Vec::new();
@@ -219,7 +228,7 @@ fn frames_between_runs_and_a_refused_start_change_no_run() {
     detector.signal(libc::SIGTERM);
     assert!(detector.wait_exit(Duration::from_secs(3)).is_some());
     agent.signal(libc::SIGTERM);
-    assert!(agent.wait_exit(Duration::from_secs(5)).is_some());
+    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
 }
 
 #[test]
@@ -236,7 +245,7 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
     assert!(s.counter("run_detections_fused") > 0, "{:?}", s.counters);
     stop(&client, false);
     agent.signal(libc::SIGTERM);
-    assert!(agent.wait_exit(Duration::from_secs(5)).is_some());
+    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
     drop(client);
 
     // Restarted on the same archive while the detector still holds query set v1.
@@ -254,7 +263,7 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
     let judged = stop(&client, true);
     assert!(!judged.is_empty());
     agent.signal(libc::SIGTERM);
-    assert!(agent.wait_exit(Duration::from_secs(5)).is_some());
+    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
     drop(client);
 
     // An agent with no saved query set (a new archive) while the detector answers v1: every
@@ -287,7 +296,7 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
     detector.signal(libc::SIGTERM);
     assert!(detector.wait_exit(Duration::from_secs(3)).is_some());
     agent.signal(libc::SIGTERM);
-    assert!(agent.wait_exit(Duration::from_secs(5)).is_some());
+    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
 }
 
 #[test]
@@ -332,5 +341,5 @@ fn a_detector_started_mid_stream_gets_the_object_table() {
     detector.signal(libc::SIGTERM);
     assert!(detector.wait_exit(Duration::from_secs(3)).is_some());
     agent.signal(libc::SIGTERM);
-    assert!(agent.wait_exit(Duration::from_secs(5)).is_some());
+    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
 }

@@ -48,6 +48,7 @@ fn added_objects_of_a_change_run_end_up_inside_clusters() {
         ControlResponse::Ok { .. } => {}
         other => panic!("{other:?}"),
     }
+    tests::start_baseline(&client, "office");
 
     let cfg = WorldConfig {
         env: Environment::Office,

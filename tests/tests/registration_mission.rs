@@ -19,10 +19,13 @@ use agent::geometry::{Pose, rotation_angle_between};
 use ipc_types::{AgentStatus, ClusterStatus, ControlRequest, ControlResponse, RunKind};
 use tests::{Proc, bin, free_port, publish_frames, start_agent, status_when, unique_prefix};
 
-/// Frames per run (the first part of the office lap), published at `FPS`: slow enough that
+/// Frames per run (the first part of the office lap), published at [`fps`]: slow enough that
 /// a loaded 2-core machine loses few frames, whose keyframes would make the runs differ.
 const FRAMES: u64 = 300;
-const FPS: &str = "15";
+/// `VIGIL_REGISTRATION_FPS` overrides it (to measure what registration drops at 30 fps).
+fn fps() -> String {
+    std::env::var("VIGIL_REGISTRATION_FPS").unwrap_or_else(|_| "15".into())
+}
 const QUERIES: [&str; 3] = ["small items", "electronics", "general clutter"];
 
 fn command(client: &ControlClient, r: ControlRequest) -> ControlResponse {
@@ -38,7 +41,7 @@ fn start(client: &ControlClient, kind: RunKind, unregistered: bool) {
 /// Publishes `FRAMES` frames of `source` and waits until they are fused.
 fn publish(prefix: &str, client: &ControlClient, source: &str, extra: &[&str]) -> AgentStatus {
     let before = client.status(Duration::from_secs(2)).unwrap();
-    let published = publish_frames(prefix, source, FRAMES, FPS, extra, Duration::from_secs(60));
+    let published = publish_frames(prefix, source, FRAMES, &fps(), extra, Duration::from_secs(60));
     assert_eq!(published, FRAMES);
     let kf0 = before.keyframes;
     let done0 = before.counter("join_joined") + before.counter("join_expired");

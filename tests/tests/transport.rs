@@ -57,6 +57,7 @@ fn frames_arrive_bit_exact_and_keyframes_follow_the_trajectory() {
     const FRAMES: u64 = 240;
     let prefix = unique_prefix("exact");
     let (mut agent, client) = start_agent(&prefix, &[]);
+    tests::start_baseline(&client, "lab");
 
     // Listen to the agent's keyframe notices like the detector would.
     let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Ipc>().unwrap();

@@ -309,9 +309,11 @@ impl Worker {
                     }
                 };
                 // Past the per-run bound of files on disk, a cluster the prefilter cannot decide
-                // still gets its evidence in memory: the VLM (and the run log) need it, and a
-                // cluster the VLM is never shown would wait for ever.
-                let vlm_needs = !(a.prefilter_confident && self.cfg.prefilter_skips_vlm);
+                // or finds new still gets its evidence in memory: the VLM and the run log need
+                // it (a cluster the VLM is never shown would wait for ever; a change reported
+                // without an image is no use to the analyst).
+                let vlm_needs = !(a.prefilter_confident && self.cfg.prefilter_skips_vlm)
+                    || a.decision == super::prefilter::Prefilter::New;
                 if written.1 >= self.cfg.max_evidence_clusters {
                     self.counters.evidence_skipped.fetch_add(a.pairs.len() as u64, Ordering::Relaxed);
                     if vlm_needs {
