@@ -8,6 +8,9 @@ info:
     127.0.0.1:7476). When `api.token_file` is set every request needs
     `Authorization: Bearer <token>` (401 otherwise); without a token the agent only binds a
     loopback address. Errors are JSON `{"error": kind, "message": text}`.
+    Site and run names are 1..=128 characters of
+    `[A-Za-z0-9_.-]`, not starting with `.`; query texts hold no control characters. Bodies
+    breaking either are refused with 400 and change nothing.
     A test (`openapi_matches_the_router` in agent/src/api/routes.rs) checks that the paths and methods below are
     exactly the agent's router table.
 servers:
@@ -45,6 +48,15 @@ paths:
         "409": { $ref: "#/components/responses/Error" }
         "413": { $ref: "#/components/responses/Error" }
         "503": { $ref: "#/components/responses/Error" }
+        "507":
+          description: Not started, nothing changed; the run archive's disk is full or out of budget.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  error: { type: string, enum: [insufficient_storage] }
+                  message: { type: string }
   /v1/runs/current/stop:
     post:
       summary: Stop the active run.
@@ -67,7 +79,7 @@ paths:
               type: object
               required: [queries]
               properties:
-                queries: { type: array, items: { type: string } }
+                queries: { type: array, items: { $ref: "#/components/schemas/QueryText" } }
       responses:
         "200":
           description: Set.
@@ -214,10 +226,21 @@ components:
       additionalProperties: false
       properties:
         kind: { type: string, enum: [baseline, patrol] }
-        site: { type: string, pattern: "^[A-Za-z0-9_.-]{1,128}$" }
-        queries: { type: array, items: { type: string } }
-        baseline: { type: string, nullable: true, description: Baseline run (patrol; default the latest). }
+        site: { $ref: "#/components/schemas/Name" }
+        queries: { type: array, items: { $ref: "#/components/schemas/QueryText" } }
+        baseline:
+          allOf: [{ $ref: "#/components/schemas/Name" }]
+          nullable: true
+          description: Baseline run (patrol; default the latest).
         unregistered: { type: boolean, default: false, description: "Patrol poses are not in the baseline's frame: relocalise and align the run first." }
+    Name:
+      type: string
+      description: A site or run name (ipc_types::validate_name).
+      pattern: "^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}$"
+    QueryText:
+      type: string
+      description: An open-vocabulary query, at most 64 UTF-8 bytes, no control characters (Unicode Cc).
+      pattern: "^[^\\u0000-\\u001F\\u007F-\\u009F]+$"
     CommandResult:
       type: object
       properties:

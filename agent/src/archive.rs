@@ -106,7 +106,7 @@ pub enum ArchiveError {
     #[error("not in the archive: {0}")]
     NotFound(String),
     /// A name would leave the archive directory.
-    #[error("invalid name {0:?}: only [A-Za-z0-9_.-] and not starting with '.'")]
+    #[error("invalid name {0:?}: 1..=128 characters of [A-Za-z0-9_.-], not starting with '.'")]
     BadName(String),
 }
 
@@ -114,13 +114,10 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> ArchiveError + '_ {
     move |source| ArchiveError::Io { path: path.to_owned(), source }
 }
 
-/// Checks a site or run name is one path component of safe characters.
+/// Checks a site or run name is one path component of safe characters (the one rule of
+/// [`ipc_types::validate_name`], which the control service and the API apply too).
 pub fn check_name(name: &str) -> Result<(), ArchiveError> {
-    let ok = !name.is_empty()
-        && name.len() <= 128
-        && !name.starts_with('.')
-        && name.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c));
-    if ok { Ok(()) } else { Err(ArchiveError::BadName(name.to_owned())) }
+    ipc_types::validate_name(name).map_err(|_| ArchiveError::BadName(name.to_owned()))
 }
 
 /// What a run's `run.json` says.

@@ -67,11 +67,8 @@ impl RunRegistry {
         baseline: Option<String>,
     ) -> Result<RunStatus, ControlError> {
         let site = site.trim();
-        if site.is_empty()
-            || site.len() > 128
-            || !site.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
-        {
-            return Err(ControlError::BadRequest("site must be 1..=128 characters of [A-Za-z0-9_.-]".into()));
+        if let Err(e) = ipc_types::validate_name(site) {
+            return Err(ControlError::BadRequest(format!("site {site:?}: {e}")));
         }
         if let Some(a) = &self.active {
             return Err(ControlError::Conflict(format!("run {} is active; stop it first", a.name)));

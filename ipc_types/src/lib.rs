@@ -15,6 +15,7 @@ pub mod detection;
 pub mod events;
 pub mod frame;
 pub mod keyframe;
+pub mod names;
 pub mod queries;
 pub mod services;
 pub mod text;
@@ -27,6 +28,7 @@ pub use detection::{DetectionHeader, MASK_FORMAT_U8_LIKELIHOOD};
 pub use events::{ChangeEvent, ChangeState};
 pub use frame::{COLOR_FORMAT_RGB8, DEPTH_FORMAT_U16, FrameHeader, FrameLayout};
 pub use keyframe::KeyframeNotice;
+pub use names::{MAX_NAME_LEN, NAME_PATTERN, NameError, validate_name};
 pub use queries::{MAX_QUERIES, MAX_QUERY_BYTES, QuerySet, QuerySetError};
 pub use services::{ServiceNameError, ServiceNames};
 

@@ -2,12 +2,13 @@
 //!
 //! Published on the `queries` service with history, so a detector that starts late still
 //! gets the current set. Fixed capacity: [`MAX_QUERIES`] texts of at most [`MAX_QUERY_BYTES`]
-//! UTF-8 bytes each.
+//! UTF-8 bytes each, none of them a control character (a query text ends up on operators'
+//! terminals and in detector prompts; NUL would also cut it short in the fixed buffer).
 
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::LAYOUT_VERSION;
-use crate::text::{decode_fixed, encode_fixed};
+use crate::text::{decode_fixed, encode_fixed, escape_char};
 
 /// Most queries active at once.
 pub const MAX_QUERIES: usize = 16;
@@ -29,6 +30,15 @@ pub enum QuerySetError {
     /// The same text twice.
     #[error("duplicate query {0:?}")]
     Duplicate(String),
+    /// A text holds a control character (Unicode category Cc: C0 with NUL, ESC and BEL, DEL,
+    /// C1).
+    #[error("query {query:?} holds the control character {code}; control characters are not allowed")]
+    Control {
+        /// The query text.
+        query: String,
+        /// The first control character in it, escaped: `\u{1b}`.
+        code: String,
+    },
 }
 
 /// The active query set, versioned.
@@ -61,7 +71,8 @@ impl Default for QuerySet {
 }
 
 impl QuerySet {
-    /// Builds a set from texts (trimmed), checking capacity, emptiness and duplicates.
+    /// Builds a set from texts (trimmed), checking capacity, emptiness, control characters and
+    /// duplicates.
     pub fn new<S: AsRef<str>>(version: u64, texts: &[S]) -> Result<Self, QuerySetError> {
         if texts.len() > MAX_QUERIES {
             return Err(QuerySetError::TooMany(texts.len()));
@@ -71,6 +82,9 @@ impl QuerySet {
             let t = t.as_ref().trim();
             if t.is_empty() {
                 return Err(QuerySetError::Empty);
+            }
+            if let Some(c) = t.chars().find(|c| c.is_control()) {
+                return Err(QuerySetError::Control { query: t.to_owned(), code: escape_char(c) });
             }
             if texts[..i].iter().any(|o| o.as_ref().trim() == t) {
                 return Err(QuerySetError::Duplicate(t.to_owned()));
@@ -119,6 +133,28 @@ mod tests {
         assert!(matches!(QuerySet::new(1, &[long]), Err(QuerySetError::TooLong(_))));
         let many: Vec<String> = (0..=MAX_QUERIES).map(|i| i.to_string()).collect();
         assert_eq!(QuerySet::new(1, &many), Err(QuerySetError::TooMany(MAX_QUERIES + 1)));
+    }
+
+    #[test]
+    fn rejects_control_characters() {
+        let hostile = "\u{1b}]0;PWNED\u{7}\u{1b}[2J";
+        for (text, code) in [
+            ("x\u{1b}]0;PWNED\u{7}\u{1b}[2J", "\\u{1b}"),
+            ("bell\u{7}", "\\u{7}"),
+            ("tr\0ash", "\\u{0}"),
+            ("del\u{7f}", "\\u{7f}"),
+            ("csi\u{9b}2J", "\\u{9b}"),
+            ("two\nlines", "\\u{a}"),
+            ("tab\there", "\\u{9}"),
+        ] {
+            let e = QuerySet::new(1, &["trash", text]).unwrap_err();
+            assert!(matches!(&e, QuerySetError::Control { code: c, .. } if c == code), "{text:?}: {e:?}");
+            let m = e.to_string();
+            assert!(m.contains(code) && !m.chars().any(char::is_control), "{m}");
+        }
+        assert!(QuerySet::new(1, &[hostile]).is_err());
+        // Printable non-ASCII is fine.
+        assert!(QuerySet::new(1, &["café", "Spülmaschine", "杯子"]).is_ok());
     }
 
     proptest! {

@@ -55,6 +55,29 @@ fn status_runs_and_queries() {
     assert!(err.contains("cannot reach the agent"), "{err}");
 }
 
+/// Terminal control sequences in a query are refused (400, before the mission sees them), and
+/// the CLI's error shows them escaped instead of writing them to the operator's terminal; a
+/// site named `.` is refused with 400 and leaves no run behind.
+#[test]
+fn control_characters_are_refused_and_never_printed() {
+    let prefix = unique_prefix("cli-escape");
+    let bind = format!("127.0.0.1:{}", free_port());
+    let url = format!("http://{bind}");
+    let (_agent, client) = start_agent(&prefix, &["--api-bind", &bind]);
+
+    let hostile = "\u{1b}]0;PWNED\u{7}\u{1b}[2J";
+    let (ok, out, err) = vigil(&url, &["queries", "trash", hostile]);
+    assert!(!ok, "a query with control characters was accepted: {out:?}");
+    assert!(err.contains("400") && err.contains("\\u{1b}"), "{err:?}");
+    assert!(!format!("{out}{err}").chars().any(|c| c.is_control() && c != '\n'), "{err:?}");
+    let s = client.status(Duration::from_secs(1)).unwrap();
+    assert_eq!(s.queries, (0, vec![]), "nothing was set");
+
+    let (ok, _, err) = vigil(&url, &["run", "start", "--baseline", "--site", "."]);
+    assert!(!ok && err.contains("400"), "{err}");
+    assert!(client.status(Duration::from_secs(1)).unwrap().run.is_none(), "no run was started");
+}
+
 #[test]
 fn api_without_token_refuses_a_public_address() {
     let prefix = unique_prefix("cli-public");

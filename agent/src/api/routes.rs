@@ -4,7 +4,9 @@
 //! Every request: bearer token first (when configured, 401 otherwise), then the path is split
 //! into percent-decoded segments — a segment that decodes to `.`, `..` or holds `/`, `\` or
 //! NUL is refused with 400 — then matched against the table (404 unknown path, 405 other
-//! method).
+//! method). Bodies naming a site or run follow [`ipc_types::validate_name`], query texts
+//! [`QuerySet::new`]'s rules: a request breaking them is refused with 400 here, before anything
+//! reaches the mission (a start with queries sets nothing when its site is refused).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -16,7 +18,9 @@ use hyper::body::Body;
 use hyper::header::{self, HeaderValue};
 use hyper::{Method, Request, Response, StatusCode};
 use ipc_types::control::MAX_CLUSTERS_PER_PAGE;
-use ipc_types::{AgentStatus, ClusterStatus, ControlError, ControlRequest, ControlResponse, RunStatus};
+use ipc_types::{
+    AgentStatus, ClusterStatus, ControlError, ControlRequest, ControlResponse, QuerySet, RunStatus,
+};
 use serde::Serialize;
 use tracing::warn;
 
@@ -266,7 +270,10 @@ where
         },
         "/v1/runs/current/stop" => command(s, ControlRequest::StopRun, StatusCode::OK).await,
         "/v1/queries" => match body_json::<_, model::SetQueries>(s, req).await {
-            Ok(b) => command(s, ControlRequest::SetQueries { texts: b.queries }, StatusCode::OK).await,
+            Ok(b) => match check_queries(&b.queries) {
+                Ok(()) => command(s, ControlRequest::SetQueries { texts: b.queries }, StatusCode::OK).await,
+                Err(r) => r,
+            },
             Err(r) => r,
         },
         "/v1/clusters" => clusters(s, &query).await,
@@ -336,7 +343,9 @@ fn refused(e: &ControlError) -> Resp {
         ControlError::BadRequest(m) => error(StatusCode::BAD_REQUEST, "bad_request", m),
         ControlError::Conflict(m) => error(StatusCode::CONFLICT, "conflict", m),
         ControlError::Internal(m) => error(StatusCode::INTERNAL_SERVER_ERROR, "internal", m),
-        ControlError::InsufficientStorage(m) => error(StatusCode::INSUFFICIENT_STORAGE, "insufficient_storage", m),
+        ControlError::InsufficientStorage(m) => {
+            error(StatusCode::INSUFFICIENT_STORAGE, "insufficient_storage", m)
+        }
     }
 }
 
@@ -381,7 +390,27 @@ async fn command(s: &Shared, request: ControlRequest, ok: StatusCode) -> Resp {
     }
 }
 
+/// 400 for a site or run name that breaks the name rule, saying which field and why.
+fn check_name(field: &str, name: &str) -> Result<(), Resp> {
+    ipc_types::validate_name(name)
+        .map_err(|e| error(StatusCode::BAD_REQUEST, "bad_request", &format!("{field} {name:?}: {e}")))
+}
+
+/// 400 for query texts the mission would refuse (control characters, duplicates, too many).
+fn check_queries(texts: &[String]) -> Result<(), Resp> {
+    QuerySet::new(0, texts)
+        .map(|_| ())
+        .map_err(|e| error(StatusCode::BAD_REQUEST, "bad_request", &e.to_string()))
+}
+
 async fn start_run(s: &Shared, b: model::StartRun) -> Resp {
+    // Everything is checked before anything is sent: a refused start changes nothing.
+    let checked = check_name("site", &b.site)
+        .and_then(|()| b.baseline.as_deref().map_or(Ok(()), |n| check_name("baseline", n)))
+        .and_then(|()| check_queries(&b.queries));
+    if let Err(r) = checked {
+        return r;
+    }
     if !b.queries.is_empty() {
         let set = command(s, ControlRequest::SetQueries { texts: b.queries }, StatusCode::OK).await;
         if !set.status().is_success() {
@@ -733,6 +762,15 @@ mod tests {
         }
     }
 
+    /// The OpenAPI `Name` pattern is the rule's own ([`ipc_types::NAME_PATTERN`]).
+    #[test]
+    fn openapi_states_the_name_rule() {
+        let text = include_str!("../../openapi.yaml");
+        let pattern = format!("pattern: \"{}\"", ipc_types::NAME_PATTERN);
+        assert!(text.contains(&pattern), "agent/openapi.yaml lacks {pattern}");
+        assert!(!text.contains("{1,128}"), "an older copy of the rule is left in agent/openapi.yaml");
+    }
+
     #[test]
     fn tokens_compare_whole() {
         assert!(token_matches(b"0123456789abcdef", b"0123456789abcdef"));
@@ -813,6 +851,22 @@ mod tests {
             assert_eq!(r.status(), StatusCode::BAD_REQUEST);
             let r = handle(&s, req("GET", "/v1/clusters?verdict=maybe", true, "")).await;
             assert_eq!(r.status(), StatusCode::BAD_REQUEST);
+            // Names and query texts are checked here, without asking the mission.
+            for (m, p, body, says) in [
+                ("POST", "/v1/runs", r#"{"kind":"baseline","site":"."}"#, "must not start with '.'"),
+                ("POST", "/v1/runs", r#"{"kind":"baseline","site":"a\u001bb"}"#, r"\u{1b}"),
+                ("POST", "/v1/runs", r#"{"kind":"patrol","site":"lab","baseline":"../x"}"#, "baseline"),
+                ("POST", "/v1/runs", r#"{"kind":"baseline","site":"lab","queries":["a\u0007"]}"#, r"\u{7}"),
+                ("PUT", "/v1/queries", r#"{"queries":["\u001b]0;PWNED\u0007\u001b[2J"]}"#, r"\u{1b}"),
+                ("PUT", "/v1/queries", r#"{"queries":["tr\u0000ash"]}"#, r"\u{0}"),
+            ] {
+                let r = handle(&s, req(m, p, true, body)).await;
+                assert_eq!(r.status(), StatusCode::BAD_REQUEST, "{body}");
+                let b = r.into_body().collect().await.unwrap().to_bytes();
+                let e: ApiErrorBody = serde_json::from_slice(&b).unwrap();
+                assert!(e.message.contains(says), "{body}: {e:?}");
+                assert!(!e.message.chars().any(char::is_control), "{body}: {e:?}");
+            }
         });
         std::fs::remove_dir_all(&dir).unwrap();
     }
