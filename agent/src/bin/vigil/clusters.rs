@@ -5,6 +5,7 @@ use agent::api::model::ClusterList;
 
 use crate::cli::ClustersArgs;
 use crate::http::{Api, segment};
+use crate::term::{self, esc};
 
 fn f(x: Option<f32>) -> String {
     x.map_or("-".into(), |v| format!("{v:.2}"))
@@ -25,11 +26,13 @@ pub fn run(api: &Api, args: ClustersArgs, json: bool) -> anyhow::Result<()> {
     };
     let list: ClusterList = api.get(&path)?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&list)?);
+        println!("{}", term::json(&list, true)?);
         return Ok(());
     }
     match &list.run {
-        Some(r) => println!("{} clusters of run {} ({:?}, site {})", list.total, r.name, r.kind, r.site),
+        Some(r) => {
+            println!("{} clusters of run {} ({:?}, site {})", list.total, esc(&r.name), r.kind, esc(&r.site));
+        }
         None => println!("{} clusters (no run yet)", list.total),
     }
     if list.clusters.is_empty() {
@@ -42,14 +45,14 @@ pub fn run(api: &Api, args: ClustersArgs, json: bool) -> anyhow::Result<()> {
     for c in &list.clusters {
         println!(
             "  {:<22} {:<16} {:>6} {:<10} {:>5} {:<9} {:>6} {:<9} {:.2} {:.2} {:.2}",
-            c.id,
-            c.query,
+            esc(&c.id),
+            esc(&c.query),
             c.voxels,
-            c.verdict,
+            esc(&c.verdict),
             f(c.likelihood),
-            c.decided_by,
+            esc(&c.decided_by),
             f(c.prefilter_score),
-            c.prefilter,
+            esc(&c.prefilter),
             c.centroid_m[0],
             c.centroid_m[1],
             c.centroid_m[2]

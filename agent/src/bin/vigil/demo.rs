@@ -21,6 +21,7 @@ use ipc_types::{ChangeState, ClusterStatus, ControlRequest, RunKind};
 use serde::Deserialize;
 
 use crate::cli::DemoArgs;
+use crate::term::{self, esc};
 
 /// With `--json` the human report goes to stderr and stdout carries only the cluster table.
 static JSON: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
@@ -329,13 +330,13 @@ pub fn run(args: DemoArgs, json: bool) -> anyhow::Result<()> {
         say!(
             "  {:>4} {:<16} {:>6} {:>9} {:>6} {:>6} {:<10} {:<10} {}",
             c.cluster_id,
-            c.query,
+            esc(&c.query),
             c.voxels,
-            c.prefilter,
+            esc(&c.prefilter),
             f(c.prefilter_score),
             f(c.likelihood),
             state_name(c.state),
-            c.decided_by,
+            esc(&c.decided_by),
             t.map_or("-".to_owned(), |o| format!("added {}", o.name))
         );
         rows.push(serde_json::json!({
@@ -387,7 +388,7 @@ pub fn run(args: DemoArgs, json: bool) -> anyhow::Result<()> {
         bail!("no cluster was verified");
     }
     if json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        println!("{}", term::json(&rows, true)?);
     }
     say!("demo ok");
     Ok(())

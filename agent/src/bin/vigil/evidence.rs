@@ -7,6 +7,7 @@ use reqwest::Method;
 
 use crate::cli::EvidenceArgs;
 use crate::http::{Api, segment};
+use crate::term::{self, esc};
 
 pub fn run(api: &Api, args: EvidenceArgs, json: bool) -> anyhow::Result<()> {
     let c: Cluster = api.get(&format!("/v1/clusters/{}", segment(&args.id)))?;
@@ -32,11 +33,11 @@ pub fn run(api: &Api, args: EvidenceArgs, json: bool) -> anyhow::Result<()> {
         std::fs::write(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
         written.push(serde_json::json!({ "name": e.name, "bytes": bytes.len(), "path": path }));
         if !json {
-            println!("{} ({} bytes)", path.display(), bytes.len());
+            println!("{} ({} bytes)", esc(&path.display().to_string()), bytes.len());
         }
     }
     if json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "cluster": c, "files": written }))?);
+        println!("{}", term::json(&serde_json::json!({ "cluster": c, "files": written }), true)?);
     }
     Ok(())
 }

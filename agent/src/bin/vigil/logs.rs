@@ -9,11 +9,17 @@ use agent::record::logs::{self, CheckReport};
 
 use crate::cli::{LogsAction, LogsArgs};
 use crate::http::Api;
+use crate::term::{self, esc};
 
 fn print(r: &CheckReport) {
     println!(
-        "  {} bytes, {} chunks, {} messages, {} schemas, {} channels, metadata {:?}",
-        r.file_bytes, r.chunks, r.messages, r.schemas, r.channels, r.metadata
+        "  {} bytes, {} chunks, {} messages, {} schemas, {} channels, metadata {}",
+        r.file_bytes,
+        r.chunks,
+        r.messages,
+        r.schemas,
+        r.channels,
+        esc(&format!("{:?}", r.metadata))
     );
     if let Some((a, b)) = r.log_time_ns {
         println!(
@@ -24,7 +30,7 @@ fn print(r: &CheckReport) {
         );
     }
     for (t, n) in &r.topics {
-        println!("  {t:<36} {n:>8}");
+        println!("  {:<36} {n:>8}", esc(t));
     }
     println!("  readable bytes {} of {}", r.valid_bytes, r.file_bytes);
 }
@@ -32,7 +38,7 @@ fn print(r: &CheckReport) {
 fn list(api: &Api, json: bool) -> anyhow::Result<()> {
     let l: LogList = api.get("/v1/logs")?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&l)?);
+        println!("{}", term::json(&l, true)?);
         return Ok(());
     }
     println!("{} run logs on {}", l.logs.len(), api.base());
@@ -44,7 +50,7 @@ fn list(api: &Api, json: bool) -> anyhow::Result<()> {
         } else {
             "unfinished (recoverable)"
         };
-        println!("  {:<48} {:>14} bytes  {state}", e.name, e.bytes);
+        println!("  {:<48} {:>14} bytes  {state}", esc(&e.name), e.bytes);
     }
     Ok(())
 }
@@ -56,12 +62,12 @@ pub fn run(api: impl Fn() -> anyhow::Result<Api>, args: LogsArgs, json: bool) ->
         LogsAction::Check { file } => {
             let r = logs::check(&file).with_context(|| format!("checking {}", file.display()))?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
+                println!("{}", term::json(&r, true)?);
             } else {
                 println!("{}: {}", file.display(), if r.ok() { "ok" } else { "NOT OK" });
                 print(&r);
                 if let Some(p) = &r.problem {
-                    println!("  problem: {p}");
+                    println!("  problem: {}", esc(p));
                     println!("  recover with: vigil logs recover {} -o OUT.mcap", file.display());
                 }
             }
@@ -77,10 +83,13 @@ pub fn run(api: impl Fn() -> anyhow::Result<Api>, args: LogsArgs, json: bool) ->
             if json {
                 println!(
                     "{}",
-                    serde_json::to_string_pretty(&serde_json::json!({
-                        "input": file, "output": output, "messages": r.messages, "chunks": r.chunks,
-                        "input_problem": r.problem, "output_check": out,
-                    }))?
+                    term::json(
+                        &serde_json::json!({
+                            "input": file, "output": output, "messages": r.messages, "chunks": r.chunks,
+                            "input_problem": r.problem, "output_check": out,
+                        }),
+                        true
+                    )?
                 );
             } else {
                 println!(
@@ -91,7 +100,7 @@ pub fn run(api: impl Fn() -> anyhow::Result<Api>, args: LogsArgs, json: bool) ->
                     output.display()
                 );
                 if let Some(p) = &r.problem {
-                    println!("  the input ended with: {p}");
+                    println!("  the input ended with: {}", esc(p));
                 }
             }
             if !out.ok() || out.messages != r.messages {

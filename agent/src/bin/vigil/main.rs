@@ -12,6 +12,7 @@ mod queries;
 mod report;
 mod run;
 mod status;
+mod term;
 
 use clap::Parser;
 
@@ -31,7 +32,8 @@ fn main() {
         cli::Command::Report(a) => report::run(a, json),
     };
     if let Err(e) = result {
-        eprintln!("vigil: error: {e:#}");
+        // Error chains carry the agent's messages and names: escaped like every other text.
+        eprintln!("vigil: error: {}", term::esc(&format!("{e:#}")));
         std::process::exit(1);
     }
 }

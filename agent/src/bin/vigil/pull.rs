@@ -17,13 +17,14 @@ use std::io::{IsTerminal, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use agent::api::files::sha256_file;
+use agent::api::files::{safe_name, sha256_file};
 use agent::api::model::{LogEntry, LogList, SHA256_HEADER};
 use anyhow::{Context, bail};
 use reqwest::{Method, StatusCode};
 use serde::Serialize;
 
 use crate::http::{Api, segment};
+use crate::term::{self, esc};
 
 /// The connection broke mid-transfer (retryable: the part file keeps what arrived).
 #[derive(Debug)]
@@ -231,12 +232,18 @@ async fn attempt(
 pub fn run(api: &Api, dir: &Path, names: &[String], retries: u32, json: bool) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let list: LogList = api.get("/v1/logs")?;
+    // A listed name becomes a local file name and is printed: only plain names of the
+    // characters the agent's recorder writes are pulled (never `../x`, never a control byte).
+    let (listed, odd): (Vec<&LogEntry>, Vec<&LogEntry>) = list.logs.iter().partition(|e| safe_name(&e.name));
+    for e in odd {
+        eprintln!("  {}: not a plain log file name; skipped", esc(&e.name));
+    }
     let wanted: Vec<&LogEntry> = if names.is_empty() {
-        list.logs.iter().collect()
+        listed
     } else {
         let mut w = Vec::new();
         for n in names {
-            let e = list.logs.iter().find(|e| &e.name == n);
+            let e = listed.iter().copied().find(|e| &e.name == n);
             let Some(e) = e else {
                 bail!("not found (404): the agent has no log {n:?} (see `vigil logs list`)")
             };
@@ -268,7 +275,7 @@ pub fn run(api: &Api, dir: &Path, names: &[String], retries: u32, json: bool) ->
             match api.rt.block_on(attempt(api, dir, e, json, &mut moved)) {
                 Ok(a) => break a,
                 Err(err) if err.is::<Cut>() && tries <= retries => {
-                    eprintln!("  {err:#}; resuming (retry {tries} of {retries})");
+                    eprintln!("  {}; resuming (retry {tries} of {retries})", esc(&format!("{err:#}")));
                     std::thread::sleep(Duration::from_secs(1));
                 }
                 Err(err) if err.is::<Cut>() => {
@@ -290,7 +297,7 @@ pub fn run(api: &Api, dir: &Path, names: &[String], retries: u32, json: bool) ->
         });
     }
     if json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "to": dir, "logs": out }))?);
+        println!("{}", term::json(&serde_json::json!({ "to": dir, "logs": out }), true)?);
     } else if out.is_empty() {
         println!("no run logs on the agent");
     }

@@ -5,13 +5,14 @@ use reqwest::Method;
 
 use crate::cli::QueriesArgs;
 use crate::http::Api;
+use crate::term::{self, esc};
 
 pub fn run(api: &Api, args: QueriesArgs, json: bool) -> anyhow::Result<()> {
     let r: CommandResult = api.call(Method::PUT, "/v1/queries", Some(&SetQueries { queries: args.texts }))?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        println!("{}", term::json(&r, true)?);
     } else {
-        println!("{}", r.message);
+        println!("{}", esc(&r.message));
     }
     Ok(())
 }

@@ -6,6 +6,7 @@ use anyhow::Context;
 use agent::report::{self, ReportOptions, Truth};
 
 use crate::cli::ReportArgs;
+use crate::term::{self, esc};
 
 pub fn run(args: ReportArgs, json: bool) -> anyhow::Result<()> {
     let truth = match &args.truth {
@@ -28,17 +29,21 @@ pub fn run(args: ReportArgs, json: bool) -> anyhow::Result<()> {
             "log_problem": log.check.problem, "clusters": log.clusters.len(), "page": page,
             "verdicts": log.clusters.values().collect::<Vec<_>>(),
         });
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        println!("{}", term::json(&summary, true)?);
         return Ok(());
     }
     println!("{} -> {} ({} bytes)", args.file.display(), args.output.display(), page.html.len());
     if let Some(p) = &log.check.problem {
-        println!("  the log is not finished: {p}; reported up to there");
+        println!("  the log is not finished: {}; reported up to there", esc(p));
     }
     for (q, n) in &page.counts {
         println!(
-            "  {q:<20} changed {:>3}  unchanged {:>3}  unverified {:>3}  undecided {:>3}",
-            n[0], n[1], n[2], n[3]
+            "  {:<20} changed {:>3}  unchanged {:>3}  unverified {:>3}  undecided {:>3}",
+            esc(q),
+            n[0],
+            n[1],
+            n[2],
+            n[3]
         );
     }
     println!("  images embedded {}, left out {}", page.images_embedded, page.images_omitted);

@@ -6,6 +6,7 @@ use reqwest::Method;
 
 use crate::cli::{RunAction, RunArgs};
 use crate::http::Api;
+use crate::term::{self, esc};
 
 pub fn run(api: &Api, args: RunArgs, json: bool) -> anyhow::Result<()> {
     let r: CommandResult = match args.action {
@@ -17,18 +18,18 @@ pub fn run(api: &Api, args: RunArgs, json: bool) -> anyhow::Result<()> {
         RunAction::Stop => api.call(Method::POST, "/v1/runs/current/stop", None::<&()>)?,
     };
     if json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        println!("{}", term::json(&r, true)?);
         return Ok(());
     }
-    println!("{}", r.message);
+    println!("{}", esc(&r.message));
     if let Some(r) = r.run {
         println!(
             "run {} (id {}) site {} {:?}{} keyframes {}",
-            r.name,
+            esc(&r.name),
             r.run_id,
-            r.site,
+            esc(&r.site),
             r.kind,
-            r.baseline.map_or(String::new(), |b| format!(" against {b}")),
+            r.baseline.map_or(String::new(), |b| format!(" against {}", esc(&b))),
             r.keyframes
         );
     }

@@ -1,6 +1,7 @@
 //! `vigil status [--watch [SECS]]`: the agent's status (`GET /v1/status`): run, rates, every
 //! bound with its fill, the VLM queue and link, disk use. `--watch` redraws it in place on a
 //! terminal (a new block per refresh otherwise) and adds the frame rate seen between refreshes.
+//! Every text from the agent is shown through [`esc`].
 
 use std::fmt::Write as _;
 use std::io::IsTerminal;
@@ -10,6 +11,7 @@ use agent::api::model::Status;
 
 use crate::cli::StatusArgs;
 use crate::http::Api;
+use crate::term::{self, esc};
 
 fn bytes(b: u64) -> String {
     const U: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
@@ -32,17 +34,20 @@ pub fn render(s: &Status, url: &str, seen: Option<f64>) -> String {
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "vigil-agent {}  prefix {}  up {:.0} s  api {url}",
-        s.version, s.service_prefix, s.uptime_s
+        "vigil-agent {}  prefix {}  up {:.0} s  api {}",
+        esc(&s.version),
+        esc(&s.service_prefix),
+        s.uptime_s,
+        esc(url)
     );
     let run = match &s.run {
         Some(r) => format!(
             "{} ({:?}, {}{}) site {}, {} keyframes",
-            r.name,
+            esc(&r.name),
             r.kind,
             if r.active { "active" } else { "stopped" },
-            r.baseline.as_ref().map_or(String::new(), |b| format!(", against {b}")),
-            r.site,
+            r.baseline.as_ref().map_or(String::new(), |b| format!(", against {}", esc(b))),
+            esc(&r.site),
             r.keyframes
         ),
         None => "none".into(),
@@ -69,7 +74,7 @@ pub fn render(s: &Status, url: &str, seen: Option<f64>) -> String {
         let _ = writeln!(
             o,
             "register  {}{}: {} of {} relocalised keyframes agree, rms {}, newest {}{transform}",
-            r.state,
+            esc(&r.state),
             if r.state == "stale" { " (the newest keyframes drift from the alignment)" } else { "" },
             r.inliers,
             r.pairs,
@@ -81,11 +86,19 @@ pub fn render(s: &Status, url: &str, seen: Option<f64>) -> String {
         o,
         "queries   v{}: {}",
         s.query_version,
-        if s.queries.is_empty() { "(none)".into() } else { s.queries.join(", ") }
+        if s.queries.is_empty() {
+            "(none)".into()
+        } else {
+            s.queries.iter().map(|q| esc(q)).collect::<Vec<_>>().join(", ")
+        }
     );
     let rejected: u64 = s.frames_rejected.iter().map(|c| c.count).sum();
-    let reasons: Vec<String> =
-        s.frames_rejected.iter().filter(|c| c.count > 0).map(|c| format!("{}={}", c.name, c.count)).collect();
+    let reasons: Vec<String> = s
+        .frames_rejected
+        .iter()
+        .filter(|c| c.count > 0)
+        .map(|c| format!("{}={}", esc(&c.name), c.count))
+        .collect();
     let _ = writeln!(
         o,
         "frames    received {}  accepted {}  rejected {}{}  lost {}",
@@ -159,7 +172,7 @@ pub fn render(s: &Status, url: &str, seen: Option<f64>) -> String {
         let _ = writeln!(
             o,
             "          {:<26} {:>12} / {:<12} {:>5.1}%  {} {}",
-            b.name,
+            esc(&b.name),
             b.len,
             b.capacity,
             100.0 * b.fill,
@@ -195,11 +208,7 @@ pub fn run(api: &Api, args: StatusArgs, json: bool) -> anyhow::Result<()> {
         prev = Some((now, s.frames_accepted));
         if json {
             // One document per refresh (a line each while watching).
-            if args.watch.is_some() {
-                println!("{}", serde_json::to_string(&s)?);
-            } else {
-                println!("{}", serde_json::to_string_pretty(&s)?);
-            }
+            println!("{}", term::json(&s, args.watch.is_none())?);
         } else {
             let screen = render(&s, api.base().as_str(), seen);
             if args.watch.is_some() && tty {
@@ -218,5 +227,68 @@ pub fn run(api: &Api, args: StatusArgs, json: bool) -> anyhow::Result<()> {
             }
             _ => return Ok(()),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use agent::api::model::{ApiCounters, DiskInfo};
+    use ipc_types::{AgentStatus, CounterEntry, QueueFill, RunKind, RunStatus};
+
+    /// A status whose every text holds terminal control sequences (an agent that let them
+    /// through, or a hostile one) renders with them escaped.
+    #[test]
+    fn agent_texts_are_rendered_escaped() {
+        let hostile = "\u{1b}]0;PWNED\u{7}\u{1b}[2J";
+        let st = AgentStatus {
+            version: format!("0.1{hostile}"),
+            service_prefix: format!("vigil/{hostile}"),
+            uptime_s: 1.0,
+            frames_received: 0,
+            frames_accepted: 0,
+            frames_rejected: vec![CounterEntry { name: format!("crc{hostile}"), count: 1 }],
+            frames_lost: 0,
+            streams_seen: 0,
+            keyframes: 0,
+            frame_rate_hz: 0.0,
+            keyframe_rate_hz: 0.0,
+            last_frame: None,
+            queries: (3, vec!["trash".into(), format!("x{hostile}"), "tr\0ash".into()]),
+            run: Some(RunStatus {
+                run_id: 1,
+                name: format!("lab{hostile}"),
+                site: format!("lab\u{202e}{hostile}"),
+                kind: RunKind::Patrol,
+                baseline: Some(format!("b{hostile}")),
+                active: true,
+                keyframes: 0,
+            }),
+            bounded: vec![QueueFill { name: format!("q{hostile}"), len: 1, capacity: 2, dropped: 0 }],
+            counters: Vec::new(),
+            fusion: Vec::new(),
+            clusters: Vec::new(),
+            clusters_total: 0,
+            registration: None,
+        };
+        let disk = DiskInfo {
+            record_dir: "/r".into(),
+            record_bytes: 0,
+            record_budget_bytes: 1,
+            record_fs_free_bytes: None,
+            data_dir: "/d".into(),
+            archive_bytes: None,
+            archive_budget_bytes: 1,
+            data_fs_free_bytes: None,
+        };
+        let status = Status::from_agent(st, disk, ApiCounters::default());
+        let screen = render(&status, "http://127.0.0.1:7476/", None);
+        assert!(!screen.chars().any(|c| c != '\n' && !term::printable(c)), "{screen:?}");
+        assert!(screen.contains("x\\u{1b}]0;PWNED\\u{7}\\u{1b}[2J"), "{screen}");
+        assert!(screen.contains("tr\\u{0}ash"), "{screen}");
+        assert!(screen.contains("lab\\u{202e}\\u{1b}"), "{screen}");
+        assert!(screen.contains("against b\\u{1b}"), "{screen}");
+        let json = term::json(&status, true).unwrap();
+        assert!(!json.chars().any(|c| c != '\n' && !term::printable(c)), "{json:?}");
     }
 }
