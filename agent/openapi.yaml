@@ -8,7 +8,10 @@ info:
     127.0.0.1:7476). When `api.token_file` is set every request needs
     `Authorization: Bearer <token>` (401 otherwise); without a token the agent only binds a
     loopback address. Errors are JSON `{"error": kind, "message": text}`.
-    Site and run names are 1..=128 characters of
+    Requests without the token are answered 401 and their connection is closed. A request's
+    headers must be complete within `api.header_read_timeout_s` and at most 64 KiB (431
+    beyond); connections still sending headers are bounded in total and per address (the
+    oldest is closed at a bound). Site and run names are 1..=128 characters of
     `[A-Za-z0-9_.-]`, not starting with `.`; query texts hold no control characters. Bodies
     breaking either are refused with 400 and change nothing.
     A test (`openapi_matches_the_router` in agent/src/api/routes.rs) checks that the paths and methods below are
@@ -340,6 +343,10 @@ components:
             busy: { type: integer }
             file_bytes_served: { type: integer }
             connections: { type: integer }
+            reading_headers: { type: integer, description: Connections sending a request's headers now (idle keep-alive included). }
+            shed: { type: integer, description: Connections closed unfinished at the bound on those sending headers. }
+            header_timeouts: { type: integer, description: Connections closed for not completing a request's headers in time. }
+            headers_too_large: { type: integer, description: Requests refused for headers over 64 KiB (431). }
     Cluster:
       type: object
       properties:

@@ -14,16 +14,19 @@
 //!
 //! Security and bounds: a bearer token read from `api.token_file`; with no token the API only
 //! serves a loopback address (else [`ApiError::NoToken`] and the agent refuses to start).
-//! Request bodies at most `api.max_body_bytes` (413), at most `api.max_connections`
-//! connections served at once (more wait in the kernel's accept backlog), request headers
-//! within `api.header_read_timeout_s`, at most `api.control_queue` control requests waiting
-//! (503 beyond), a bounded SHA-256 cache.
+//! Request bodies at most `api.max_body_bytes` (413), request heads at most 64 KiB (431) and
+//! complete within `api.header_read_timeout_s` (the connection is closed otherwise), at most
+//! `api.max_pending_connections` connections still sending headers (`api.max_pending_per_address`
+//! from one address; the oldest is shed at a bound, see [`admission`]), at most
+//! `api.max_connections` requests served at once (more wait their turn), at most
+//! `api.control_queue` control requests waiting (503 beyond), a bounded SHA-256 cache.
 //!
 //! Logs still being written (the recorder's open file) are listed with `writing: true` and
 //! refused with 409 on download: their size and checksum change under the reader, and a pull
 //! is only worth verifying against a finished file. Files a crash left unfinished are served
 //! (`finished: false`) so `vigil logs recover` can be run on them off the vehicle.
 
+pub mod admission;
 pub mod bridge;
 pub mod files;
 pub mod model;
@@ -45,6 +48,10 @@ use crate::record::RecordWatch;
 pub const DEFAULT_PORT: u16 = 7476;
 /// Default bind address: loopback only.
 pub const DEFAULT_BIND: &str = "127.0.0.1:7476";
+/// The kernel's queue of connections not accepted yet. std's 128 overflows under a flood of
+/// reconnecting clients, and each SYN dropped at the full queue costs a real client a
+/// retransmit (1 s, then 3 s); the server accepts at once, so a longer queue drains quickly.
+const ACCEPT_BACKLOG: libc::c_int = 1024;
 
 /// `[api]` section of the agent configuration.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -58,10 +65,17 @@ pub struct ApiConfig {
     pub token_file: Option<PathBuf>,
     /// Largest request body, bytes (413 beyond).
     pub max_body_bytes: u64,
-    /// Connections served at once; further ones wait in the accept backlog.
+    /// Requests served at once (from their complete headers until the answer is handed over);
+    /// further authenticated requests wait their turn.
     pub max_connections: usize,
-    /// Time a client gets to send a request's headers, seconds (idle keep-alive included).
+    /// Time a connection gets to send a request's headers, seconds (idle keep-alive included);
+    /// it is closed then.
     pub header_read_timeout_s: f64,
+    /// Connections still sending a request's headers at most (idle keep-alive included); at the
+    /// bound the oldest of the address holding the most is closed for a new one.
+    pub max_pending_connections: usize,
+    /// Of those, at most this many from one address (its oldest is closed for a new one).
+    pub max_pending_per_address: usize,
     /// Longest wait for the mission's answer to one control request, seconds.
     pub control_timeout_s: f64,
     /// Control requests waiting for the mission at most (503 beyond).
@@ -80,7 +94,9 @@ impl Default for ApiConfig {
             token_file: None,
             max_body_bytes: 64 * 1024,
             max_connections: 16,
-            header_read_timeout_s: 10.0,
+            header_read_timeout_s: 3.0,
+            max_pending_connections: 256,
+            max_pending_per_address: 64,
             control_timeout_s: 5.0,
             control_queue: 16,
             sha256_cache_entries: 64,
@@ -108,8 +124,14 @@ impl ApiConfig {
         if self.max_connections == 0 || self.max_connections > 1024 {
             return bad("api.max_connections must be in 1..=1024");
         }
-        if !(self.header_read_timeout_s > 0.0 && self.header_read_timeout_s <= 3600.0) {
-            return bad("api.header_read_timeout_s must be in (0, 3600]");
+        if !(self.header_read_timeout_s > 0.0 && self.header_read_timeout_s <= 60.0) {
+            return bad("api.header_read_timeout_s must be in (0, 60]");
+        }
+        if self.max_pending_connections == 0 || self.max_pending_connections > 4096 {
+            return bad("api.max_pending_connections must be in 1..=4096");
+        }
+        if self.max_pending_per_address == 0 || self.max_pending_per_address > self.max_pending_connections {
+            return bad("api.max_pending_per_address must be in 1..=api.max_pending_connections");
         }
         if !(self.control_timeout_s > 0.0 && self.control_timeout_s <= 600.0) {
             return bad("api.control_timeout_s must be in (0, 600]");
@@ -239,6 +261,14 @@ pub fn start(cfg: &ApiConfig, ctx: Context) -> Result<Option<ApiHandle>, ApiErro
     let addr = cfg.bind_addr()?;
     let token = cfg.token_file.as_deref().map(read_token).transpose()?;
     let listener = TcpListener::bind(addr).map_err(|source| ApiError::Bind { addr, source })?;
+    {
+        use std::os::fd::AsRawFd;
+        // SAFETY: listen(2) on the socket just bound and owned by `listener`; on a listening
+        // socket it only resizes the accept queue.
+        if unsafe { libc::listen(listener.as_raw_fd(), ACCEPT_BACKLOG) } != 0 {
+            warn!("HTTP API: cannot lengthen the accept queue: {}", std::io::Error::last_os_error());
+        }
+    }
     let bound = listener.local_addr().map_err(ApiError::Start)?;
     listener.set_nonblocking(true).map_err(ApiError::Start)?;
     let bridge = bridge::Bridge::spawn(
@@ -291,40 +321,144 @@ mod tests {
         assert!(matches!(bad.validate(), Err(ApiError::BadBind(_))));
     }
 
-    /// At most `max_connections` are served: a second client waits until the first is gone.
-    #[test]
-    fn connections_are_bounded() {
-        use std::io::{Read, Write};
-        let dir = std::env::temp_dir().join(format!("vigil-api-bound-{}", std::process::id()));
+    /// An API without a mission (the file routes answer) on a free loopback port, over a
+    /// scratch folder.
+    fn test_api(tag: &str, cfg: ApiConfig) -> (ApiHandle, std::path::PathBuf) {
+        let dir = std::env::temp_dir().join(format!("vigil-api-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        let cfg = ApiConfig { bind: "127.0.0.1:0".into(), max_connections: 1, ..ApiConfig::default() };
         let ctx = Context {
-            service_prefix: format!("vigil/test-api-bound-{}", std::process::id()),
+            service_prefix: format!("vigil/test-api-{tag}-{}", std::process::id()),
             data_dir: dir.clone(),
             record_dir: dir.clone(),
             record: None,
             record_budget_bytes: 1,
             archive_budget_bytes: 1,
         };
-        let api = start(&cfg, ctx).unwrap().unwrap();
+        let cfg = ApiConfig { bind: "127.0.0.1:0".into(), ..cfg };
+        (start(&cfg, ctx).unwrap().unwrap(), dir)
+    }
+
+    const LIST: &[u8] = b"GET /v1/logs HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n";
+
+    /// Sends `request` on a new connection and reads the whole answer within `timeout`.
+    fn ask(addr: SocketAddr, request: &[u8], timeout: Duration) -> std::io::Result<String> {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(addr)?;
+        s.write_all(request)?;
+        s.set_read_timeout(Some(timeout))?;
+        let mut answer = String::new();
+        s.read_to_string(&mut answer)?;
+        Ok(answer)
+    }
+
+    /// How long until the agent closes `s` (reads return end of file or an error).
+    fn time_to_close(s: &mut std::net::TcpStream, limit: Duration) -> Option<Duration> {
+        use std::io::Read;
+        let t0 = std::time::Instant::now();
+        s.set_read_timeout(Some(limit)).unwrap();
+        let mut buf = [0u8; 4096];
+        loop {
+            match s.read(&mut buf) {
+                Ok(0) => return Some(t0.elapsed()),
+                Ok(_) => continue,
+                Err(e)
+                    if e.kind() == std::io::ErrorKind::WouldBlock
+                        || e.kind() == std::io::ErrorKind::TimedOut =>
+                {
+                    return None;
+                }
+                Err(_) => return Some(t0.elapsed()),
+            }
+        }
+    }
+
+    /// At most `max_connections` requests are served at once: a download the client does not
+    /// read holds the only turn and a second request waits until it is gone. Connections that
+    /// have not sent a request hold no turn.
+    #[test]
+    fn requests_served_are_bounded() {
+        use std::io::{Read, Write};
+        let (api, dir) = test_api("bound", ApiConfig { max_connections: 1, ..ApiConfig::default() });
         let addr = api.addr();
-        let get = |s: &mut std::net::TcpStream| {
-            s.write_all(b"GET /v1/logs HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").unwrap();
-        };
-        let idle = std::net::TcpStream::connect(addr).unwrap(); // holds the only permit
-        std::thread::sleep(std::time::Duration::from_millis(100));
-        let mut second = std::net::TcpStream::connect(addr).unwrap(); // in the backlog
-        get(&mut second);
-        second.set_read_timeout(Some(std::time::Duration::from_millis(400))).unwrap();
+        // Larger than every socket buffer on the way: the answer cannot be handed over unread.
+        std::fs::write(dir.join("big.mcap"), vec![7u8; 32 * 1024 * 1024]).unwrap();
+        let idle: Vec<_> = (0..4).map(|_| std::net::TcpStream::connect(addr).unwrap()).collect();
+        let answer = ask(addr, LIST, Duration::from_secs(5)).unwrap();
+        assert!(answer.starts_with("HTTP/1.1 200"), "idle connections hold no turn: {answer}");
+        drop(idle);
+
+        let mut download = std::net::TcpStream::connect(addr).unwrap();
+        download.write_all(b"GET /v1/logs/big.mcap HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+        let mut first = [0u8; 12];
+        download.read_exact(&mut first).unwrap();
+        assert_eq!(&first, b"HTTP/1.1 200");
+        let mut second = std::net::TcpStream::connect(addr).unwrap();
+        second.write_all(LIST).unwrap();
+        second.set_read_timeout(Some(Duration::from_millis(400))).unwrap();
         let mut buf = [0u8; 12];
         assert!(second.read(&mut buf).is_err(), "served beyond the bound");
-        drop(idle);
-        second.set_read_timeout(Some(std::time::Duration::from_secs(5))).unwrap();
+        drop(download);
+        second.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
         let mut answer = String::new();
         second.read_to_string(&mut answer).unwrap();
         assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
         drop(api);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A connection that does not complete its headers in time is closed, and so is an idle
+    /// keep-alive connection after its answer.
+    #[test]
+    fn unfinished_headers_are_closed_in_time() {
+        use std::io::{Read, Write};
+        let (api, dir) =
+            test_api("deadline", ApiConfig { header_read_timeout_s: 0.3, ..ApiConfig::default() });
+        let addr = api.addr();
+        let mut slow = std::net::TcpStream::connect(addr).unwrap();
+        slow.write_all(b"GET /v1/logs HTTP/1.1\r\nHo").unwrap();
+        let closed = time_to_close(&mut slow, Duration::from_secs(3));
+        assert!(closed.is_some_and(|t| t >= Duration::from_millis(250)), "closed after {closed:?}");
+
+        let mut kept = std::net::TcpStream::connect(addr).unwrap();
+        kept.write_all(b"GET /v1/logs HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+        let mut head = [0u8; 12];
+        kept.read_exact(&mut head).unwrap();
+        assert_eq!(&head, b"HTTP/1.1 200");
+        let closed = time_to_close(&mut kept, Duration::from_secs(3));
+        assert!(closed.is_some(), "an idle keep-alive connection stays open");
+        drop(api);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// At the per-address bound a new connection sheds that address's oldest unfinished one; a
+    /// request sent at once is answered however many unfinished ones came before it.
+    #[test]
+    fn the_oldest_unfinished_connection_is_shed() {
+        let cfg =
+            ApiConfig { max_pending_connections: 8, max_pending_per_address: 4, ..ApiConfig::default() };
+        let (api, dir) = test_api("shed", cfg);
+        let addr = api.addr();
+        let mut oldest = std::net::TcpStream::connect(addr).unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+        let rest: Vec<_> = (0..20).map(|_| std::net::TcpStream::connect(addr).unwrap()).collect();
+        let closed = time_to_close(&mut oldest, Duration::from_secs(2));
+        assert!(closed.is_some(), "the oldest unfinished connection is shed");
+        let answer = ask(addr, LIST, Duration::from_secs(5)).unwrap();
+        assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
+        drop(rest);
+        drop(api);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn pending_bounds_are_checked() {
+        let bad = ApiConfig { max_pending_per_address: 300, ..ApiConfig::default() };
+        assert!(matches!(bad.validate(), Err(ApiError::Invalid(_))));
+        let bad = ApiConfig { max_pending_connections: 0, ..ApiConfig::default() };
+        assert!(matches!(bad.validate(), Err(ApiError::Invalid(_))));
+        let bad = ApiConfig { header_read_timeout_s: 600.0, ..ApiConfig::default() };
+        assert!(matches!(bad.validate(), Err(ApiError::Invalid(_))));
     }
 
     #[test]

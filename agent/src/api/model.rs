@@ -133,6 +133,20 @@ pub struct ApiCounters {
     pub file_bytes_served: u64,
     /// Connections open now.
     pub connections: u64,
+    /// Connections sending a request's headers now (idle keep-alive included).
+    #[serde(default)]
+    pub reading_headers: u64,
+    /// Connections closed unfinished at the bound on those sending headers (the oldest of the
+    /// busiest address first).
+    #[serde(default)]
+    pub shed: u64,
+    /// Connections closed for not completing a request's headers within
+    /// `api.header_read_timeout_s`.
+    #[serde(default)]
+    pub header_timeouts: u64,
+    /// Requests refused for headers over 64 KiB (431).
+    #[serde(default)]
+    pub headers_too_large: u64,
 }
 
 /// `GET /v1/status`.

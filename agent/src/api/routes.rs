@@ -1,7 +1,8 @@
 //! The routes: [`ROUTES`] is the router (requests are matched against it and nothing else),
 //! `agent/openapi.yaml` documents it, and a test checks the two against each other.
 //!
-//! Every request: bearer token first (when configured, 401 otherwise), then the path is split
+//! Every request: bearer token first (when configured, 401 otherwise, and the connection is
+//! closed after the answer), then the path is split
 //! into percent-decoded segments — a segment that decodes to `.`, `..` or holds `/`, `\` or
 //! NUL is refused with 400 — then matched against the table (404 unknown path, 405 other
 //! method). Bodies naming a site or run follow [`ipc_types::validate_name`], query texts
@@ -67,6 +68,14 @@ pub struct Counters {
     pub file_bytes_served: Arc<AtomicU64>,
     /// Connections open.
     pub connections: AtomicU64,
+    /// Connections sending a request's headers now (idle keep-alive included).
+    pub reading_headers: AtomicU64,
+    /// Connections closed unfinished at the bound on those sending headers.
+    pub shed: AtomicU64,
+    /// Connections closed for not completing a request's headers in time.
+    pub header_timeouts: AtomicU64,
+    /// Requests refused for headers over the limit (431).
+    pub headers_too_large: AtomicU64,
 }
 
 /// State shared by every request.
@@ -92,7 +101,7 @@ impl Shared {
     }
 
     /// Logs a refused request, rate-limited per kind.
-    fn log_refusal(&self, kind: &'static str, path: &str) {
+    pub(super) fn log_refusal(&self, kind: &'static str, path: &str) {
         let mut r = self.refusals.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(suppressed) = r.check(kind, std::time::Instant::now()) {
             warn!(kind, path, suppressed, "API request refused");
@@ -109,6 +118,10 @@ impl Shared {
             busy: c.busy.load(Ordering::Relaxed),
             file_bytes_served: c.file_bytes_served.load(Ordering::Relaxed),
             connections: c.connections.load(Ordering::Relaxed),
+            reading_headers: c.reading_headers.load(Ordering::Relaxed),
+            shed: c.shed.load(Ordering::Relaxed),
+            header_timeouts: c.header_timeouts.load(Ordering::Relaxed),
+            headers_too_large: c.headers_too_large.load(Ordering::Relaxed),
         }
     }
 }
@@ -130,7 +143,8 @@ fn json<T: Serialize>(status: StatusCode, body: &T) -> Resp {
     }
 }
 
-fn error(status: StatusCode, kind: &str, message: &str) -> Resp {
+/// A JSON error answer.
+pub(super) fn error(status: StatusCode, kind: &str, message: &str) -> Resp {
     let body = ApiErrorBody { error: kind.to_owned(), message: message.to_owned() };
     let b = serde_json::to_vec(&body).unwrap_or_default();
     full(status, "application/json", b)
@@ -145,7 +159,8 @@ fn token_matches(given: &[u8], want: &[u8]) -> bool {
     diff == 0
 }
 
-fn authorized(s: &Shared, headers: &hyper::HeaderMap) -> bool {
+/// Whether the request carries the bearer token (or none is configured).
+pub(super) fn authorized(s: &Shared, headers: &hyper::HeaderMap) -> bool {
     let Some(want) = &s.token else { return true };
     let given = headers
         .get(header::AUTHORIZATION)
@@ -240,6 +255,8 @@ where
         s.log_refusal("unauthorized", req.uri().path());
         let mut r = error(StatusCode::UNAUTHORIZED, "unauthorized", "missing or wrong bearer token");
         r.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        // A client without the token does not get to keep a connection open.
+        r.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
         return r;
     }
     let (pattern, caps) = match route(req.method().as_str(), req.uri().path()) {
@@ -867,6 +884,8 @@ mod tests {
                 assert!(e.message.contains(says), "{body}: {e:?}");
                 assert!(!e.message.chars().any(char::is_control), "{body}: {e:?}");
             }
+            let r = handle(&s, req("GET", "/v1/status", false, "")).await;
+            assert_eq!(r.headers().get(header::CONNECTION).map(|v| v.as_bytes()), Some(&b"close"[..]));
         });
         std::fs::remove_dir_all(&dir).unwrap();
     }

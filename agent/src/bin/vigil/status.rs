@@ -192,6 +192,11 @@ pub fn render(s: &Status, url: &str, seen: Option<f64>) -> String {
         bytes(a.file_bytes_served),
         a.connections
     );
+    let _ = writeln!(
+        o,
+        "          {} sending headers; closed unfinished: {} shed, {} timed out; {} heads too large",
+        a.reading_headers, a.shed, a.header_timeouts, a.headers_too_large
+    );
     o
 }
 
