@@ -8,6 +8,12 @@ info:
     127.0.0.1:7476). When `api.token_file` is set every request needs
     `Authorization: Bearer <token>` (401 otherwise); without a token the agent only binds a
     loopback address. Errors are JSON `{"error": kind, "message": text}`.
+    Requests without the token are answered 401 and their connection is closed. A request's
+    headers must be complete within `api.header_read_timeout_s` and at most 64 KiB (431
+    beyond); connections still sending headers are bounded in total and per address (the
+    oldest is closed at a bound). Site and run names are 1..=128 characters of
+    `[A-Za-z0-9_.-]`, not starting with `.`; query texts hold no control characters. Bodies
+    breaking either are refused with 400 and change nothing.
     A test (`openapi_matches_the_router` in agent/src/api/routes.rs) checks that the paths and methods below are
     exactly the agent's router table.
 servers:
@@ -45,6 +51,15 @@ paths:
         "409": { $ref: "#/components/responses/Error" }
         "413": { $ref: "#/components/responses/Error" }
         "503": { $ref: "#/components/responses/Error" }
+        "507":
+          description: Not started, nothing changed; the run archive's disk is full or out of budget.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  error: { type: string, enum: [insufficient_storage] }
+                  message: { type: string }
   /v1/runs/current/stop:
     post:
       summary: Stop the active run.
@@ -67,7 +82,7 @@ paths:
               type: object
               required: [queries]
               properties:
-                queries: { type: array, items: { type: string } }
+                queries: { type: array, items: { $ref: "#/components/schemas/QueryText" } }
       responses:
         "200":
           description: Set.
@@ -214,10 +229,21 @@ components:
       additionalProperties: false
       properties:
         kind: { type: string, enum: [baseline, patrol] }
-        site: { type: string, pattern: "^[A-Za-z0-9_.-]{1,128}$" }
-        queries: { type: array, items: { type: string } }
-        baseline: { type: string, nullable: true, description: Baseline run (patrol; default the latest). }
+        site: { $ref: "#/components/schemas/Name" }
+        queries: { type: array, items: { $ref: "#/components/schemas/QueryText" } }
+        baseline:
+          allOf: [{ $ref: "#/components/schemas/Name" }]
+          nullable: true
+          description: Baseline run (patrol; default the latest).
         unregistered: { type: boolean, default: false, description: "Patrol poses are not in the baseline's frame: relocalise and align the run first." }
+    Name:
+      type: string
+      description: A site or run name (ipc_types::validate_name).
+      pattern: "^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}$"
+    QueryText:
+      type: string
+      description: An open-vocabulary query, at most 64 UTF-8 bytes, no control characters (Unicode Cc).
+      pattern: "^[^\\u0000-\\u001F\\u007F-\\u009F]+$"
     CommandResult:
       type: object
       properties:
@@ -321,6 +347,10 @@ components:
             busy: { type: integer }
             file_bytes_served: { type: integer }
             connections: { type: integer }
+            reading_headers: { type: integer, description: Connections sending a request's headers now (idle keep-alive included). }
+            shed: { type: integer, description: Connections closed unfinished at the bound on those sending headers. }
+            header_timeouts: { type: integer, description: Connections closed for not completing a request's headers in time. }
+            headers_too_large: { type: integer, description: Requests refused for headers over 64 KiB (431). }
     Cluster:
       type: object
       properties:

@@ -1,10 +1,13 @@
 //! The routes: [`ROUTES`] is the router (requests are matched against it and nothing else),
 //! `agent/openapi.yaml` documents it, and a test checks the two against each other.
 //!
-//! Every request: bearer token first (when configured, 401 otherwise), then the path is split
+//! Every request: bearer token first (when configured, 401 otherwise, and the connection is
+//! closed after the answer), then the path is split
 //! into percent-decoded segments — a segment that decodes to `.`, `..` or holds `/`, `\` or
 //! NUL is refused with 400 — then matched against the table (404 unknown path, 405 other
-//! method).
+//! method). Bodies naming a site or run follow [`ipc_types::validate_name`], query texts
+//! [`QuerySet::new`]'s rules: a request breaking them is refused with 400 here, before anything
+//! reaches the mission (a start with queries sets nothing when its site is refused).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -16,7 +19,9 @@ use hyper::body::Body;
 use hyper::header::{self, HeaderValue};
 use hyper::{Method, Request, Response, StatusCode};
 use ipc_types::control::MAX_CLUSTERS_PER_PAGE;
-use ipc_types::{AgentStatus, ClusterStatus, ControlError, ControlRequest, ControlResponse, RunStatus};
+use ipc_types::{
+    AgentStatus, ClusterStatus, ControlError, ControlRequest, ControlResponse, QuerySet, RunStatus,
+};
 use serde::Serialize;
 use tracing::warn;
 
@@ -63,6 +68,14 @@ pub struct Counters {
     pub file_bytes_served: Arc<AtomicU64>,
     /// Connections open.
     pub connections: AtomicU64,
+    /// Connections sending a request's headers now (idle keep-alive included).
+    pub reading_headers: AtomicU64,
+    /// Connections closed unfinished at the bound on those sending headers.
+    pub shed: AtomicU64,
+    /// Connections closed for not completing a request's headers in time.
+    pub header_timeouts: AtomicU64,
+    /// Requests refused for headers over the limit (431).
+    pub headers_too_large: AtomicU64,
 }
 
 /// State shared by every request.
@@ -88,7 +101,7 @@ impl Shared {
     }
 
     /// Logs a refused request, rate-limited per kind.
-    fn log_refusal(&self, kind: &'static str, path: &str) {
+    pub(super) fn log_refusal(&self, kind: &'static str, path: &str) {
         let mut r = self.refusals.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(suppressed) = r.check(kind, std::time::Instant::now()) {
             warn!(kind, path, suppressed, "API request refused");
@@ -105,6 +118,10 @@ impl Shared {
             busy: c.busy.load(Ordering::Relaxed),
             file_bytes_served: c.file_bytes_served.load(Ordering::Relaxed),
             connections: c.connections.load(Ordering::Relaxed),
+            reading_headers: c.reading_headers.load(Ordering::Relaxed),
+            shed: c.shed.load(Ordering::Relaxed),
+            header_timeouts: c.header_timeouts.load(Ordering::Relaxed),
+            headers_too_large: c.headers_too_large.load(Ordering::Relaxed),
         }
     }
 }
@@ -126,7 +143,8 @@ fn json<T: Serialize>(status: StatusCode, body: &T) -> Resp {
     }
 }
 
-fn error(status: StatusCode, kind: &str, message: &str) -> Resp {
+/// A JSON error answer.
+pub(super) fn error(status: StatusCode, kind: &str, message: &str) -> Resp {
     let body = ApiErrorBody { error: kind.to_owned(), message: message.to_owned() };
     let b = serde_json::to_vec(&body).unwrap_or_default();
     full(status, "application/json", b)
@@ -141,7 +159,8 @@ fn token_matches(given: &[u8], want: &[u8]) -> bool {
     diff == 0
 }
 
-fn authorized(s: &Shared, headers: &hyper::HeaderMap) -> bool {
+/// Whether the request carries the bearer token (or none is configured).
+pub(super) fn authorized(s: &Shared, headers: &hyper::HeaderMap) -> bool {
     let Some(want) = &s.token else { return true };
     let given = headers
         .get(header::AUTHORIZATION)
@@ -236,6 +255,8 @@ where
         s.log_refusal("unauthorized", req.uri().path());
         let mut r = error(StatusCode::UNAUTHORIZED, "unauthorized", "missing or wrong bearer token");
         r.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        // A client without the token does not get to keep a connection open.
+        r.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
         return r;
     }
     let (pattern, caps) = match route(req.method().as_str(), req.uri().path()) {
@@ -266,7 +287,10 @@ where
         },
         "/v1/runs/current/stop" => command(s, ControlRequest::StopRun, StatusCode::OK).await,
         "/v1/queries" => match body_json::<_, model::SetQueries>(s, req).await {
-            Ok(b) => command(s, ControlRequest::SetQueries { texts: b.queries }, StatusCode::OK).await,
+            Ok(b) => match check_queries(&b.queries) {
+                Ok(()) => command(s, ControlRequest::SetQueries { texts: b.queries }, StatusCode::OK).await,
+                Err(r) => r,
+            },
             Err(r) => r,
         },
         "/v1/clusters" => clusters(s, &query).await,
@@ -383,7 +407,27 @@ async fn command(s: &Shared, request: ControlRequest, ok: StatusCode) -> Resp {
     }
 }
 
+/// 400 for a site or run name that breaks the name rule, saying which field and why.
+fn check_name(field: &str, name: &str) -> Result<(), Resp> {
+    ipc_types::validate_name(name)
+        .map_err(|e| error(StatusCode::BAD_REQUEST, "bad_request", &format!("{field} {name:?}: {e}")))
+}
+
+/// 400 for query texts the mission would refuse (control characters, duplicates, too many).
+fn check_queries(texts: &[String]) -> Result<(), Resp> {
+    QuerySet::new(0, texts)
+        .map(|_| ())
+        .map_err(|e| error(StatusCode::BAD_REQUEST, "bad_request", &e.to_string()))
+}
+
 async fn start_run(s: &Shared, b: model::StartRun) -> Resp {
+    // Everything is checked before anything is sent: a refused start changes nothing.
+    let checked = check_name("site", &b.site)
+        .and_then(|()| b.baseline.as_deref().map_or(Ok(()), |n| check_name("baseline", n)))
+        .and_then(|()| check_queries(&b.queries));
+    if let Err(r) = checked {
+        return r;
+    }
     if !b.queries.is_empty() {
         let set = command(s, ControlRequest::SetQueries { texts: b.queries }, StatusCode::OK).await;
         if !set.status().is_success() {
@@ -735,6 +779,15 @@ mod tests {
         }
     }
 
+    /// The OpenAPI `Name` pattern is the rule's own ([`ipc_types::NAME_PATTERN`]).
+    #[test]
+    fn openapi_states_the_name_rule() {
+        let text = include_str!("../../openapi.yaml");
+        let pattern = format!("pattern: \"{}\"", ipc_types::NAME_PATTERN);
+        assert!(text.contains(&pattern), "agent/openapi.yaml lacks {pattern}");
+        assert!(!text.contains("{1,128}"), "an older copy of the rule is left in agent/openapi.yaml");
+    }
+
     #[test]
     fn tokens_compare_whole() {
         assert!(token_matches(b"0123456789abcdef", b"0123456789abcdef"));
@@ -815,6 +868,24 @@ mod tests {
             assert_eq!(r.status(), StatusCode::BAD_REQUEST);
             let r = handle(&s, req("GET", "/v1/clusters?verdict=maybe", true, "")).await;
             assert_eq!(r.status(), StatusCode::BAD_REQUEST);
+            // Names and query texts are checked here, without asking the mission.
+            for (m, p, body, says) in [
+                ("POST", "/v1/runs", r#"{"kind":"baseline","site":"."}"#, "must not start with '.'"),
+                ("POST", "/v1/runs", r#"{"kind":"baseline","site":"a\u001bb"}"#, r"\u{1b}"),
+                ("POST", "/v1/runs", r#"{"kind":"patrol","site":"lab","baseline":"../x"}"#, "baseline"),
+                ("POST", "/v1/runs", r#"{"kind":"baseline","site":"lab","queries":["a\u0007"]}"#, r"\u{7}"),
+                ("PUT", "/v1/queries", r#"{"queries":["\u001b]0;PWNED\u0007\u001b[2J"]}"#, r"\u{1b}"),
+                ("PUT", "/v1/queries", r#"{"queries":["tr\u0000ash"]}"#, r"\u{0}"),
+            ] {
+                let r = handle(&s, req(m, p, true, body)).await;
+                assert_eq!(r.status(), StatusCode::BAD_REQUEST, "{body}");
+                let b = r.into_body().collect().await.unwrap().to_bytes();
+                let e: ApiErrorBody = serde_json::from_slice(&b).unwrap();
+                assert!(e.message.contains(says), "{body}: {e:?}");
+                assert!(!e.message.chars().any(char::is_control), "{body}: {e:?}");
+            }
+            let r = handle(&s, req("GET", "/v1/status", false, "")).await;
+            assert_eq!(r.headers().get(header::CONNECTION).map(|v| v.as_bytes()), Some(&b"close"[..]));
         });
         std::fs::remove_dir_all(&dir).unwrap();
     }
