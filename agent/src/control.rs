@@ -66,7 +66,8 @@ impl RunRegistry {
         site: &str,
         baseline: Option<String>,
     ) -> Result<RunStatus, ControlError> {
-        let site = site.trim();
+        // The same rule as the API's, on the name exactly as sent (no trimming: " lab" is
+        // refused on both paths).
         if let Err(e) = ipc_types::validate_name(site) {
             return Err(ControlError::BadRequest(format!("site {site:?}: {e}")));
         }

@@ -54,7 +54,7 @@ pub fn render(s: &Status, url: &str, seen: Option<f64>) -> String {
     };
     let _ = writeln!(o, "run       {run}");
     for w in &s.warnings {
-        let _ = writeln!(o, "WARNING   {w}");
+        let _ = writeln!(o, "WARNING   {}", esc(w));
     }
     if let Some(r) = &s.registration {
         let cm_deg = |m: Option<f64>, d: Option<f64>| match (m, d) {
@@ -278,6 +278,7 @@ mod tests {
             clusters: Vec::new(),
             clusters_total: 0,
             registration: None,
+            warnings: vec![format!("run lab: every detection refused{hostile}")],
         };
         let disk = DiskInfo {
             record_dir: "/r".into(),
@@ -296,6 +297,7 @@ mod tests {
         assert!(screen.contains("tr\\u{0}ash"), "{screen}");
         assert!(screen.contains("lab\\u{202e}\\u{1b}"), "{screen}");
         assert!(screen.contains("against b\\u{1b}"), "{screen}");
+        assert!(screen.contains("WARNING   run lab: every detection refused\\u{1b}"), "{screen}");
         let json = term::json(&status, true).unwrap();
         assert!(!json.chars().any(|c| c != '\n' && !term::printable(c)), "{json:?}");
     }
