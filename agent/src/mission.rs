@@ -959,32 +959,10 @@ impl State {
                 vlm.release();
             }
             for r in vlm.poll() {
-                if r.status == crate::vlm::ClusterStatus::Evicted {
-                    // Pushed out of the full VLM queue: the local scorer decides, as without a VLM.
-                    let threshold = self.cfg.change.threshold;
-                    if let Some((v, changed)) =
-                        self.verdicts.decide_locally(r.run_id, &r.query, r.cluster_id, threshold)
-                    {
-                        self.vlm_evicted_local += 1;
-                        self.recorder.try_record(RecordItem::Verdict(record::Verdict::of(
-                            r.cluster_id,
-                            &r.query,
-                            &v,
-                        )));
-                        if changed && let Some(s) = self.fusion.hypothesis(&r.query, r.cluster_id) {
-                            self.events_out.push(change_event(
-                                r.run_id,
-                                &r.query,
-                                query_index(&r.query),
-                                &s,
-                                &v,
-                                stamp,
-                            ));
-                        }
-                    }
-                    continue;
-                }
-                if r.status != crate::vlm::ClusterStatus::Completed {
+                let threshold = self.cfg.change.threshold;
+                // Pushed out of the full VLM queue: the local scorer decides, as without a VLM.
+                let evicted = r.status == crate::vlm::ClusterStatus::Evicted;
+                if !evicted && r.status != crate::vlm::ClusterStatus::Completed {
                     debug!(cluster = r.cluster_id, status = ?r.status, "VLM job not completed: cluster stays unverified");
                     continue;
                 }
@@ -1000,13 +978,18 @@ impl State {
                         error: x.error.clone(),
                     })));
                 }
-                let threshold = self.cfg.change.threshold;
-                let Some((v, changed)) =
+                let decided = if evicted {
+                    let d = self.verdicts.decide_locally(r.run_id, &r.query, r.cluster_id, threshold);
+                    self.vlm_evicted_local += u64::from(d.is_some());
+                    d
+                } else {
                     self.verdicts.apply_vlm(r.run_id, &r.query, r.cluster_id, &r.answers, threshold)
-                else {
+                };
+                let Some((v, changed)) = decided else {
                     // Its cluster is gone (verdict evicted, or assessed by an agent process
-                    // before a restart): the exchange is recorded above, the answer counted.
-                    self.vlm_orphaned += 1;
+                    // before a restart), or it was decided meanwhile: the exchange is recorded
+                    // above, the answer counted.
+                    self.vlm_orphaned += u64::from(!evicted);
                     debug!(cluster = r.cluster_id, run = r.run_id, "VLM answer for a cluster no longer held");
                     continue;
                 };

@@ -279,3 +279,25 @@ pub fn start_baseline(client: &ControlClient, site: &str) {
     );
     assert!(matches!(r, Ok(ipc_types::ControlResponse::Ok { .. })), "baseline of {site} not started: {r:?}");
 }
+
+/// Runs `vigil-sensor` to the end ([`publish_frames`]: `frames` of `source` at `fps`, then
+/// `extra`) and waits until the agent has taken them all and (nearly: 95 %) every new
+/// keyframe's detection is joined or expired. Returns the status then.
+pub fn publish_and_join(
+    prefix: &str,
+    client: &ControlClient,
+    source: &str,
+    frames: u64,
+    fps: &str,
+    extra: &[&str],
+) -> AgentStatus {
+    let before = client.status(Duration::from_secs(2)).expect("status before publishing");
+    let published = publish_frames(prefix, source, frames, fps, extra, Duration::from_secs(60));
+    assert_eq!(published, frames, "the sensor published {published} of {frames} frames");
+    let kf0 = before.keyframes;
+    let done0 = before.counter("join_joined") + before.counter("join_expired");
+    status_when(client, Duration::from_secs(20), |s| {
+        s.frames_received >= before.frames_received + published
+            && s.counter("join_joined") + s.counter("join_expired") >= done0 + (s.keyframes - kf0) * 95 / 100
+    })
+}

@@ -46,15 +46,7 @@ fn start(client: &ControlClient, kind: RunKind) {
 /// Publishes `FRAMES` frames of `source`; waits until the agent has taken them and, in a run,
 /// until (nearly) every keyframe's detection is joined or expired.
 fn publish(prefix: &str, client: &ControlClient, source: &str) -> AgentStatus {
-    let before = client.status(Duration::from_secs(2)).unwrap();
-    let published = publish_frames(prefix, source, FRAMES, FPS, &[], Duration::from_secs(60));
-    assert_eq!(published, FRAMES);
-    let kf0 = before.keyframes;
-    let done0 = before.counter("join_joined") + before.counter("join_expired");
-    status_when(client, Duration::from_secs(20), |s| {
-        s.frames_received >= before.frames_received + published
-            && s.counter("join_joined") + s.counter("join_expired") >= done0 + (s.keyframes - kf0) * 95 / 100
-    })
+    tests::publish_and_join(prefix, client, source, FRAMES, FPS, &[])
 }
 
 /// Stops the active run; for a baseline waits until its vocabulary is trained (CPU the next
@@ -90,6 +82,14 @@ fn view(c: &[ClusterStatus]) -> Vec<(u64, String, u64, ChangeState, String)> {
         c.iter().map(|k| (k.cluster_id, k.query.clone(), k.voxels, k.state, k.prefilter.clone())).collect();
     v.sort_by(|a, b| (a.0, &a.1).cmp(&(b.0, &b.1)));
     v
+}
+
+/// Stops the detector and the agent (SIGTERM) and checks both exit.
+fn shut_down(mut detector: Proc, mut agent: Proc) {
+    detector.signal(libc::SIGTERM);
+    assert!(detector.wait_exit(Duration::from_secs(3)).is_some(), "the detector did not stop");
+    agent.signal(libc::SIGTERM);
+    assert!(agent.wait_exit(Duration::from_secs(20)).is_some(), "the agent did not stop");
 }
 
 /// A raw HTTP/1.1 request; returns the status code and the body.
@@ -157,8 +157,8 @@ fn frames_between_runs_and_a_refused_start_change_no_run() {
     let data_arg = data.to_string_lossy().into_owned();
     let port = free_port();
     let bind = format!("127.0.0.1:{port}");
-    let (mut agent, client) = start_agent(&prefix, &["--data-dir", &data_arg, "--api-bind", &bind]);
-    let mut detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
+    let (agent, client) = start_agent(&prefix, &["--data-dir", &data_arg, "--api-bind", &bind]);
+    let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
     set_queries(&client);
 
     start(&client, RunKind::Baseline);
@@ -225,10 +225,7 @@ fn frames_between_runs_and_a_refused_start_change_no_run() {
     start(&client, RunKind::Patrol);
     stop(&client, false);
 
-    detector.signal(libc::SIGTERM);
-    assert!(detector.wait_exit(Duration::from_secs(3)).is_some());
-    agent.signal(libc::SIGTERM);
-    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
+    shut_down(detector, agent);
 }
 
 #[test]
@@ -236,7 +233,7 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
     let prefix = unique_prefix("faults-restart");
     let scratch = Scratch::new("faults-restart");
     let data = scratch.join("data").to_string_lossy().into_owned();
-    let mut detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
+    let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
 
     let (mut agent, client) = start_agent(&prefix, &["--data-dir", &data]);
     set_queries(&client);
@@ -271,7 +268,7 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
     let fresh = scratch.join("fresh").to_string_lossy().into_owned();
     let port = free_port();
     let bind = format!("127.0.0.1:{port}");
-    let (mut agent, client) = start_agent(&prefix, &["--data-dir", &fresh, "--api-bind", &bind]);
+    let (agent, client) = start_agent(&prefix, &["--data-dir", &fresh, "--api-bind", &bind]);
     assert_eq!(client.status(Duration::from_secs(2)).unwrap().queries.0, 0);
     start(&client, RunKind::Baseline);
     publish_frames(&prefix, "world:office:baseline", FRAMES, FPS, &[], Duration::from_secs(60));
@@ -293,10 +290,7 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
     );
     stop(&client, false);
 
-    detector.signal(libc::SIGTERM);
-    assert!(detector.wait_exit(Duration::from_secs(3)).is_some());
-    agent.signal(libc::SIGTERM);
-    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
+    shut_down(detector, agent);
 }
 
 #[test]
@@ -304,7 +298,7 @@ fn a_detector_started_mid_stream_gets_the_object_table() {
     // The sensor publishes the simulation's object table once, at its start; a detector that
     // (re)starts while the sensor runs must still get it and answer the keyframes after that.
     let prefix = unique_prefix("faults-detector");
-    let (mut agent, client) = start_agent(&prefix, &[]);
+    let (agent, client) = start_agent(&prefix, &[]);
     set_queries(&client);
     start(&client, RunKind::Baseline);
     let frames = "240";
@@ -328,7 +322,7 @@ fn a_detector_started_mid_stream_gets_the_object_table() {
         (s.frames_received >= 60).then_some(s)
     });
     let before = started.expect("the sensor publishes").counter("run_detections_fused");
-    let mut detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
+    let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
     assert!(sensor.wait_exit(Duration::from_secs(40)).is_some_and(|e| e.success()));
     let s = status_when(&client, Duration::from_secs(10), |s| s.counter("run_detections_fused") > before + 5);
     assert!(
@@ -338,8 +332,5 @@ fn a_detector_started_mid_stream_gets_the_object_table() {
         s.counters
     );
     stop(&client, false);
-    detector.signal(libc::SIGTERM);
-    assert!(detector.wait_exit(Duration::from_secs(3)).is_some());
-    agent.signal(libc::SIGTERM);
-    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
+    shut_down(detector, agent);
 }

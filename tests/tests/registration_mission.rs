@@ -17,7 +17,7 @@ use agent::change::worker::EvidencePair;
 use agent::client::ControlClient;
 use agent::geometry::{Pose, rotation_angle_between};
 use ipc_types::{AgentStatus, ClusterStatus, ControlRequest, ControlResponse, RunKind};
-use tests::{Proc, bin, free_port, publish_frames, start_agent, status_when, unique_prefix};
+use tests::{Proc, bin, free_port, start_agent, status_when, unique_prefix};
 
 /// Frames per run (the first part of the office lap), published at [`fps`]: slow enough that
 /// a loaded 2-core machine loses few frames, whose keyframes would make the runs differ.
@@ -40,15 +40,7 @@ fn start(client: &ControlClient, kind: RunKind, unregistered: bool) {
 
 /// Publishes `FRAMES` frames of `source` and waits until they are fused.
 fn publish(prefix: &str, client: &ControlClient, source: &str, extra: &[&str]) -> AgentStatus {
-    let before = client.status(Duration::from_secs(2)).unwrap();
-    let published = publish_frames(prefix, source, FRAMES, &fps(), extra, Duration::from_secs(60));
-    assert_eq!(published, FRAMES);
-    let kf0 = before.keyframes;
-    let done0 = before.counter("join_joined") + before.counter("join_expired");
-    status_when(client, Duration::from_secs(20), |s| {
-        s.frames_received >= before.frames_received + published
-            && s.counter("join_joined") + s.counter("join_expired") >= done0 + (s.keyframes - kf0) * 95 / 100
-    })
+    tests::publish_and_join(prefix, client, source, FRAMES, &fps(), extra)
 }
 
 /// Per query: (voxels, centroid) of its clusters (for the log).
