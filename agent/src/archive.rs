@@ -289,7 +289,8 @@ fn run_dir(data_dir: &Path, site: &str, run: &str) -> PathBuf {
     data_dir.join("sites").join(site).join(run)
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ArchiveError> {
+/// Writes `bytes` to `path` atomically: a temporary file beside it, synced, then renamed.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ArchiveError> {
     let tmp = path.with_extension("tmp");
     {
         let mut f = fs::File::create(&tmp).map_err(io(&tmp))?;

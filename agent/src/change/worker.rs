@@ -235,13 +235,12 @@ fn describe(pair: &super::Pair, src: &Sources<'_>, image: Option<&Path>) -> Evid
     }
 }
 
-/// Writes the pairs of one cluster's evidence (temporary file, then rename).
-fn write_pairs(path: &Path, pairs: &[EvidencePair]) -> std::io::Result<()> {
-    let mut bytes = serde_json::to_vec_pretty(pairs).map_err(std::io::Error::other)?;
+/// Writes the pairs of one cluster's evidence (atomically, as the archive writes its files).
+fn write_pairs(path: &Path, pairs: &[EvidencePair]) -> Result<(), crate::archive::ArchiveError> {
+    let mut bytes = serde_json::to_vec_pretty(pairs)
+        .map_err(|e| crate::archive::ArchiveError::Format { path: path.to_owned(), detail: e.to_string() })?;
     bytes.push(b'\n');
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, &bytes)?;
-    std::fs::rename(&tmp, path)
+    crate::archive::write_atomic(path, &bytes)
 }
 
 impl Worker {
