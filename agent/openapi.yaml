@@ -365,6 +365,7 @@ components:
         prefilter: { type: string }
         prefilter_score: { type: number, nullable: true }
         vlm_votes: { type: array, items: { type: integer } }
+        reason: { type: string, description: "Why the verdict is unverified (e.g. awaiting the VLM); empty otherwise" }
         voxels: { type: integer }
         points: { type: integer }
         mean_likelihood: { type: number }

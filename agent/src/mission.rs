@@ -143,6 +143,8 @@ struct State {
     vlm_orphaned: u64,
     /// Clusters pushed out of the VLM queue and decided by the local scorer instead.
     vlm_evicted_local: u64,
+    /// Clusters the VLM answered none of the views of, decided by the local scorer.
+    vlm_unanswered_local: u64,
     /// Run log (MCAP); see the recording hooks at the end of this file.
     recorder: Recorder,
     /// A stopped patrol's log is still open for the verdicts its stop produces.
@@ -237,6 +239,7 @@ impl State {
             vlm,
             vlm_refused: 0,
             vlm_evicted_local: 0,
+            vlm_unanswered_local: 0,
             queries_save_failed: 0,
             detections_run: [0; 2],
             detection_last_refusal: None,
@@ -550,9 +553,12 @@ impl State {
                 ("vlm_server_reachable", u64::from(st.server_reachable)),
                 ("vlm_median_latency_ms", st.median_latency_ms.unwrap_or(0)),
                 ("vlm_in_flight", st.in_flight as u64),
+                ("vlm_jobs_replaced", st.replaced),
+                ("vlm_answers_superseded", st.superseded_answers),
                 ("vlm_answers_orphaned", self.vlm_orphaned),
                 ("vlm_refused_decided_locally", self.vlm_refused),
                 ("vlm_evicted_decided_locally", self.vlm_evicted_local),
+                ("vlm_unanswered_decided_locally", self.vlm_unanswered_local),
             ] {
                 counters.push(CounterEntry { name: name.into(), count: v });
             }
@@ -930,19 +936,23 @@ impl State {
                     }
                 }
             }
-            if let Some(v) = self.verdicts.apply(&o, &self.cfg.change, asked) {
-                self.recorder.try_record(RecordItem::Verdict(record::Verdict::of(
-                    o.summary.cluster_id,
-                    &o.query,
-                    &v,
-                )));
-                for jpeg in &o.evidence {
-                    self.recorder.try_record(RecordItem::EvidenceImage(Box::new(record::EvidenceImage {
-                        cluster_id: o.summary.cluster_id,
-                        query: o.query.clone(),
-                        jpeg: jpeg.clone(),
-                    })));
-                }
+            // Every assessment is recorded with its evidence (the log shows the latest one, as
+            // status does); an event goes out when the state changed.
+            let (v, changed) = self.verdicts.apply(&o, &self.cfg.change, asked);
+            self.recorder.try_record(RecordItem::Verdict(record::Verdict::of(
+                o.summary.cluster_id,
+                &o.query,
+                &v,
+                true,
+            )));
+            for jpeg in &o.evidence {
+                self.recorder.try_record(RecordItem::EvidenceImage(Box::new(record::EvidenceImage {
+                    cluster_id: o.summary.cluster_id,
+                    query: o.query.clone(),
+                    jpeg: jpeg.clone(),
+                })));
+            }
+            if changed {
                 self.events_out.push(change_event(
                     o.run_id,
                     &o.query,
@@ -983,7 +993,16 @@ impl State {
                     self.vlm_evicted_local += u64::from(d.is_some());
                     d
                 } else {
-                    self.verdicts.apply_vlm(r.run_id, &r.query, r.cluster_id, &r.answers, threshold)
+                    let d = self.verdicts.apply_vlm(r.run_id, &r.query, r.cluster_id, &r.answers, threshold);
+                    if let Some((v, _)) = &d
+                        && v.vlm_votes[1] == 0
+                    {
+                        self.vlm_unanswered_local += 1;
+                        let errors: Vec<&str> =
+                            r.exchanges.iter().filter_map(|x| x.error.as_deref()).collect();
+                        info!(cluster = r.cluster_id, query = %r.query, state = ?v.state, "the VLM answered none of the cluster's views, the local scorer decides: {errors:?}");
+                    }
+                    d
                 };
                 let Some((v, changed)) = decided else {
                     // Its cluster is gone (verdict evicted, or assessed by an agent process
@@ -997,6 +1016,7 @@ impl State {
                     r.cluster_id,
                     &r.query,
                     &v,
+                    false,
                 )));
                 if changed
                     && v.assessment.is_some()

@@ -9,7 +9,11 @@
 //! - nothing comparable (no baseline view, unreadable images) → `Unverified` — never dropped.
 //!
 //! With a VLM configured, clusters the prefilter is not confident about stay `Unverified`
-//! until the VLM answers; then likelihood = true votes ÷ answered views (`"vlm"`).
+//! until the VLM answers; then likelihood = true votes ÷ answered views (`"vlm"`). A VLM
+//! that answered none of a cluster's views (timeouts, error statuses, garbage after the
+//! retries) leaves the decision to the local scorer, as without a VLM (`"local"`): a
+//! configured VLM never leaves a cluster undecided. Every `Unverified` verdict says why
+//! ([`Verdict::reason`]).
 //!
 //! Bound: `capacity` verdicts; at the bound the oldest run's verdicts are forgotten first
 //! (counted). A cluster is re-assessed when it grew since its last assessment.
@@ -42,6 +46,8 @@ pub struct Verdict {
     pub decided_by: &'static str,
     /// VLM "new" votes and answered views.
     pub vlm_votes: [u32; 2],
+    /// Why the state is `Unverified` (awaiting the VLM, nothing comparable); empty otherwise.
+    pub reason: String,
     /// Voxels of the cluster when assessed.
     pub voxels_assessed: usize,
     /// Evidence files written for it.
@@ -115,13 +121,13 @@ impl VerdictTable {
         self.map.insert(key, v);
     }
 
-    /// Applies the change worker's outcome; returns the verdict when the state changed (an
-    /// event is due).
-    pub fn apply(&mut self, o: &Outcome, cfg: &ChangeConfig, vlm_asked: bool) -> Option<Verdict> {
+    /// Applies the change worker's outcome; returns the verdict and whether its state changed
+    /// (an event is due).
+    pub fn apply(&mut self, o: &Outcome, cfg: &ChangeConfig, vlm_asked: bool) -> (Verdict, bool) {
         let key = (o.run_id, o.query.clone(), o.summary.cluster_id);
         let before = self.map.get(&key).map(|v| v.state);
         let v = match &o.assessment {
-            Err(_) => Verdict {
+            Err(e) => Verdict {
                 state: ChangeState::Unverified,
                 likelihood: f32::NAN,
                 local_likelihood: f32::NAN,
@@ -130,11 +136,13 @@ impl VerdictTable {
                 prefilter_confident: false,
                 decided_by: "none",
                 vlm_votes: [0, 0],
+                reason: format!("not comparable with the baseline: {e}"),
                 voxels_assessed: o.summary.voxels,
                 evidence_files: Vec::new(),
                 assessment: None,
             },
             Ok(a) => {
+                let mut reason = String::new();
                 let (state, likelihood, by) = if a.prefilter_confident && cfg.prefilter_skips_vlm {
                     // A confident prefilter decides ("present" only with the photometric check
                     // agreeing that nothing changed).
@@ -143,6 +151,7 @@ impl VerdictTable {
                         if a.prefilter.score.is_finite() { a.prefilter.score } else { a.local_likelihood };
                     (if new { ChangeState::Changed } else { ChangeState::Unchanged }, l, "prefilter")
                 } else if vlm_asked {
+                    reason = AWAITING_VLM.to_owned();
                     (ChangeState::Unverified, f32::NAN, "none")
                 } else if a.local_likelihood.is_finite() {
                     let changed = a.local_likelihood >= cfg.threshold;
@@ -152,6 +161,7 @@ impl VerdictTable {
                         "local",
                     )
                 } else {
+                    reason = NOTHING_COMPARABLE.to_owned();
                     (ChangeState::Unverified, f32::NAN, "none")
                 };
                 Verdict {
@@ -163,6 +173,7 @@ impl VerdictTable {
                     prefilter_confident: a.prefilter_confident,
                     decided_by: by,
                     vlm_votes: [0, 0],
+                    reason,
                     voxels_assessed: o.summary.voxels,
                     evidence_files: o.evidence_files.clone(),
                     assessment: Some(a.clone()),
@@ -171,7 +182,7 @@ impl VerdictTable {
         };
         let changed = before != Some(v.state);
         self.insert(key, v.clone());
-        changed.then_some(v)
+        (v, changed)
     }
 
     /// Records the VLM's answers for a cluster; returns the updated verdict and whether its
@@ -191,13 +202,13 @@ impl VerdictTable {
         let before = v.state;
         v.vlm_votes = [yes, answered];
         if answered == 0 {
-            v.state = ChangeState::Unverified;
-            v.decided_by = "none";
-            v.likelihood = f32::NAN;
+            // Asked and not answered (the exchanges say why): the local scorer decides.
+            local_decision(v, threshold, "the VLM answered none of its views");
         } else {
             v.likelihood = yes as f32 / answered as f32;
             v.state = if v.likelihood >= threshold { ChangeState::Changed } else { ChangeState::Unchanged };
             v.decided_by = "vlm";
+            v.reason.clear();
         }
         Some((v.clone(), before != v.state))
     }
@@ -217,12 +228,7 @@ impl VerdictTable {
             return None;
         }
         let before = v.state;
-        if v.local_likelihood.is_finite() {
-            v.likelihood = v.local_likelihood;
-            v.state =
-                if v.local_likelihood >= threshold { ChangeState::Changed } else { ChangeState::Unchanged };
-            v.decided_by = "local";
-        }
+        local_decision(v, threshold, "pushed out of the full VLM queue");
         Some((v.clone(), before != v.state))
     }
 
@@ -236,7 +242,30 @@ impl VerdictTable {
             c.prefilter = prefilter_name(v.prefilter).to_owned();
             c.decided_by = v.decided_by.to_owned();
             c.vlm_votes = v.vlm_votes;
+            c.reason.clone_from(&v.reason);
         }
+    }
+}
+
+/// [`Verdict::reason`] of a cluster whose VLM job is queued or in flight.
+pub const AWAITING_VLM: &str = "awaiting the VLM";
+
+/// [`Verdict::reason`] of a cluster the local scorer could not score either.
+pub const NOTHING_COMPARABLE: &str = "nothing comparable with the baseline (no local likelihood)";
+
+/// The local scorer decides a cluster the VLM will not (`why`: what happened to its job);
+/// with no local likelihood it stays `Unverified`, saying both.
+fn local_decision(v: &mut Verdict, threshold: f32, why: &str) {
+    if v.local_likelihood.is_finite() {
+        v.likelihood = v.local_likelihood;
+        v.state = if v.local_likelihood >= threshold { ChangeState::Changed } else { ChangeState::Unchanged };
+        v.decided_by = "local";
+        v.reason.clear();
+    } else {
+        v.state = ChangeState::Unverified;
+        v.likelihood = f32::NAN;
+        v.decided_by = "none";
+        v.reason = format!("{why}; {NOTHING_COMPARABLE}");
     }
 }
 
@@ -316,21 +345,29 @@ mod tests {
     fn decisions_events_vlm_votes_and_the_bound() {
         let cfg = ChangeConfig::default();
         let mut t = VerdictTable::new(2);
-        let v = t.apply(&outcome(1, 20, Prefilter::New, 0.7), &cfg, false).unwrap();
-        assert_eq!((v.state, v.decided_by), (ChangeState::Changed, "prefilter"));
+        let (v, changed) = t.apply(&outcome(1, 20, Prefilter::New, 0.7), &cfg, false);
+        assert_eq!((v.state, v.decided_by, changed), (ChangeState::Changed, "prefilter", true));
         // Same state again: no new event.
-        assert!(t.apply(&outcome(1, 20, Prefilter::New, 0.7), &cfg, false).is_none());
-        let v = t.apply(&outcome(2, 20, Prefilter::Unknown, 0.2), &cfg, false).unwrap();
+        assert!(!t.apply(&outcome(1, 20, Prefilter::New, 0.7), &cfg, false).1);
+        let (v, _) = t.apply(&outcome(2, 20, Prefilter::Unknown, 0.2), &cfg, false);
         assert_eq!((v.state, v.decided_by), (ChangeState::Unchanged, "local"));
         // With a VLM configured an uncertain cluster waits for it, then the votes decide.
-        let v = t.apply(&outcome(2, 20, Prefilter::Unknown, 0.2), &cfg, true).unwrap();
-        assert_eq!(v.state, ChangeState::Unverified);
+        let (v, _) = t.apply(&outcome(2, 20, Prefilter::Unknown, 0.2), &cfg, true);
+        assert_eq!((v.state, v.reason.as_str()), (ChangeState::Unverified, AWAITING_VLM));
         let (v, changed) =
             t.apply_vlm(5, "trash", 2, &[Some(true), Some(true), None, Some(false)], 0.5).unwrap();
         assert!(changed);
         assert!(t.apply_vlm(5, "trash", 99, &[Some(true)], 0.5).is_none(), "unknown cluster");
         assert_eq!((v.state, v.vlm_votes, v.decided_by), (ChangeState::Changed, [2, 3], "vlm"));
         assert!((v.likelihood - 2.0 / 3.0).abs() < 1e-6);
+        // Asked again and no view answered (timeouts, 500s, garbage): the local scorer decides.
+        t.apply(&outcome(2, 20, Prefilter::Unknown, 0.2), &cfg, true);
+        let (v, _) = t.apply_vlm(5, "trash", 2, &[None, None], 0.5).unwrap();
+        assert_eq!((v.state, v.decided_by, v.vlm_votes), (ChangeState::Unchanged, "local", [0, 0]));
+        assert!(v.reason.is_empty());
+        t.apply(&outcome(2, 20, Prefilter::Unknown, 0.2), &cfg, true);
+        let (v, _) = t.apply_vlm(5, "trash", 2, &[Some(true), Some(true), None, Some(false)], 0.5).unwrap();
+        assert_eq!((v.state, v.decided_by), (ChangeState::Changed, "vlm"));
         assert!(t.needs_assessment(5, "trash", &summary(2, 30)));
         assert!(!t.needs_assessment(5, "trash", &summary(2, 22)));
         // A third cluster evicts the oldest verdict.

@@ -1,11 +1,15 @@
 //! The VLM clients and schedule against loopback servers that speak the exact Ollama and
-//! OpenAI wire formats (no model runs here; see `vlm_support`).
+//! OpenAI wire formats (no model runs here; see `tests/src/vlm_server.rs`, shared with the
+//! multi-process tests).
 //!
 //! Timing is only ever asserted as a lower bound (a rate limit can only make requests later
 //! under load, never earlier) or with generous waits, so these tests do not flake on a busy
 //! machine.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+// The loopback servers live with the multi-process harness (`tests::vlm_server`), which runs
+// them behind the real agent; this crate cannot depend on `tests` (it depends on `agent`).
+#[path = "../../tests/src/vlm_server.rs"]
 mod vlm_support;
 
 use std::path::PathBuf;
@@ -49,6 +53,11 @@ fn tmpdir(name: &str) -> PathBuf {
 
 fn job(run_id: u64, cluster_id: u64, priority: f64, views: Vec<Vec<u8>>) -> ClusterJob {
     ClusterJob { run_id, cluster_id, query: "chair".into(), priority, prompt: String::new(), views }
+}
+
+/// The folder of a persisted job of query "chair".
+fn job_folder(run_id: u64, cluster_id: u64) -> String {
+    format!("{run_id}-{:08x}-{cluster_id}", agent::vlm::query_id("chair"))
 }
 
 /// Polls until `n` results have come out, failing after `secs`.
@@ -332,10 +341,13 @@ fn pending_jobs_survive_a_scheduler_restart() {
         assert!(s.poll().is_empty());
         // Dropped with both jobs pending.
     }
-    for name in ["3-1/job.json", "3-1/view-0.jpg", "3-1/view-1.jpg", "3-2/job.json", "3-2/view-0.jpg"] {
-        assert!(dir.join(name).is_file(), "{name} on disk");
+    for (cluster, file) in
+        [(1, "job.json"), (1, "view-0.jpg"), (1, "view-1.jpg"), (2, "job.json"), (2, "view-0.jpg")]
+    {
+        let path = dir.join(job_folder(3, cluster)).join(file);
+        assert!(path.is_file(), "{} on disk", path.display());
     }
-    assert_eq!(std::fs::read(dir.join("3-1/view-1.jpg")).unwrap(), a[1]);
+    assert_eq!(std::fs::read(dir.join(job_folder(3, 1)).join("view-1.jpg")).unwrap(), a[1]);
 
     let server = Server::start_on(Protocol::OpenAi, port, vec![], Reply::ByImage);
     let s = Scheduler::new(&c).unwrap();
@@ -377,7 +389,7 @@ fn views_answered_before_a_restart_are_not_asked_again() {
         assert_eq!(s.stats().answered, 1);
     }
     let meta: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("5-1/job.json")).unwrap()).unwrap();
+        serde_json::from_slice(&std::fs::read(dir.join(job_folder(5, 1)).join("job.json")).unwrap()).unwrap();
     assert_eq!(meta["outcomes"][0]["answer"], json!(true));
     assert!(meta["outcomes"][1].is_null());
     drop(first);
@@ -401,11 +413,9 @@ fn the_queue_bound_evicts_the_lowest_priority_and_refuses_lower_ones() {
     let s = Scheduler::new(&c).unwrap();
     assert_eq!(s.submit(job(1, 1, 1.0, vec![jpeg(1, b'T')])), Ok(Admission::Queued));
     assert_eq!(s.submit(job(1, 2, 3.0, vec![jpeg(2, b'T')])), Ok(Admission::Queued));
-    assert_eq!(
-        s.submit(job(1, 2, 9.0, vec![jpeg(2, b'T')])),
-        Err(SubmitError::Duplicate { run_id: 1, cluster_id: 2 })
-    );
-    let evicted = agent::vlm::JobKey { run_id: 1, cluster_id: 1 };
+    // A newer assessment of cluster 2 (new evidence) replaces its held job.
+    assert_eq!(s.submit(job(1, 2, 9.0, vec![jpeg(5, b'F')])), Ok(Admission::Replaced));
+    let evicted = agent::vlm::JobKey::new(1, "chair", 1);
     assert_eq!(s.submit(job(1, 3, 2.0, vec![jpeg(3, b'F')])), Ok(Admission::QueuedEvicting(evicted)));
     assert_eq!(
         s.submit(job(1, 4, 0.5, vec![jpeg(4, b'T')])),
@@ -419,17 +429,31 @@ fn the_queue_bound_evicts_the_lowest_priority_and_refuses_lower_ones() {
     );
     assert!(out[0].exchanges.is_empty());
     let st = s.stats();
-    assert_eq!((st.queue_depth, st.held_back, st.evicted, st.refused), (2, 2, 1, 1));
+    assert_eq!((st.queue_depth, st.held_back, st.evicted, st.refused, st.replaced), (2, 2, 1, 1, 1));
 
     // Nothing is sent before the end of the run; then the higher priority goes first.
     std::thread::sleep(Duration::from_millis(200));
     assert_eq!(server.request_count(), 0);
     s.release();
     let r = results(&s, 2, 30);
-    assert_eq!((r[0].cluster_id, r[0].answers.clone()), (2, vec![Some(true)]));
+    assert_eq!((r[0].cluster_id, r[0].answers.clone()), (2, vec![Some(false)]), "the replacing views");
     assert_eq!((r[1].cluster_id, r[1].answers.clone()), (3, vec![Some(false)]));
     let order: Vec<Vec<u8>> = server.requests().iter().flat_map(|r| r.images()).collect();
-    assert_eq!(order, vec![jpeg(2, b'T'), jpeg(3, b'F')]);
+    assert_eq!(order, vec![jpeg(5, b'F'), jpeg(3, b'F')]);
+}
+
+#[test]
+fn clusters_of_two_queries_with_the_same_id_are_two_jobs() {
+    // Cluster ids are unique per query only: "chair" #4 and "lamp" #4 are different clusters.
+    let server = Server::start(Protocol::OpenAi, vec![], Reply::ByImage);
+    let s = Scheduler::new(&config(Provider::Openai, &server.url())).unwrap();
+    let lamp = ClusterJob { query: "lamp".into(), ..job(1, 4, 1.0, vec![jpeg(2, b'F')]) };
+    assert_eq!(s.submit(job(1, 4, 1.0, vec![jpeg(1, b'T')])), Ok(Admission::Queued));
+    assert_eq!(s.submit(lamp), Ok(Admission::Queued));
+    let mut r = results(&s, 2, 30);
+    r.sort_by(|a, b| a.query.cmp(&b.query));
+    let got: Vec<_> = r.iter().map(|r| (r.query.as_str(), r.cluster_id, r.answers.clone())).collect();
+    assert_eq!(got, [("chair", 4, vec![Some(true)]), ("lamp", 4, vec![Some(false)])]);
 }
 
 #[test]

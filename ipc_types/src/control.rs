@@ -202,6 +202,9 @@ pub struct ClusterStatus {
     pub decided_by: String,
     /// VLM views answered "new" and views answered at all.
     pub vlm_votes: [u32; 2],
+    /// Why `state` is `Unverified` (e.g. "awaiting the VLM", "nothing comparable with the
+    /// baseline ..."); empty for every other state.
+    pub reason: String,
 }
 
 /// Snapshot of the agent's counters and state.
@@ -401,6 +404,7 @@ mod tests {
                 prefilter: "new".into(),
                 decided_by: "vlm".into(),
                 vlm_votes: [4, 5],
+                reason: String::new(),
             }],
             clusters_total: 1,
             registration: None,

@@ -12,6 +12,8 @@ use std::time::{Duration, Instant};
 use agent::client::ControlClient;
 use ipc_types::AgentStatus;
 
+pub mod vlm_server;
+
 /// Folder of the workspace's binaries for the profile this test was built with
 /// (`target/<profile>/`, the parent of the test executable's `deps/`).
 pub fn bin_dir() -> PathBuf {

@@ -382,6 +382,8 @@ pub struct Cluster {
     pub prefilter_score: Option<f32>,
     /// VLM views answered "new", views answered.
     pub vlm_votes: [u32; 2],
+    /// Why the verdict is `unverified`; empty otherwise.
+    pub reason: String,
     /// Voxels.
     pub voxels: u64,
     /// Points.
@@ -417,6 +419,7 @@ impl From<&ClusterStatus> for Cluster {
             prefilter: c.prefilter.clone(),
             prefilter_score: finite(c.prefilter_score),
             vlm_votes: c.vlm_votes,
+            reason: c.reason.clone(),
             voxels: c.voxels,
             points: c.points,
             mean_likelihood: c.mean_likelihood,

@@ -332,6 +332,7 @@ impl FusionStage {
                 prefilter: String::new(),
                 decided_by: String::new(),
                 vlm_votes: [0, 0],
+                reason: String::new(),
             })
             .collect();
         let total = all.len() as u64;

@@ -141,7 +141,9 @@ impl JsonSchema {
                 "prefilter": {"type": "string", "enum": ["", "new", "present", "unknown"]},
                 "decided_by": {"type": "string", "enum": ["prefilter", "local", "vlm", "none"]},
                 "local_likelihood": {"type": ["number", "null"]},
-                "vlm_votes": {"type": "array", "items": int, "minItems": 2, "maxItems": 2}
+                "vlm_votes": {"type": "array", "items": int, "minItems": 2, "maxItems": 2},
+                "reason": string,
+                "new_assessment": {"type": "boolean"}
             }),
             JsonSchema::VlmExchange => json!({
                 "cluster_id": {"type": ["integer", "null"]}, "model": string, "url": string,

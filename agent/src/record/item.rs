@@ -153,11 +153,17 @@ pub struct Verdict {
     pub local_likelihood: Option<f32>,
     /// VLM votes: views answered "new", views answered.
     pub vlm_votes: [u32; 2],
+    /// Why the state is `Unverified`; empty otherwise.
+    pub reason: String,
+    /// This verdict is a new assessment of the cluster: the evidence images recorded after it
+    /// replace the earlier ones. `false` for a decision on the same assessment (the VLM's
+    /// answers, the local scorer after the VLM), whose evidence is the one recorded before.
+    pub new_assessment: bool,
 }
 
 impl Verdict {
-    /// The record of a verdict of the table.
-    pub fn of(cluster_id: u64, query: &str, v: &crate::verdicts::Verdict) -> Self {
+    /// The record of a verdict of the table; `new_assessment`: see [`Verdict::new_assessment`].
+    pub fn of(cluster_id: u64, query: &str, v: &crate::verdicts::Verdict, new_assessment: bool) -> Self {
         let finite = |x: f32| x.is_finite().then_some(x);
         Self {
             cluster_id,
@@ -173,6 +179,8 @@ impl Verdict {
             decided_by: v.decided_by.to_owned(),
             local_likelihood: finite(v.local_likelihood),
             vlm_votes: v.vlm_votes,
+            reason: v.reason.clone(),
+            new_assessment,
         }
     }
 }

@@ -106,6 +106,7 @@ fn cluster() -> ClusterStatus {
         prefilter: "new".into(),
         decided_by: "prefilter".into(),
         vlm_votes: [0, 0],
+        reason: String::new(),
     }
 }
 
@@ -142,6 +143,8 @@ fn a_run_is_written_finished_and_reads_back() {
         decided_by: "local".into(),
         local_likelihood: None,
         vlm_votes: [0, 0],
+        reason: String::new(),
+        new_assessment: true,
     }));
     let rgb: Vec<u8> = (0..32 * 24 * 3).map(|i| (i % 256) as u8).collect();
     let jpeg = channels::encode_jpeg(&rgb, 32, 24, 80).unwrap();
@@ -261,6 +264,8 @@ fn images_are_dropped_first_at_the_queue_bound() {
             decided_by: "local".into(),
             local_likelihood: None,
             vlm_votes: [0, 0],
+            reason: String::new(),
+            new_assessment: true,
         })
     ));
     assert!(recorder::tests_support::push(&inner, detection(2)));
@@ -382,6 +387,8 @@ fn a_stopped_run_keeps_its_file_for_post_run_verdicts_until_finished() {
         decided_by: "local".into(),
         local_likelihood: None,
         vlm_votes: [0, 0],
+        reason: String::new(),
+        new_assessment: true,
     }));
     rec.try_record(keyframe(2));
     rec.finish_run();
@@ -396,6 +403,8 @@ fn a_stopped_run_keeps_its_file_for_post_run_verdicts_until_finished() {
         decided_by: "local".into(),
         local_likelihood: None,
         vlm_votes: [0, 0],
+        reason: String::new(),
+        new_assessment: true,
     });
     wait_until(|| rec.stats().files_finished >= 1);
     rec.try_record(late);

@@ -166,6 +166,9 @@ fn card(out: &mut String, c: &Cluster, budget: &mut Budget, per_cluster: usize) 
     if let Some(p) = c.centroid_m {
         let _ = write!(out, "<span>centroid <b>{:.2}, {:.2}, {:.2} m</b></span>", p[0], p[1], p[2]);
     }
+    if !c.reason.is_empty() {
+        let _ = write!(out, "<span>why <b>{}</b></span>", esc(&c.reason));
+    }
     out.push_str("</div>");
     budget.images(out, c, per_cluster);
     out.push_str("</div>");

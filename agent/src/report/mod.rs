@@ -153,6 +153,8 @@ pub struct Cluster {
     pub vlm_votes: Option<[u32; 2]>,
     /// Who decided (`prefilter`, `local`, `vlm`; empty if unknown here).
     pub decided_by: String,
+    /// Why it is unverified (from its last verdict; empty otherwise or in older logs).
+    pub reason: String,
     /// Voxels.
     pub voxels: Option<u64>,
     /// Centroid, world metres.
@@ -305,6 +307,7 @@ impl Reader<'_> {
             local_likelihood: None,
             vlm_votes: None,
             decided_by: String::new(),
+            reason: String::new(),
             voxels: None,
             centroid_m: None,
             verdicts: 0,
@@ -391,7 +394,13 @@ impl Reader<'_> {
         if let (Some(a), Some(b)) = (v["vlm_votes"][0].as_u64(), v["vlm_votes"][1].as_u64()) {
             c.vlm_votes = Some([a as u32, b as u32]);
         }
-        // A new assessment: the evidence images that follow it replace the previous ones.
+        c.reason = v["reason"].as_str().unwrap_or_default().to_owned();
+        // A decision on the same assessment (the VLM's votes) keeps its evidence; a new
+        // assessment's images follow it and replace the previous ones (logs written before the
+        // field: every verdict was an assessment).
+        if !v["new_assessment"].as_bool().unwrap_or(true) {
+            return;
+        }
         let freed: u64 = c.images.iter().map(|i| i.len() as u64).sum();
         c.images.clear();
         c.images_seen = 0;

@@ -106,6 +106,8 @@ fn write_log(dir: &Path) -> PathBuf {
             decided_by: "vlm".into(),
             local_likelihood: Some(0.4),
             vlm_votes: [3, 5],
+            reason: String::new(),
+            new_assessment: true,
         })
     };
     let evidence = |id, query: &str, shade| {
@@ -129,6 +131,12 @@ fn write_log(dir: &Path) -> PathBuf {
     put(&mut f, enc.encode(&verdict(1, "trash", 0.8, ChangeState::Changed), 0).unwrap());
     put(&mut f, enc.encode(&evidence(1, "trash", 200), 0).unwrap());
     put(&mut f, enc.encode(&evidence(1, "trash", 210), 0).unwrap());
+    // The VLM decides trash #2 on the same assessment: its evidence stays.
+    let mut decision = verdict(2, "trash", 0.2, ChangeState::Unchanged);
+    if let RecordItem::Verdict(v) = &mut decision {
+        v.new_assessment = false;
+    }
+    put(&mut f, enc.encode(&decision, 0).unwrap());
     let mut bad = enc.encode(&verdict(5, "trash", 0.5, ChangeState::Changed), 0).unwrap();
     bad[0].data = b"{not json".to_vec();
     put(&mut f, bad);
@@ -165,6 +173,8 @@ fn reads_verdicts_status_and_evidence() {
     assert_eq!((t1.state, t1.verdicts, t1.images.len(), t1.images_seen), (State::Changed, 2, 2, 2));
     assert_eq!(t1.likelihood, Some(0.8));
     assert_eq!(t1.voxels, Some(41));
+    let t2 = &log.clusters[&("trash".to_owned(), 2)];
+    assert_eq!((t2.verdicts, t2.images.len()), (2, 3), "a VLM decision dropped the evidence it decided on");
     let s1 = &log.clusters[&("small items".to_owned(), 1)];
     assert_eq!((s1.state, s1.decided_by.as_str(), s1.vlm_votes), (State::Changed, "vlm", Some([3, 5])));
     assert_eq!(s1.prefilter_score, None, "null (NaN) in the status");
@@ -278,6 +288,8 @@ fn verdict_records_say_who_decided_without_a_status() {
         decided_by: "vlm".into(),
         local_likelihood: Some(0.35),
         vlm_votes: [4, 5],
+        reason: String::new(),
+        new_assessment: true,
     });
     let t = 1_800_000_000_000_000_000u64;
     for m in enc.encode(&v, 0).unwrap() {

@@ -8,13 +8,30 @@ pub const MAX_VIEWS_PER_JOB: usize = 64;
 /// Largest composed JPEG accepted for one view.
 pub const MAX_VIEW_BYTES: usize = 16 * 1024 * 1024;
 
-/// Identifies a job: one cluster of one run.
+/// Identifies a job: one cluster of one query's map in one run. Cluster ids are unique per
+/// query only, so the query is part of the key (as its CRC-32: the key stays `Copy`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 pub struct JobKey {
     /// The run the cluster belongs to.
     pub run_id: u64,
-    /// The cluster within the run.
+    /// [`query_id`] of the query the cluster answers (0 in jobs persisted before it was
+    /// part of the key: filled from the job's query when they are loaded).
+    #[serde(default)]
+    pub query_id: u32,
+    /// The cluster within the run's map of that query.
     pub cluster_id: u64,
+}
+
+impl JobKey {
+    /// The key of `cluster_id` of `query` in `run_id`.
+    pub fn new(run_id: u64, query: &str, cluster_id: u64) -> Self {
+        Self { run_id, query_id: query_id(query), cluster_id }
+    }
+}
+
+/// A query's id in [`JobKey`]: CRC-32 of its text.
+pub fn query_id(query: &str) -> u32 {
+    crc32fast::hash(query.as_bytes())
 }
 
 /// One cluster to verify: the same prompt asked once per composed view.
@@ -37,7 +54,7 @@ pub struct ClusterJob {
 impl ClusterJob {
     /// The job's key.
     pub fn key(&self) -> JobKey {
-        JobKey { run_id: self.run_id, cluster_id: self.cluster_id }
+        JobKey::new(self.run_id, &self.query, self.cluster_id)
     }
 }
 
@@ -130,14 +147,6 @@ pub enum SubmitError {
         /// The configured capacity.
         capacity: usize,
     },
-    /// A job with the same run and cluster is already held.
-    #[error("cluster {cluster_id} of run {run_id} is already queued")]
-    Duplicate {
-        /// The run.
-        run_id: u64,
-        /// The cluster.
-        cluster_id: u64,
-    },
     /// The job itself is malformed (no views, too many, an empty or oversized JPEG, a
     /// non-finite priority).
     #[error("invalid VLM job: {0}")]
@@ -155,6 +164,10 @@ pub enum Admission {
     /// Queued by evicting this lower-priority job; its [`ClusterResult`] with
     /// [`ClusterStatus::Evicted`] also comes out of `poll()`.
     QueuedEvicting(JobKey),
+    /// The cluster's held job was replaced by this one (a newer assessment with new
+    /// evidence): its views are asked afresh and the old job yields no result; answers to
+    /// requests of the old job still in flight are discarded.
+    Replaced,
 }
 
 /// Checks a job's shape.

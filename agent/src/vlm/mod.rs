@@ -59,7 +59,7 @@ pub mod schedule;
 
 pub use client::{Reply, VlmClient};
 pub use config::{AnswerFormat, ConfigError, Mode, PAPER_PROMPT, Provider, VlmConfig};
-pub use job::{Admission, ClusterJob, ClusterResult, ClusterStatus, Exchange, JobKey, SubmitError};
+pub use job::{Admission, ClusterJob, ClusterResult, ClusterStatus, Exchange, JobKey, SubmitError, query_id};
 pub use parse::{ParseError, parse_answer};
 pub use schedule::{Scheduler, SchedulerStats};
 

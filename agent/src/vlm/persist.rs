@@ -2,7 +2,7 @@
 //! restart.
 //!
 //! Layout under the configured directory, one folder per job:
-//! `<run_id>-<cluster_id>/view-<i>.jpg` (the composed JPEGs, written once) and `job.json`
+//! `<run_id>-<query_id as 8 hex digits>-<cluster_id>/view-<i>.jpg` (the composed JPEGs) and `job.json`
 //! (key, query, priority, prompt, the outcomes of views already asked). Every file is written
 //! to a temporary name, synced and renamed, and `job.json` last: a folder without `job.json`
 //! is an interrupted write and is removed at load. At most `queue_capacity` jobs are held in
@@ -76,7 +76,7 @@ impl Store {
     }
 
     fn job_dir(&self, key: JobKey) -> PathBuf {
-        self.dir.join(format!("{}-{}", key.run_id, key.cluster_id))
+        self.dir.join(folder_name(key))
     }
 
     /// Writes a job's JPEGs (when `views` is given) and then its `job.json`.
@@ -136,7 +136,15 @@ impl Store {
                 continue;
             }
             match load_one(&path) {
-                Ok(job) => jobs.push(job),
+                Ok(job) => {
+                    // A folder of the layout before the query was part of the key: renamed,
+                    // so that the schedule finds it again to update and remove it.
+                    let want = self.job_dir(job.meta.key);
+                    if path != want && !want.exists() && fs::rename(&path, &want).is_err() {
+                        tracing::warn!(dir = %path.display(), "cannot rename a persisted VLM job's folder");
+                    }
+                    jobs.push(job);
+                }
                 Err(reason) => {
                     errors += 1;
                     tracing::warn!(dir = %path.display(), %reason, "discarding an unreadable persisted VLM job");
@@ -153,12 +161,22 @@ impl Store {
 fn load_one(dir: &Path) -> Result<LoadedJob, String> {
     let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
     let bytes = fs::read(dir.join(META)).map_err(|e| format!("job.json: {e}"))?;
-    let meta: PersistedJob = serde_json::from_slice(&bytes).map_err(|e| format!("job.json: {e}"))?;
+    let mut meta: PersistedJob = serde_json::from_slice(&bytes).map_err(|e| format!("job.json: {e}"))?;
     if meta.version != FORMAT_VERSION {
         return Err(format!("job.json version {} (expected {FORMAT_VERSION})", meta.version));
     }
-    if name != format!("{}-{}", meta.key.run_id, meta.key.cluster_id) {
-        return Err(format!("folder name {name:?} does not match the key {:?}", meta.key));
+    // Written before the query was part of the key: `<run>-<cluster>`, no `query_id`.
+    let old_layout = meta.key.query_id == 0 && name == format!("{}-{}", meta.key.run_id, meta.key.cluster_id);
+    if old_layout {
+        meta.key.query_id = super::job::query_id(&meta.query);
+    }
+    if !old_layout
+        && (name != folder_name(meta.key) || meta.key.query_id != super::job::query_id(&meta.query))
+    {
+        return Err(format!(
+            "folder name {name:?} does not match the key {:?} of query {:?}",
+            meta.key, meta.query
+        ));
     }
     if meta.view_count == 0 || meta.view_count > MAX_VIEWS_PER_JOB || meta.outcomes.len() != meta.view_count {
         return Err(format!("{} views, {} outcomes", meta.view_count, meta.outcomes.len()));
@@ -176,6 +194,11 @@ fn load_one(dir: &Path) -> Result<LoadedJob, String> {
         views.push(fs::read(&path).map_err(|e| format!("view-{i}.jpg: {e}"))?);
     }
     Ok(LoadedJob { meta, views })
+}
+
+/// A job's folder name.
+fn folder_name(key: JobKey) -> String {
+    format!("{}-{:08x}-{}", key.run_id, key.query_id, key.cluster_id)
 }
 
 /// Writes `bytes` to `path` through a synced temporary file and a rename.
@@ -211,7 +234,7 @@ mod tests {
     fn meta(run: u64, cluster: u64, views: usize) -> PersistedJob {
         PersistedJob {
             version: FORMAT_VERSION,
-            key: JobKey { run_id: run, cluster_id: cluster },
+            key: JobKey::new(run, "chair", cluster),
             query: "chair".into(),
             priority: 1.5,
             prompt: "p".into(),
@@ -232,8 +255,25 @@ mod tests {
         assert_eq!(jobs.len(), 1);
         assert_eq!(jobs[0].meta, meta(7, 9, 2));
         assert_eq!(jobs[0].views, vec![vec![0xff, 0xd8, 1], vec![0xff, 0xd8, 2]]);
-        s.remove(JobKey { run_id: 7, cluster_id: 9 }).unwrap();
+        s.remove(JobKey::new(7, "chair", 9)).unwrap();
         assert!(s.load_all().0.is_empty());
+        let _ = fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn jobs_of_the_layout_before_the_query_key_load_and_move() {
+        let d = tmpdir("old");
+        let s = Store::open(&d).unwrap();
+        let mut json = serde_json::to_value(meta(7, 9, 1)).unwrap();
+        json["key"].as_object_mut().unwrap().remove("query_id");
+        fs::create_dir_all(d.join("7-9")).unwrap();
+        fs::write(d.join("7-9/view-0.jpg"), [0xff, 0xd8, 1]).unwrap();
+        fs::write(d.join("7-9/job.json"), serde_json::to_vec(&json).unwrap()).unwrap();
+        let (jobs, errors) = s.load_all();
+        assert_eq!((jobs.len(), errors), (1, 0));
+        assert_eq!(jobs[0].meta, meta(7, 9, 1), "query_id filled from the query");
+        s.remove(JobKey::new(7, "chair", 9)).unwrap();
+        assert_eq!(fs::read_dir(&d).unwrap().count(), 0, "the moved folder is the one removed");
         let _ = fs::remove_dir_all(&d);
     }
 

@@ -57,6 +57,10 @@ const LOG_INTERVAL: std::time::Duration = std::time::Duration::from_secs(10);
 pub struct SchedulerStats {
     /// Jobs held (queued or in progress).
     pub queue_depth: usize,
+    /// Held jobs replaced by a newer assessment of their cluster.
+    pub replaced: u64,
+    /// Answers that came back for a replaced job's views (discarded).
+    pub superseded_answers: u64,
     /// `queue_capacity`.
     pub queue_capacity: usize,
     /// Held jobs not yet released (`interval` / `end_of_run`).
@@ -123,6 +127,9 @@ struct Job {
     outcomes: Vec<Option<Exchange>>,
     in_flight: Vec<bool>,
     views_on_disk: bool,
+    /// Bumped when the job is replaced: answers to requests of an earlier generation are
+    /// discarded.
+    generation: u64,
 }
 
 impl Job {
@@ -186,6 +193,8 @@ struct Counters {
     refused: u64,
     reloaded: u64,
     persist_errors: u64,
+    replaced: u64,
+    superseded_answers: u64,
 }
 
 #[derive(Debug)]
@@ -239,6 +248,7 @@ type Write = (PersistedJob, Option<Vec<Arc<Vec<u8>>>>);
 /// One request handed from the picker to a task.
 struct Dispatch {
     key: JobKey,
+    generation: u64,
     view: usize,
     prompt: String,
     jpeg: Arc<Vec<u8>>,
@@ -305,11 +315,12 @@ impl Scheduler {
         Ok(Self { shared, worker: Some(worker), mode: config.mode, default_prompt: config.prompt.clone() })
     }
 
-    /// Queues a job (never waits on the network).
+    /// Queues a job (never waits on the network); a job for a cluster already held replaces
+    /// it ([`Admission::Replaced`]).
     ///
     /// # Errors
     /// [`SubmitError::QueueFull`] when the job is refused at the bound (mark the cluster
-    /// unverified), [`SubmitError::Duplicate`], [`SubmitError::Invalid`],
+    /// unverified), [`SubmitError::Invalid`],
     /// [`SubmitError::Stopped`].
     pub fn submit(&self, job: ClusterJob) -> Result<Admission, SubmitError> {
         check(&job)?;
@@ -317,9 +328,6 @@ impl Scheduler {
         let mut st = lock(&self.shared.state);
         if st.shutdown {
             return Err(SubmitError::Stopped);
-        }
-        if st.jobs.contains_key(&key) {
-            return Err(SubmitError::Duplicate { run_id: key.run_id, cluster_id: key.cluster_id });
         }
         let seq = st.next_seq;
         st.next_seq += 1;
@@ -335,7 +343,20 @@ impl Scheduler {
             outcomes: vec![None; n],
             in_flight: vec![false; n],
             views_on_disk: false,
+            generation: 0,
         };
+        if let Some(held) = st.jobs.get_mut(&key) {
+            // A newer assessment of the same cluster: its evidence replaces the held job's
+            // (answers about the old views would decide on evidence no one records any more).
+            let generation = held.generation + 1;
+            let released = held.released || new.released;
+            *held = Job { generation, released, seq: held.seq, ..new };
+            st.counters.replaced += 1;
+            st.mark_dirty(key);
+            drop(st);
+            self.shared.wake.notify_one();
+            return Ok(Admission::Replaced);
+        }
         let mut admission = Admission::Queued;
         if st.jobs.len() >= st.capacity {
             let victim =
@@ -452,6 +473,8 @@ impl Scheduler {
             refused: c.refused,
             reloaded: c.reloaded,
             persist_errors: c.persist_errors,
+            replaced: c.replaced,
+            superseded_answers: c.superseded_answers,
             server_reachable: st.reachable,
             last_latency_ms: st.last_latency_ms,
             median_latency_ms: sorted.get(sorted.len() / 2).copied(),
@@ -484,6 +507,7 @@ fn reload(store: &Store, st: &mut State) {
             outcomes: l.meta.outcomes,
             in_flight: vec![false; n],
             views_on_disk: true,
+            generation: 0,
         };
         st.next_seq = st.next_seq.max(job.seq + 1);
         st.counters.reloaded += 1;
@@ -610,7 +634,13 @@ fn pick(
         let Some(job) = st.jobs.get_mut(&key) else { break };
         let Some(view) = job.next_view() else { break };
         job.in_flight[view] = true;
-        out.push(Dispatch { key, view, prompt: job.prompt.clone(), jpeg: job.views[view].clone() });
+        out.push(Dispatch {
+            key,
+            generation: job.generation,
+            view,
+            prompt: job.prompt.clone(),
+            jpeg: job.views[view].clone(),
+        });
         st.in_flight += 1;
     }
     out
@@ -720,7 +750,7 @@ async fn ask_view(shared: Arc<Shared>, client: VlmClient, config: VlmConfig, d: 
                 tracing::debug!(url = %client.endpoint(), error = %e, ?pause, "VLM server away: backing off");
             }
             st.reachable = !e.is_unreachable();
-            if let Some(job) = st.jobs.get_mut(&d.key) {
+            if let Some(job) = st.jobs.get_mut(&d.key).filter(|j| j.generation == d.generation) {
                 job.in_flight[d.view] = false;
             }
             shared.wake.notify_one();
@@ -741,6 +771,12 @@ async fn ask_view(shared: Arc<Shared>, client: VlmClient, config: VlmConfig, d: 
         shared.wake.notify_one();
         return;
     };
+    if job.generation != d.generation {
+        // The job was replaced while this view was asked: the answer is about old evidence.
+        st.counters.superseded_answers += 1;
+        shared.wake.notify_one();
+        return;
+    }
     job.in_flight[d.view] = false;
     job.outcomes[d.view] = Some(exchange);
     let key = job.key;

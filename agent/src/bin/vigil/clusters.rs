@@ -57,6 +57,9 @@ pub fn run(api: &Api, args: ClustersArgs, json: bool) -> anyhow::Result<()> {
             c.centroid_m[1],
             c.centroid_m[2]
         );
+        if !c.reason.is_empty() {
+            println!("  {:<22} why: {}", "", esc(&c.reason));
+        }
     }
     Ok(())
 }

@@ -1,11 +1,14 @@
-//! Loopback VLM servers for the client and schedule tests.
+//! Loopback VLM servers: for the VLM client and schedule tests (`agent/tests/vlm.rs`
+//! includes this file) and behind the real agent in the multi-process tests.
 //!
 //! No model runs on the development machines or in CI, so the clients are tested against
 //! these: HTTP/1.1 servers on 127.0.0.1 written with plain tokio TCP that speak the exact
 //! Ollama `/api/chat` and OpenAI `/v1/chat/completions` request/response formats, record
-//! every request (path, headers, JSON body, arrival time), check the request shape the way
-//! the real servers do (400 otherwise), and misbehave on a script: error statuses, slow
-//! answers, dropped connections, garbage, disappearing and coming back on the same port.
+//! every request (path, headers, JSON body, arrival time, what was answered), check the
+//! request shape the way the real servers do (400 otherwise), answer from the composed image
+//! ([`Reply::Compare`]: is the inside of the blue box on the right different from the same
+//! place on the left?), and misbehave on a script: error statuses, slow answers, dropped or
+//! hung connections, garbage, disappearing and coming back on the same port.
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::VecDeque;
@@ -20,7 +23,9 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 /// Which wire format the server speaks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Protocol {
+    /// Ollama's `POST /api/chat`.
     Ollama,
+    /// OpenAI's `POST /v1/chat/completions`.
     OpenAi,
 }
 
@@ -40,40 +45,59 @@ pub enum Reply {
     Close,
     /// 200 with this raw body (not the protocol's JSON).
     RawBody(String),
+    /// 200 answering as a model would from the composed image (baseline left, current right,
+    /// blue box on the right): `true` when the inside of the box differs from the same place
+    /// on the left ([`compare_halves`]), in the paper's JSON; prose when there is no box.
+    Compare,
+    /// Read the request and keep the connection open without a byte of answer, until the
+    /// server stops (a hung server or a half-open TCP connection).
+    Hang,
 }
 
 /// One request as received.
 #[derive(Debug, Clone)]
 pub struct Recorded {
+    /// HTTP method.
     pub method: String,
+    /// Request target.
     pub path: String,
     /// Header names lower-cased.
     pub headers: Vec<(String, String)>,
+    /// The JSON body (`Null` when it was not JSON).
     pub body: Value,
+    /// Arrival time.
     pub at: Instant,
+    /// Status code sent (0: none — closed, hung, or the server stopped first).
+    pub status: u16,
+    /// The boolean the answer carried ([`Reply::Compare`] only; `None` for prose or others).
+    pub answer: Option<bool>,
+    /// How long the server waited before answering ([`Reply::Slow`]): a client whose timeout
+    /// is shorter never read the answer.
+    pub delayed: Duration,
 }
 
 impl Recorded {
+    /// A header's value (name lower-case).
     pub fn header(&self, name: &str) -> Option<&str> {
         self.headers.iter().find(|(n, _)| n == name).map(|(_, v)| v.as_str())
     }
 
     /// The JPEG bytes the request carried, decoded from base64 / the data URI.
     pub fn images(&self) -> Vec<Vec<u8>> {
+        self.try_images().unwrap_or_default()
+    }
+
+    /// [`images`](Self::images), `None` when the body does not carry them as the protocol says.
+    pub fn try_images(&self) -> Option<Vec<Vec<u8>>> {
         let b64 = base64::engine::general_purpose::STANDARD;
         let msg = &self.body["messages"][0];
         match &msg["content"] {
             Value::Array(parts) => parts
                 .iter()
                 .filter_map(|p| p["image_url"]["url"].as_str())
-                .map(|u| b64.decode(u.strip_prefix("data:image/jpeg;base64,").expect("data URI")).unwrap())
+                .map(|u| b64.decode(u.strip_prefix("data:image/jpeg;base64,")?).ok())
                 .collect(),
-            _ => msg["images"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|i| b64.decode(i.as_str().unwrap()).unwrap())
-                .collect(),
+            _ => msg["images"].as_array()?.iter().map(|i| b64.decode(i.as_str()?).ok()).collect(),
         }
     }
 }
@@ -85,7 +109,9 @@ struct Behaviour {
 
 /// A running loopback server; stops (closing every connection) when dropped.
 pub struct Server {
+    /// Where it listens.
     pub addr: SocketAddr,
+    /// What it speaks.
     pub protocol: Protocol,
     requests: Arc<Mutex<Vec<Recorded>>>,
     behaviour: Arc<Mutex<Behaviour>>,
@@ -142,12 +168,24 @@ impl Server {
         format!("http://{}", self.addr)
     }
 
+    /// Every request received so far, in arrival order.
     pub fn requests(&self) -> Vec<Recorded> {
         self.requests.lock().unwrap().clone()
     }
 
+    /// Requests received so far.
     pub fn request_count(&self) -> usize {
         self.requests.lock().unwrap().len()
+    }
+
+    /// Replies to the next requests, before the default (appended to what is left).
+    pub fn script(&self, replies: Vec<Reply>) {
+        self.behaviour.lock().unwrap().script.extend(replies);
+    }
+
+    /// The reply once the script has run out.
+    pub fn set_default(&self, reply: Reply) {
+        self.behaviour.lock().unwrap().default = reply;
     }
 
     /// Stops the server: the listener closes and open connections are dropped.
@@ -203,6 +241,71 @@ pub fn wait_for<T>(secs: u64, what: &str, mut f: impl FnMut() -> Option<T>) -> T
     }
 }
 
+/// Mean absolute difference (0..=255, grey levels) between the inside of the blue box on the
+/// right half of a composed view and the same pixels of the left half, or `None` when the
+/// right half has no blue box. The box's own pixels (and a margin for JPEG ringing) are left
+/// out. Only the inside of the box is compared, as the prompt asks.
+pub fn compare_halves(rgb: &[u8], width: u32, height: u32) -> Option<f64> {
+    let (w, h) = (width as usize, height as usize);
+    let half = w / 2;
+    if half == 0 || rgb.len() < w * h * 3 {
+        return None;
+    }
+    let px = |x: usize, y: usize| {
+        let i = (y * w + x) * 3;
+        (i32::from(rgb[i]), i32::from(rgb[i + 1]), i32::from(rgb[i + 2]))
+    };
+    let blue = |(r, g, b): (i32, i32, i32)| b >= 150 && r <= 110 && g <= 110 && b - r.max(g) >= 80;
+    let (mut u0, mut v0, mut u1, mut v1) = (usize::MAX, usize::MAX, 0, 0);
+    let mut n_blue = 0usize;
+    for y in 0..h {
+        for x in half..w {
+            if blue(px(x, y)) {
+                n_blue += 1;
+                (u0, v0, u1, v1) = (u0.min(x), v0.min(y), u1.max(x), v1.max(y));
+            }
+        }
+    }
+    if n_blue < 8 {
+        return None;
+    }
+    // Inside the 3-pixel border, with 2 pixels more against JPEG ringing.
+    let m = 5;
+    let (x0, x1, y0, y1) = (u0 + m, u1.saturating_sub(m), v0 + m, v1.saturating_sub(m));
+    let (x0, x1, y0, y1) = if x0 < x1 && y0 < y1 { (x0, x1, y0, y1) } else { (u0, u1, v0, v1) };
+    let grey = |(r, g, b): (i32, i32, i32)| f64::from(r * 299 + g * 587 + b * 114) / 1000.0;
+    let (mut sum, mut n) = (0.0, 0usize);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let right = px(x, y);
+            if blue(right) {
+                continue;
+            }
+            sum += (grey(right) - grey(px(x - half, y))).abs();
+            n += 1;
+        }
+    }
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// Grey-level difference above which [`Reply::Compare`] answers "new object".
+pub const COMPARE_THRESHOLD: f64 = 20.0;
+
+/// The answer text and its boolean for [`Reply::Compare`].
+fn compare_answer(rec: &Recorded) -> (String, Option<bool>) {
+    let decoded =
+        rec.try_images().and_then(|mut v| v.pop()).and_then(|jpeg| agent::codec::decode_jpeg(&jpeg).ok());
+    let Some((rgb, w, h)) = decoded else {
+        return ("The image could not be read.".into(), None);
+    };
+    match compare_halves(&rgb, w, h) {
+        // Answers as models do: the paper's Python-style JSON, sometimes in a code fence.
+        Some(d) if d > COMPARE_THRESHOLD => ("```json\n{\"is_new_object\": true}\n```".into(), Some(true)),
+        Some(_) => ("{'is_new_object': False}".into(), Some(false)),
+        None => ("I cannot find a blue box in the right image.".into(), None),
+    }
+}
+
 async fn handle(
     mut sock: tokio::net::TcpStream,
     protocol: Protocol,
@@ -212,19 +315,32 @@ async fn handle(
     let Some((method, path, headers, body)) = read_request(&mut sock).await else { return };
     let at = Instant::now();
     let json: Value = serde_json::from_slice(&body).unwrap_or(Value::Null);
-    let rec = Recorded { method, path, headers, body: json, at };
-    requests.lock().unwrap().push(rec.clone());
+    let rec =
+        Recorded { method, path, headers, body: json, at, status: 0, answer: None, delayed: Duration::ZERO };
+    let index = {
+        let mut r = requests.lock().unwrap();
+        r.push(rec.clone());
+        r.len() - 1
+    };
     let reply = {
         let mut b = behaviour.lock().unwrap();
         b.script.pop_front().unwrap_or_else(|| b.default.clone())
     };
     let mut reply = reply;
+    let mut delayed = Duration::ZERO;
     while let Reply::Slow(d, inner) = reply {
         tokio::time::sleep(d).await;
+        delayed += d;
         reply = *inner;
     }
+    let mut answer = None;
     let (status, body) = match reply {
         Reply::Close => return,
+        Reply::Hang => {
+            // Until the server stops (its runtime drops this task).
+            std::future::pending::<()>().await;
+            return;
+        }
         Reply::Status(s, b) => (s, b),
         Reply::RawBody(b) => (200, b),
         Reply::Answer(text) => respond(protocol, &rec).unwrap_or_else(|| (200, wrap(protocol, &rec, &text))),
@@ -238,14 +354,25 @@ async fn handle(
             };
             (200, wrap(protocol, &rec, &text))
         }),
+        Reply::Compare => respond(protocol, &rec).unwrap_or_else(|| {
+            let (text, a) = compare_answer(&rec);
+            answer = a;
+            (200, wrap(protocol, &rec, &text))
+        }),
         Reply::Slow(..) => unreachable!(),
     };
+    if let Some(r) = requests.lock().unwrap().get_mut(index) {
+        r.status = status;
+        r.answer = answer;
+        r.delayed = delayed;
+    }
     let reason = match status {
         200 => "OK",
         400 => "Bad Request",
         404 => "Not Found",
         429 => "Too Many Requests",
         500 => "Internal Server Error",
+        502 => "Bad Gateway",
         503 => "Service Unavailable",
         _ => "Status",
     };
