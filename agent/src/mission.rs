@@ -145,6 +145,10 @@ struct State {
     vlm_evicted_local: u64,
     /// Clusters the VLM answered none of the views of, decided by the local scorer.
     vlm_unanswered_local: u64,
+    /// Clusters decided from a reloaded VLM job after a restart.
+    vlm_late: u64,
+    /// Of those, lines not written to the run's late-verdicts file (full, I/O error).
+    vlm_late_not_written: u64,
     /// Run log (MCAP); see the recording hooks at the end of this file.
     recorder: Recorder,
     /// A stopped patrol's log is still open for the verdicts its stop produces.
@@ -240,6 +244,8 @@ impl State {
             vlm_refused: 0,
             vlm_evicted_local: 0,
             vlm_unanswered_local: 0,
+            vlm_late: 0,
+            vlm_late_not_written: 0,
             queries_save_failed: 0,
             detections_run: [0; 2],
             detection_last_refusal: None,
@@ -559,6 +565,8 @@ impl State {
                 ("vlm_refused_decided_locally", self.vlm_refused),
                 ("vlm_evicted_decided_locally", self.vlm_evicted_local),
                 ("vlm_unanswered_decided_locally", self.vlm_unanswered_local),
+                ("vlm_verdicts_after_restart", self.vlm_late),
+                ("vlm_late_verdicts_not_written", self.vlm_late_not_written),
             ] {
                 counters.push(CounterEntry { name: name.into(), count: v });
             }
@@ -917,6 +925,23 @@ impl State {
                 let priority = (1.0 + o.summary.voxels as f64).ln()
                     * f64::from(o.summary.mean_likelihood)
                     * (0.5 + uncertainty);
+                let finite = |x: f32| x.is_finite().then_some(x);
+                let context = crate::vlm::JobContext {
+                    run: self
+                        .runs
+                        .current_or_last()
+                        .filter(|r| r.run_id == o.run_id)
+                        .map(|r| r.name.clone())
+                        .unwrap_or_default(),
+                    query_index: query_index(&o.query),
+                    centroid_m: o.summary.centroid_m,
+                    min_m: o.summary.min_m,
+                    max_m: o.summary.max_m,
+                    voxels: o.summary.voxels as u64,
+                    local_likelihood: finite(a.local_likelihood),
+                    prefilter_score: finite(a.prefilter.score),
+                    prefilter: crate::verdicts::prefilter_name(a.decision).to_owned(),
+                };
                 let job = crate::vlm::ClusterJob {
                     run_id: o.run_id,
                     cluster_id: o.summary.cluster_id,
@@ -924,6 +949,7 @@ impl State {
                     priority,
                     prompt: String::new(),
                     views: o.evidence.clone(),
+                    context: Some(context),
                 };
                 match vlm.submit(job) {
                     Ok(_) => asked = true,
@@ -1005,9 +1031,14 @@ impl State {
                     d
                 };
                 let Some((v, changed)) = decided else {
-                    // Its cluster is gone (verdict evicted, or assessed by an agent process
-                    // before a restart), or it was decided meanwhile: the exchange is recorded
-                    // above, the answer counted.
+                    // Assessed by the agent process before a restart (its job came back from
+                    // disk): decided from the job's context, announced and written down.
+                    if !evicted && let Some(ctx) = &r.context {
+                        self.late_verdict(&r, ctx, threshold, stamp);
+                        continue;
+                    }
+                    // Its cluster is gone (verdict evicted), or it was decided meanwhile: the
+                    // exchange is recorded above, the answer counted.
                     self.vlm_orphaned += u64::from(!evicted);
                     debug!(cluster = r.cluster_id, run = r.run_id, "VLM answer for a cluster no longer held");
                     continue;
@@ -1046,6 +1077,53 @@ impl State {
             self.record_snapshot();
             self.recorder.finish_run();
         }
+    }
+
+    /// A VLM result for a cluster this process does not hold — assessed before a restart, its
+    /// job reloaded from disk: decided from the job's context (the votes, else the local
+    /// likelihood), published as a change event and appended to
+    /// `<record.dir>/<run>.late-verdicts.jsonl` (the run's log is closed), at most
+    /// [`LATE_VERDICTS_MAX_BYTES`] per run (lines beyond are counted, not written).
+    fn late_verdict(
+        &mut self,
+        r: &crate::vlm::ClusterResult,
+        ctx: &crate::vlm::JobContext,
+        threshold: f32,
+        stamp: u64,
+    ) {
+        let (state, likelihood, by, votes) =
+            crate::verdicts::decide_from_votes(&r.answers, ctx.local_likelihood, threshold);
+        let mut e = ipc_types::ChangeEvent {
+            state: state as u32,
+            cluster_id: r.cluster_id,
+            run_id: r.run_id,
+            stamp_ns: stamp,
+            centroid_world_m: ctx.centroid_m,
+            extent_m: [ctx.max_m[0] - ctx.min_m[0], ctx.max_m[1] - ctx.min_m[1], ctx.max_m[2] - ctx.min_m[2]],
+            likelihood,
+            query_index: ctx.query_index,
+            ..ipc_types::ChangeEvent::default()
+        };
+        e.set_query(&r.query);
+        self.events_out.push(e);
+        self.vlm_late += 1;
+        let line = serde_json::json!({
+            "run": ctx.run, "run_id": r.run_id, "query": r.query, "cluster_id": r.cluster_id,
+            "state": crate::api::model::verdict_name(state), "decided_by": by,
+            "likelihood": likelihood.is_finite().then_some(likelihood), "vlm_votes": votes,
+            "local_likelihood": ctx.local_likelihood, "prefilter": ctx.prefilter,
+            "prefilter_score": ctx.prefilter_score, "voxels": ctx.voxels, "centroid_m": ctx.centroid_m,
+            "exchanges": r.exchanges.iter().map(|x| serde_json::json!({
+                "answer": x.answer, "error": x.error, "latency_ms": x.latency_ms})).collect::<Vec<_>>(),
+        });
+        let name = if ctx.run.is_empty() { format!("run-{}", r.run_id) } else { ctx.run.clone() };
+        let path = std::path::Path::new(&self.cfg.record.dir).join(format!("{name}.late-verdicts.jsonl"));
+        let written = append_bounded(&path, &format!("{line}\n"), LATE_VERDICTS_MAX_BYTES);
+        if let Err(err) = &written {
+            self.vlm_late_not_written += 1;
+            warn!(file = %path.display(), "late verdict not written: {err}");
+        }
+        info!(run = %name, cluster = r.cluster_id, query = %r.query, ?state, by, "verdict after a restart (VLM job reloaded from disk)");
     }
 
     /// The relocalisation of an unregistered patrol against its baseline (`None` for a
@@ -1641,4 +1719,25 @@ impl State {
             }
         }
     }
+}
+
+/// Most bytes of one run's `late-verdicts.jsonl`.
+pub const LATE_VERDICTS_MAX_BYTES: u64 = 1 << 20;
+
+/// Appends `line` to `path` unless the file would grow past `max_bytes`.
+fn append_bounded(path: &std::path::Path, line: &str, max_bytes: u64) -> std::io::Result<()> {
+    use std::io::Write as _;
+    let len = std::fs::metadata(path).map_or(0, |m| m.len());
+    if len + line.len() as u64 > max_bytes {
+        return Err(std::io::Error::other(format!(
+            "{} is at its bound of {max_bytes} bytes",
+            path.display()
+        )));
+    }
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+    f.write_all(line.as_bytes())?;
+    f.sync_data()
 }

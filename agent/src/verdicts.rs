@@ -197,19 +197,15 @@ impl VerdictTable {
         threshold: f32,
     ) -> Option<(Verdict, bool)> {
         let v = self.map.get_mut(&(run_id, query.to_owned(), cluster_id))?;
-        let answered = answers.iter().filter(|a| a.is_some()).count() as u32;
-        let yes = answers.iter().filter(|a| **a == Some(true)).count() as u32;
         let before = v.state;
-        v.vlm_votes = [yes, answered];
-        if answered == 0 {
-            // Asked and not answered (the exchanges say why): the local scorer decides.
-            local_decision(v, threshold, "the VLM answered none of its views");
+        // Asked and not answered (the exchanges say why): the local scorer decides.
+        let local = Some(v.local_likelihood).filter(|l| l.is_finite());
+        (v.state, v.likelihood, v.decided_by, v.vlm_votes) = decide_from_votes(answers, local, threshold);
+        v.reason = if v.state == ChangeState::Unverified {
+            format!("the VLM answered none of its views; {NOTHING_COMPARABLE}")
         } else {
-            v.likelihood = yes as f32 / answered as f32;
-            v.state = if v.likelihood >= threshold { ChangeState::Changed } else { ChangeState::Unchanged };
-            v.decided_by = "vlm";
-            v.reason.clear();
-        }
+            String::new()
+        };
         Some((v.clone(), before != v.state))
     }
 
@@ -244,6 +240,28 @@ impl VerdictTable {
             c.vlm_votes = v.vlm_votes;
             c.reason.clone_from(&v.reason);
         }
+    }
+}
+
+/// A decision from a VLM job's answers alone, for a cluster the table does not hold (decided
+/// after an agent restart from the job's context): the votes as [`VerdictTable::apply_vlm`]
+/// counts them, else the local likelihood, else `Unverified`. Returns the state, the
+/// likelihood, who decided and the votes.
+pub fn decide_from_votes(
+    answers: &[Option<bool>],
+    local_likelihood: Option<f32>,
+    threshold: f32,
+) -> (ChangeState, f32, &'static str, [u32; 2]) {
+    let answered = answers.iter().filter(|a| a.is_some()).count() as u32;
+    let yes = answers.iter().filter(|a| **a == Some(true)).count() as u32;
+    let decide = |l: f32| if l >= threshold { ChangeState::Changed } else { ChangeState::Unchanged };
+    if answered > 0 {
+        let l = yes as f32 / answered as f32;
+        (decide(l), l, "vlm", [yes, answered])
+    } else if let Some(l) = local_likelihood.filter(|l| l.is_finite()) {
+        (decide(l), l, "local", [0, 0])
+    } else {
+        (ChangeState::Unverified, f32::NAN, "none", [0, 0])
     }
 }
 

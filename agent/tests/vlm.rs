@@ -52,7 +52,15 @@ fn tmpdir(name: &str) -> PathBuf {
 }
 
 fn job(run_id: u64, cluster_id: u64, priority: f64, views: Vec<Vec<u8>>) -> ClusterJob {
-    ClusterJob { run_id, cluster_id, query: "chair".into(), priority, prompt: String::new(), views }
+    ClusterJob {
+        run_id,
+        cluster_id,
+        query: "chair".into(),
+        priority,
+        prompt: String::new(),
+        views,
+        context: None,
+    }
 }
 
 /// The folder of a persisted job of query "chair".

@@ -381,3 +381,103 @@ fn an_ollama_server_that_fails_in_every_way_loses_nothing() {
     );
     shut_down(detector, agent);
 }
+
+#[test]
+fn a_restarted_agent_finishes_the_vlm_work_it_left() {
+    let prefix = unique_prefix("vlm-restart");
+    let scratch = Scratch::new("vlm-restart");
+    let port = refused_port();
+    let cfg = config(&scratch.0, "openai", port);
+    let logs = scratch.join("logs");
+    let data = scratch.join("data");
+    let args = [
+        "--config",
+        cfg.to_str().unwrap(),
+        "--record-dir",
+        logs.to_str().unwrap(),
+        "--data-dir",
+        data.to_str().unwrap(),
+    ];
+    let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
+    let (mut agent, client) = start_agent(&prefix, &args);
+    // The patrol runtime stays subscribed across the agent's restart.
+    let mut events = Events::subscribe(&prefix);
+    baseline_then_patrol(&prefix, &client);
+    command(&client, ControlRequest::StopRun);
+    // The server is away: the patrol's uncertain clusters wait for it.
+    let waiting = wait_for(Duration::from_secs(60), || {
+        events.drain();
+        let s = client.status(Duration::from_secs(2)).ok()?;
+        let idle = s.bounded.iter().any(|b| b.name == "change_queue_batches" && b.len == 0);
+        let c = client.clusters(None, Duration::from_secs(2)).ok()?;
+        let settled = idle && !c.is_empty() && c.iter().all(|k| k.state != ChangeState::Candidate);
+        let w: Vec<_> = c.into_iter().filter(|k| k.reason == agent::verdicts::AWAITING_VLM).collect();
+        (settled && !w.is_empty()).then_some(w)
+    })
+    .expect("no cluster waits for the VLM");
+    let run = waiting[0].run_id;
+    agent.signal(libc::SIGTERM);
+    assert!(agent.wait_exit(Duration::from_secs(20)).is_some(), "the agent did not stop");
+    drop(client);
+    // What the log says of them until then: unverified, awaiting the VLM.
+    let log = patrol_log(&logs);
+    let read = read_run(&log, &ReportOptions::default()).unwrap();
+    for c in &waiting {
+        let r = &read.clusters[&(c.query.clone(), c.cluster_id)];
+        assert_eq!((r.state, r.reason.as_str()), (State::Unverified, agent::verdicts::AWAITING_VLM));
+    }
+
+    // The server is back, the agent restarts on the same data: it asks the jobs it left and
+    // decides their clusters from what the jobs kept.
+    let server = Server::start_on(Protocol::OpenAi, port, Vec::new(), Reply::Compare);
+    let (agent, client) = start_agent(&prefix, &args);
+    let n = waiting.len() as u64;
+    let s = wait_for(Duration::from_secs(60), || {
+        events.drain();
+        let s = client.status(Duration::from_secs(2)).ok()?;
+        (s.counter("vlm_verdicts_after_restart") >= n).then_some(s)
+    })
+    .unwrap_or_else(|| {
+        panic!("the reloaded jobs were not decided: {:?}", client.status(Duration::from_secs(2)))
+    });
+    assert_eq!(s.counter("vlm_verdicts_after_restart"), n, "{:?}", s.counters);
+    for c in ["vlm_answers_orphaned", "vlm_late_verdicts_not_written"] {
+        assert_eq!(s.counter(c), 0, "{c}: {:?}", s.counters);
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    events.drain();
+    // Beside the run's log, one line per cluster; the patrol runtime got the same decisions.
+    let late: Vec<PathBuf> = std::fs::read_dir(&logs)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(".late-verdicts.jsonl"))
+        .collect();
+    assert_eq!(late.len(), 1, "{late:?}");
+    assert!(late[0].file_name().unwrap().to_string_lossy().starts_with("office-patrol-"), "{late:?}");
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&late[0])
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), waiting.len());
+    let answers = server.requests().iter().filter(|r| r.answer.is_some()).count() as u64;
+    let mut votes = 0;
+    for c in &waiting {
+        let line = lines
+            .iter()
+            .find(|l| l["query"] == c.query.as_str() && l["cluster_id"] == c.cluster_id)
+            .unwrap_or_else(|| panic!("no late verdict for {}/{}", c.query, c.cluster_id));
+        assert_eq!(line["run_id"], run);
+        assert_eq!(line["decided_by"], "vlm", "{line}");
+        votes += line["vlm_votes"][1].as_u64().unwrap();
+        let state = match line["state"].as_str().unwrap() {
+            "changed" => ChangeState::Changed,
+            "unchanged" => ChangeState::Unchanged,
+            other => panic!("late verdict {other}: {line}"),
+        };
+        assert_eq!(events.latest.get(&(run, c.query.clone(), c.cluster_id)), Some(&state), "{line}");
+    }
+    assert_eq!(votes, answers, "the late verdicts' votes are the server's answers");
+    eprintln!("vlm-restart: {n} clusters decided after the restart, {answers} views answered");
+    shut_down(detector, agent);
+}

@@ -49,6 +49,35 @@ pub struct ClusterJob {
     pub prompt: String,
     /// Composed JPEGs (baseline left, current right, box on the right), one request each.
     pub views: Vec<Vec<u8>>,
+    /// What the caller needs to finish the cluster's decision from the result alone;
+    /// persisted with the job and handed back in its [`ClusterResult`].
+    pub context: Option<JobContext>,
+}
+
+/// The cluster as it was when its job was submitted: enough for the caller to decide it and
+/// announce the decision from the job's result alone — after an agent restart, when nothing
+/// else of the run is held. The schedule only stores and returns it.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default)]
+pub struct JobContext {
+    /// The run's name.
+    pub run: String,
+    /// The query's index in the query set of the run.
+    pub query_index: u32,
+    /// Centroid, world metres.
+    pub centroid_m: [f64; 3],
+    /// Box minimum corner, world metres.
+    pub min_m: [f64; 3],
+    /// Box maximum corner, world metres.
+    pub max_m: [f64; 3],
+    /// Voxels.
+    pub voxels: u64,
+    /// The local scorer's likelihood (the decision when no view is answered).
+    pub local_likelihood: Option<f32>,
+    /// The geometric prefilter's score.
+    pub prefilter_score: Option<f32>,
+    /// The prefilter's verdict (`new`, `present`, `unknown`).
+    pub prefilter: String,
 }
 
 impl ClusterJob {
@@ -112,6 +141,8 @@ pub struct ClusterResult {
     pub answers: Vec<Option<bool>>,
     /// Per asked view, in view order.
     pub exchanges: Vec<Exchange>,
+    /// The job's [`ClusterJob::context`].
+    pub context: Option<JobContext>,
 }
 
 impl ClusterResult {

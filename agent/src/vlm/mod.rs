@@ -26,6 +26,7 @@
 //!     run_id: 3, cluster_id: 17, query: "chair".into(), priority: 0.8,
 //!     prompt: String::new(), // the configured prompt (the paper's by default)
 //!     views: vec![composed],
+//!     context: None,
 //! };
 //! match vlm.submit(job) {
 //!     Ok(_) => {}
@@ -59,7 +60,9 @@ pub mod schedule;
 
 pub use client::{Reply, VlmClient};
 pub use config::{AnswerFormat, ConfigError, Mode, PAPER_PROMPT, Provider, VlmConfig};
-pub use job::{Admission, ClusterJob, ClusterResult, ClusterStatus, Exchange, JobKey, SubmitError, query_id};
+pub use job::{
+    Admission, ClusterJob, ClusterResult, ClusterStatus, Exchange, JobContext, JobKey, SubmitError, query_id,
+};
 pub use parse::{ParseError, parse_answer};
 pub use schedule::{Scheduler, SchedulerStats};
 

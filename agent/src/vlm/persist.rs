@@ -43,6 +43,9 @@ pub struct PersistedJob {
     pub view_count: usize,
     /// Outcomes of the views already asked, by view index.
     pub outcomes: Vec<Option<Exchange>>,
+    /// The caller's context of the cluster (absent in jobs written before it existed).
+    #[serde(default)]
+    pub context: Option<super::job::JobContext>,
 }
 
 /// A job read back from disk.
@@ -241,6 +244,7 @@ mod tests {
             seq: 3,
             view_count: views,
             outcomes: vec![None; views],
+            context: None,
         }
     }
 

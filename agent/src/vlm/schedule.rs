@@ -130,6 +130,7 @@ struct Job {
     /// Bumped when the job is replaced: answers to requests of an earlier generation are
     /// discarded.
     generation: u64,
+    context: Option<super::job::JobContext>,
 }
 
 impl Job {
@@ -164,6 +165,7 @@ impl Job {
             seq: self.seq,
             view_count: self.views.len(),
             outcomes: self.outcomes.clone(),
+            context: self.context.clone(),
         }
     }
 
@@ -177,6 +179,7 @@ impl Job {
             status,
             answers,
             exchanges: self.outcomes.into_iter().flatten().collect(),
+            context: self.context,
         }
     }
 }
@@ -344,6 +347,7 @@ impl Scheduler {
             in_flight: vec![false; n],
             views_on_disk: false,
             generation: 0,
+            context: job.context,
         };
         if let Some(held) = st.jobs.get_mut(&key) {
             // A newer assessment of the same cluster: its evidence replaces the held job's
@@ -508,6 +512,7 @@ fn reload(store: &Store, st: &mut State) {
             in_flight: vec![false; n],
             views_on_disk: true,
             generation: 0,
+            context: l.meta.context,
         };
         st.next_seq = st.next_seq.max(job.seq + 1);
         st.counters.reloaded += 1;
