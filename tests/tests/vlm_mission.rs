@@ -478,6 +478,13 @@ fn a_restarted_agent_finishes_the_vlm_work_it_left() {
         assert_eq!(events.latest.get(&(run, c.query.clone(), c.cluster_id)), Some(&state), "{line}");
     }
     assert_eq!(votes, answers, "the late verdicts' votes are the server's answers");
+    // The report reads them as the last word on those clusters.
+    let read = read_run(&log, &ReportOptions::default()).unwrap();
+    assert_eq!(read.late_verdicts.0, n);
+    for c in &waiting {
+        let r = &read.clusters[&(c.query.clone(), c.cluster_id)];
+        assert!(matches!(r.state, State::Changed | State::Unchanged) && r.decided_by == "vlm", "{r:?}");
+    }
     eprintln!("vlm-restart: {n} clusters decided after the restart, {answers} views answered");
     shut_down(detector, agent);
 }

@@ -384,6 +384,13 @@ pub fn render(log: &RunLog, truth: Option<(usize, usize)>, opts: &ReportOptions)
             opts.max_clusters, log.clusters_not_tracked
         ));
     }
+    if log.late_verdicts.0 > 0 {
+        notes.push(format!(
+            "{} verdicts were decided after an agent restart, from VLM work left pending, and are taken from {}.",
+            log.late_verdicts.0,
+            esc(&log.late_verdicts.1)
+        ));
+    }
     if log.superseded > 0 {
         notes.push(format!(
             "{} hypotheses of earlier status snapshots were merged into others as the map grew, without a verdict: left out.",

@@ -239,6 +239,9 @@ pub struct RunLog {
     pub recorder_drops: BTreeMap<String, u64>,
     /// Messages about clusters beyond `max_clusters`, not reported.
     pub clusters_not_tracked: u64,
+    /// Verdicts taken from `<run>.late-verdicts.jsonl` beside the log (decided after an agent
+    /// restart from VLM jobs left pending), and that file.
+    pub late_verdicts: (u64, String),
 }
 
 impl RunLog {
@@ -547,12 +550,51 @@ pub fn read_run(path: &Path, opts: &ReportOptions) -> Result<RunLog, ReportError
         log.clusters.retain(|_, c| c.verdicts > 0 || c.listed_at == last);
         log.superseded = (before - log.clusters.len()) as u64;
     }
+    apply_late_verdicts(path, &mut log);
     if log.queries.is_empty() {
         let mut q: Vec<String> = log.clusters.keys().map(|k| k.0.clone()).collect();
         q.dedup();
         log.queries = q;
     }
     Ok(log)
+}
+
+/// Applies the verdicts the agent wrote beside the log after a restart
+/// (`<run>.late-verdicts.jsonl`, see `mission`): they are the final word on clusters the log
+/// leaves unverified, awaiting the VLM. Read up to the agent's bound of that file.
+fn apply_late_verdicts(path: &Path, log: &mut RunLog) {
+    let Some(name) = log.header.as_ref().map(|h| h.get("name").to_owned()).filter(|n| !n.is_empty()) else {
+        return;
+    };
+    let file = path.with_file_name(format!("{name}.late-verdicts.jsonl"));
+    let Ok(f) = std::fs::File::open(&file) else { return };
+    let text = {
+        let mut s = String::new();
+        let _ = std::io::Read::read_to_string(
+            &mut std::io::Read::take(f, crate::mission::LATE_VERDICTS_MAX_BYTES),
+            &mut s,
+        );
+        s
+    };
+    let mut n = 0;
+    for v in text.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()) {
+        let (Some(query), Some(id), Some(state)) =
+            (v["query"].as_str(), v["cluster_id"].as_u64(), v["state"].as_str().and_then(State::parse))
+        else {
+            continue;
+        };
+        let Some(c) = log.clusters.get_mut(&(query.to_owned(), id)) else { continue };
+        c.state = state;
+        c.likelihood = finite(v["likelihood"].as_f64());
+        c.decided_by = v["decided_by"].as_str().unwrap_or_default().to_owned();
+        if let (Some(a), Some(b)) = (v["vlm_votes"][0].as_u64(), v["vlm_votes"][1].as_u64()) {
+            c.vlm_votes = Some([a as u32, b as u32]);
+        }
+        c.reason =
+            if state == State::Unverified { "undecided after a restart".into() } else { String::new() };
+        n += 1;
+    }
+    log.late_verdicts = (n, file.display().to_string());
 }
 
 /// Reads the log, applies the truth, renders and writes the page. Returns what was read.
