@@ -21,6 +21,7 @@ use tracing::{debug, info, trace, warn};
 use crate::classes::ObjectTable;
 use crate::publish::{FramePublisher, PublishError};
 use crate::rng::mix64;
+use crate::ros2::{Ros2Options, Ros2Source};
 use crate::simple::{SimpleConfig, SimpleSource};
 use crate::source::{FrameSource, SourceError};
 use crate::truth_channel::{TruthError, TruthPublisher};
@@ -34,8 +35,8 @@ pub const NOMINAL_FPS_UNPACED: f64 = 30.0;
 /// Lateness after which pacing re-anchors on the current time instead of catching up.
 pub const REANCHOR_AFTER: Duration = Duration::from_secs(1);
 
-/// Where frames come from. Parsed from `simple`, `tum:DIR` or
-/// `world:ENV:RUN[:robot|:handheld][:pose-noise]` or `mcap:FILE`.
+/// Where frames come from. Parsed from `simple`, `tum:DIR`,
+/// `world:ENV:RUN[:robot|:handheld][:pose-noise]`, `mcap:FILE` or `ros2:BAG.mcap`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum SourceSpec {
@@ -57,6 +58,9 @@ pub enum SourceSpec {
     /// A run log recorded by the agent, replayed with its detections
     /// ([`crate::mcap_source`]).
     Mcap(PathBuf),
+    /// A ROS 2 bag (MCAP with CDR messages), read by [`crate::ros2::Ros2Source`] with
+    /// [`DriverConfig::ros2`].
+    Ros2(PathBuf),
 }
 
 impl SourceSpec {
@@ -82,6 +86,7 @@ impl fmt::Display for SourceSpec {
             SourceSpec::Simple => f.write_str("simple"),
             SourceSpec::Tum(dir) => write!(f, "tum:{}", dir.display()),
             SourceSpec::Mcap(file) => write!(f, "mcap:{}", file.display()),
+            SourceSpec::Ros2(file) => write!(f, "ros2:{}", file.display()),
             SourceSpec::World { env, run, path, pose_noise } => {
                 write!(f, "world:{env}:{run}")?;
                 if *path != PathKind::Robot {
@@ -111,7 +116,13 @@ impl FromStr for SourceSpec {
                 "" => Err("source \"mcap:\" needs a file: mcap:FILE".into()),
                 file => Ok(SourceSpec::Mcap(PathBuf::from(file))),
             },
-            _ => Err(format!("unknown source {s:?}; available: simple, tum:DIR, world:ENV:RUN, mcap:FILE")),
+            _ if s.starts_with("ros2:") => match &s["ros2:".len()..] {
+                "" => Err("source \"ros2:\" needs a bag: ros2:BAG.mcap".into()),
+                file => Ok(SourceSpec::Ros2(PathBuf::from(file))),
+            },
+            _ => Err(format!(
+                "unknown source {s:?}; available: simple, tum:DIR, world:ENV:RUN, mcap:FILE, ros2:BAG.mcap"
+            )),
         }
     }
 }
@@ -142,6 +153,8 @@ pub struct DriverConfig {
     /// Publish the header poses in another frame (synthetic and TUM sources; the truth
     /// channel keeps the true poses).
     pub pose_offset: Option<crate::offset::PoseOffset>,
+    /// How a `ros2:` source reads its bag (topics, frames, pairing slop).
+    pub ros2: Ros2Options,
 }
 
 impl Default for DriverConfig {
@@ -158,6 +171,7 @@ impl Default for DriverConfig {
             wait_for_subscriber: Duration::ZERO,
             log_every: Duration::from_secs(5),
             pose_offset: None,
+            ros2: Ros2Options::default(),
         }
     }
 }
@@ -254,7 +268,8 @@ pub fn new_stream_id() -> u64 {
     id.max(1)
 }
 
-/// Builds the source a spec names; shared by the publishing loop and `vigil-sensor
+/// Builds the source a spec names (a `ros2:` bag with [`Ros2Options::default`]; see
+/// [`open_source_with_objects`]); shared by the publishing loop and `vigil-sensor
 /// export-tum`. Synthetic sources use the size, the seed, `frames` (0 = endless for
 /// `simple`, one patrol lap for `world`) and `fps` (the nominal rate of their stamps; 0 =
 /// [`NOMINAL_FPS_UNPACED`]); recorded sources have their own size and stamps and ignore them
@@ -267,11 +282,16 @@ pub fn open_source(
     frames: u64,
     fps: f64,
 ) -> Result<Box<dyn FrameSource>, SourceError> {
-    open_source_with_objects(spec, width_px, height_px, seed, frames, fps).map(|(source, _)| source)
+    open_source_with_objects(spec, width_px, height_px, seed, frames, fps, &Ros2Options::default())
+        .map(|(source, _)| source)
 }
 
-/// [`open_source`], plus the object table of simulated sources (the synthetic world), which
-/// the driver publishes on the simulation side channel next to each frame's ground truth.
+/// A source and, for simulated ones, its object table.
+pub type OpenedSource = (Box<dyn FrameSource>, Option<ObjectTable>);
+
+/// [`open_source`] with the options of a `ros2:` bag, plus the object table of simulated
+/// sources (the synthetic world, or a bag exported from it with its ground truth), which the
+/// driver publishes on the simulation side channel next to each frame's ground truth.
 pub fn open_source_with_objects(
     spec: &SourceSpec,
     width_px: u32,
@@ -279,7 +299,8 @@ pub fn open_source_with_objects(
     seed: u64,
     frames: u64,
     fps: f64,
-) -> Result<(Box<dyn FrameSource>, Option<ObjectTable>), SourceError> {
+    ros2: &Ros2Options,
+) -> Result<OpenedSource, SourceError> {
     let nominal = if fps > 0.0 { fps } else { NOMINAL_FPS_UNPACED };
     match spec {
         SourceSpec::Simple => {
@@ -287,6 +308,11 @@ pub fn open_source_with_objects(
             Ok((Box::new(SimpleSource::new(simple)?), None))
         }
         SourceSpec::Tum(dir) => Ok((Box::new(TumSource::open(dir)?), None)),
+        SourceSpec::Ros2(file) => {
+            let source = Ros2Source::open(file, ros2.clone())?;
+            let objects = source.objects().cloned();
+            Ok((Box::new(source), objects))
+        }
         SourceSpec::Mcap(file) => Err(SourceError::InvalidConfig(format!(
             "{} is a recorded run: it is replayed by `vigil-sensor --source mcap:FILE` (with its \
              detections), not opened as a plain frame source",
@@ -402,8 +428,15 @@ pub fn run(cfg: DriverConfig) -> Result<RunSummary, DriverError> {
     }
     // After the node: generating a synthetic world takes a moment, and a signal meanwhile
     // should be captured, not kill the process.
-    let (mut source, objects) =
-        open_source_with_objects(&cfg.source, cfg.width_px, cfg.height_px, cfg.seed, cfg.frames, cfg.fps)?;
+    let (mut source, objects) = open_source_with_objects(
+        &cfg.source,
+        cfg.width_px,
+        cfg.height_px,
+        cfg.seed,
+        cfg.frames,
+        cfg.fps,
+        &cfg.ros2,
+    )?;
     if let Some(o) = cfg.pose_offset {
         info!(offset = ?o, "header poses published in an offset frame");
         source = Box::new(crate::offset::OffsetSource::new(source, o));
@@ -552,6 +585,10 @@ mod tests {
         assert_eq!(m, SourceSpec::Mcap(PathBuf::from("/logs/run.mcap")));
         assert_eq!(m.to_string(), "mcap:/logs/run.mcap");
         assert!("mcap:".parse::<SourceSpec>().is_err());
+        let r = "ros2:/bags/robot.mcap".parse::<SourceSpec>().unwrap();
+        assert_eq!(r, SourceSpec::Ros2(PathBuf::from("/bags/robot.mcap")));
+        assert_eq!(r.to_string(), "ros2:/bags/robot.mcap");
+        assert!("ros2:".parse::<SourceSpec>().is_err());
         assert!("camera".parse::<SourceSpec>().is_err());
         assert_eq!(SourceSpec::Simple.to_string(), "simple");
     }

@@ -2,9 +2,9 @@
 //!
 //! Everything upstream of the agent lives here: the [`FrameSource`] trait, the sources (today
 //! the ray-cast room of [`simple`], the synthetic world of the paper's three sites in
-//! [`world`], and TUM RGB-D sequences, read and written by [`tum`]; and MCAP replay of a recorded run, [`mcap_source`]), the
-//! zero-copy [`FramePublisher`], and the [`driver`] loop behind the thin `vigil-sensor`
-//! binary. Sources are deterministic where they can be, so tests can recompute
+//! [`world`], TUM RGB-D sequences, read and written by [`tum`], ROS 2 bags, read and written
+//! by [`ros2`], and MCAP replay of a recorded run, [`mcap_source`]), the zero-copy
+//! [`FramePublisher`], and the [`driver`] loop behind the thin `vigil-sensor` binary. Sources are deterministic where they can be, so tests can recompute
 //! any frame a running sensor published.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
@@ -15,6 +15,7 @@ pub mod mcap_source;
 pub mod offset;
 pub mod publish;
 pub mod rng;
+pub mod ros2;
 pub mod simple;
 pub mod simreport;
 pub mod source;

@@ -1,8 +1,9 @@
 //! `vigil-sensor`: publishes RGB-D frames from a source on the `frames` service, or, with
-//! `export-tum`, writes a source's frames as a TUM RGB-D sequence directory.
+//! `export-tum` / `export-ros2`, writes a source's frames as a TUM RGB-D sequence directory or
+//! a ROS 2 bag.
 //!
-//! Thin by design: parse arguments, set up logging, call [`sensors::driver::run`] or
-//! [`sensors::tum::export`], print the one-line JSON summary on stdout (the only thing ever
+//! Thin by design: parse arguments, set up logging, call [`sensors::driver::run`],
+//! [`sensors::tum::export`] or [`sensors::ros2::export`], print the one-line JSON summary on stdout (the only thing ever
 //! written there; logs go to stderr). Publishing is the default: `vigil-sensor --source ...
 //! --fps ...` without a subcommand behaves as it always has.
 
@@ -32,6 +33,9 @@ enum Command {
     /// Write frames of a source as a TUM RGB-D sequence directory (rgb/, depth/, rgb.txt,
     /// depth.txt, groundtruth.txt, camera.txt).
     ExportTum(ExportArgs),
+    /// Write frames of a source as a ROS 2 bag (MCAP, CDR): colour, aligned depth, camera
+    /// info, and TF map → odom → base_link → camera_link → camera_color_optical_frame.
+    ExportRos2(ExportRos2Args),
     /// Write PNGs of one frame of the synthetic world: colour, depth (false colour), object
     /// ids, and the simulated detector's mask for each of the paper's six queries.
     Snapshot(SnapshotArgs),
@@ -130,8 +134,9 @@ struct TruthArgs {
 #[derive(Debug, Args)]
 struct RunArgs {
     /// Frame source: `simple` (synthetic room), `world:ENV:RUN[:robot|:handheld][:pose-noise]`
-    /// (the synthetic world, e.g. `world:office:change2`), `tum:DIR` (a TUM RGB-D sequence) or
-    /// `mcap:FILE` (replay of a run the agent recorded, its detections included).
+    /// (the synthetic world, e.g. `world:office:change2`), `tum:DIR` (a TUM RGB-D sequence),
+    /// `ros2:BAG.mcap` (a ROS 2 bag; see the --ros2-* options) or `mcap:FILE` (replay of a run
+    /// the agent recorded, its detections included).
     #[arg(long, default_value = "simple")]
     source: SourceSpec,
     /// Frames per second; 0 = as fast as possible.
@@ -168,6 +173,70 @@ struct RunArgs {
     /// With `--pose-offset`: slow drift per 1000 frames, `dx,dy,dz,dyaw_deg`.
     #[arg(long, requires = "pose_offset", value_parser = parse_drift)]
     pose_drift: Option<([f64; 3], f64)>,
+    #[command(flatten)]
+    ros2: Ros2Args,
+}
+
+/// How a `ros2:BAG.mcap` source reads its bag; every default is found from the bag.
+#[derive(Debug, Clone, Args)]
+struct Ros2Args {
+    /// ROS 2 bag: colour topic (sensor_msgs/msg/Image or CompressedImage); default: the first
+    /// colour image topic.
+    #[arg(long, value_name = "TOPIC")]
+    ros2_color_topic: Option<String>,
+    /// ROS 2 bag: depth topic (16UC1/mono16 mm, 32FC1 m, 16-bit PNG); default: the first depth
+    /// image topic.
+    #[arg(long, value_name = "TOPIC")]
+    ros2_depth_topic: Option<String>,
+    /// ROS 2 bag: colour camera's sensor_msgs/msg/CameraInfo; default: the one beside the
+    /// colour topic.
+    #[arg(long, value_name = "TOPIC")]
+    ros2_camera_info_topic: Option<String>,
+    /// ROS 2 bag: depth camera's CameraInfo (only for depth not registered to colour).
+    #[arg(long, value_name = "TOPIC")]
+    ros2_depth_info_topic: Option<String>,
+    /// ROS 2 bag: the camera's optical frame; default: the colour images' frame_id.
+    #[arg(long, value_name = "FRAME")]
+    ros2_camera_frame: Option<String>,
+    /// ROS 2 bag: the fixed (world) frame; default: map if the TF tree has it, else odom.
+    #[arg(long, value_name = "FRAME")]
+    ros2_fixed_frame: Option<String>,
+    /// ROS 2 bag: take poses from this geometry_msgs/msg/PoseStamped or nav_msgs/msg/Odometry
+    /// topic instead of /tf (/tf_static still completes the chain).
+    #[arg(long, value_name = "TOPIC")]
+    ros2_pose_topic: Option<String>,
+    /// ROS 2 bag, with a PoseStamped topic: the frame whose pose it is; default: the camera
+    /// frame.
+    #[arg(long, value_name = "FRAME", requires = "ros2_pose_topic")]
+    ros2_pose_frame: Option<String>,
+    /// ROS 2 bag: largest colour/depth stamp difference that pairs two images, seconds.
+    #[arg(long, default_value_t = 0.02, value_name = "SECONDS")]
+    ros2_slop: f64,
+    /// ROS 2 bag: largest gap between TF samples a pose is interpolated across, seconds.
+    #[arg(long, default_value_t = 1.0, value_name = "SECONDS")]
+    ros2_max_tf_gap: f64,
+    /// ROS 2 bag: the images are rectified (intrinsics from CameraInfo P, distortion ignored).
+    #[arg(long)]
+    ros2_rectified: bool,
+}
+
+impl Ros2Args {
+    fn options(&self) -> sensors::ros2::Ros2Options {
+        sensors::ros2::Ros2Options {
+            color_topic: self.ros2_color_topic.clone(),
+            depth_topic: self.ros2_depth_topic.clone(),
+            camera_info_topic: self.ros2_camera_info_topic.clone(),
+            depth_info_topic: self.ros2_depth_info_topic.clone(),
+            camera_frame: self.ros2_camera_frame.clone(),
+            fixed_frame: self.ros2_fixed_frame.clone(),
+            pose_topic: self.ros2_pose_topic.clone(),
+            pose_child_frame: self.ros2_pose_frame.clone(),
+            slop_s: self.ros2_slop,
+            max_tf_gap_s: self.ros2_max_tf_gap,
+            rectified: self.ros2_rectified,
+            ..sensors::ros2::Ros2Options::default()
+        }
+    }
 }
 
 fn parse_drift(s: &str) -> Result<([f64; 3], f64), String> {
@@ -176,13 +245,14 @@ fn parse_drift(s: &str) -> Result<([f64; 3], f64), String> {
 
 #[derive(Debug, Args)]
 struct ExportArgs {
-    /// Frame source: `simple`, `world:ENV:RUN[...]` or `tum:DIR` (see `run --help`).
+    /// Frame source: `simple`, `world:ENV:RUN[...]`, `tum:DIR` or `ros2:BAG.mcap` (see `run --help`).
     #[arg(long)]
     source: SourceSpec,
     /// Frames to write (fewer if the source ends first).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     frames: u64,
-    /// Output directory (created if needed; existing files are overwritten).
+    /// Output directory (export-tum: created if needed, existing files overwritten) or bag file
+    /// (export-ros2: replaced).
     #[arg(long)]
     out: PathBuf,
     /// Image width of synthetic sources, pixels.
@@ -197,6 +267,20 @@ struct ExportArgs {
     /// Nominal frame rate of synthetic sources' timestamps, frames per second.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
+    #[command(flatten)]
+    ros2: Ros2Args,
+}
+
+#[derive(Debug, Args)]
+struct ExportRos2Args {
+    #[command(flatten)]
+    export: ExportArgs,
+    /// Compressed images: JPEG colour and compressedDepth PNG depth (raw rgb8 / 16UC1 otherwise).
+    #[arg(long)]
+    compressed: bool,
+    /// JPEG quality with --compressed, 1..=100.
+    #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
+    jpeg_quality: u8,
 }
 
 fn parse_seconds(s: &str) -> Result<Duration, String> {
@@ -223,15 +307,36 @@ fn run(args: RunArgs) -> anyhow::Result<String> {
             }
             o
         }),
+        ros2: args.ros2.options(),
     })
     .context("vigil-sensor failed")?;
     Ok(summary.to_json())
 }
 
+fn open_for_export(args: &ExportArgs) -> anyhow::Result<driver::OpenedSource> {
+    driver::open_source_with_objects(
+        &args.source,
+        args.width,
+        args.height,
+        args.seed,
+        args.frames,
+        args.fps,
+        &args.ros2.options(),
+    )
+    .with_context(|| format!("cannot open source {}", args.source))
+}
+
+fn export_ros2(args: ExportRos2Args) -> anyhow::Result<String> {
+    let (mut source, objects) = open_for_export(&args.export)?;
+    let opts = sensors::ros2::ExportOptions { compressed: args.compressed, jpeg_quality: args.jpeg_quality };
+    let a = &args.export;
+    let summary = sensors::ros2::export(source.as_mut(), objects.as_ref(), &a.out, a.frames, &opts)
+        .with_context(|| format!("exporting {} to {}", a.source, a.out.display()))?;
+    Ok(summary.to_json())
+}
+
 fn export_tum(args: ExportArgs) -> anyhow::Result<String> {
-    let mut source =
-        driver::open_source(&args.source, args.width, args.height, args.seed, args.frames, args.fps)
-            .with_context(|| format!("cannot open source {}", args.source))?;
+    let (mut source, _) = open_for_export(&args)?;
     let summary = sensors::tum::export(source.as_mut(), &args.out, args.frames)
         .with_context(|| format!("exporting {} to {}", args.source, args.out.display()))?;
     Ok(summary.to_json())
@@ -323,6 +428,7 @@ fn main() -> anyhow::Result<()> {
         None => run(cli.run)?,
         Some(Command::Run(args)) => run(args)?,
         Some(Command::ExportTum(args)) => export_tum(args)?,
+        Some(Command::ExportRos2(args)) => export_ros2(args)?,
         Some(Command::Snapshot(args)) => snapshot(args)?,
         Some(Command::Stats(args)) => stats(args)?,
         Some(Command::Truth(args)) => truth(args)?,
