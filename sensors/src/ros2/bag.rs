@@ -546,6 +546,17 @@ pub fn plan(path: &Path, c: &Catalog, opts: &Ros2Options) -> Result<Plan, Ros2Er
             ),
         });
     }
+    if !color.compressed && !images::COLOR_ENCODINGS.contains(&color.encoding.as_str()) {
+        return Err(Ros2Error::Encoding {
+            path: path.to_owned(),
+            topic: color.topic,
+            detail: format!(
+                "encoding {:?} is not supported (colour: {})",
+                color.encoding,
+                images::COLOR_ENCODINGS.join(", ")
+            ),
+        });
+    }
     if color.size_px.0 == 0 || color.size_px.1 == 0 {
         return Err(Ros2Error::Encoding {
             path: path.to_owned(),

@@ -334,9 +334,11 @@ impl Ros2Source {
         Ok(true)
     }
 
-    /// Colour images waiting for depth must be decided now.
+    /// Colour images waiting for depth must be decided now. At the byte bound the images
+    /// waiting for TF (older) are decided first.
     fn pairing_at_bound(&self) -> bool {
-        self.queued_bytes > self.opts.max_buffer_bytes || self.colors.len() > MAX_QUEUED_PER_STREAM
+        (self.queued_bytes > self.opts.max_buffer_bytes && self.waiting.is_empty())
+            || self.colors.len() > MAX_QUEUED_PER_STREAM
     }
 
     /// Pairs waiting for TF must be decided now.
