@@ -35,6 +35,8 @@ pub struct Ros2Counters {
     pub unpaired_depth: u64,
     /// Images whose stamp is not after the previous one of their topic.
     pub out_of_order: u64,
+    /// The first out-of-order image, for the summary.
+    pub first_out_of_order: Option<String>,
     /// Frames without a pose at their stamp (TF missing, not yet there at the wait bound, or
     /// across a gap).
     pub missing_tf: u64,
@@ -48,6 +50,34 @@ pub struct Ros2Counters {
     pub forced_by_bound: u64,
     /// Where a truncated or corrupt bag stopped.
     pub truncated: Option<String>,
+}
+
+impl Ros2Counters {
+    /// One line for people: frames made, what was skipped and the first reason of each kind.
+    pub fn summary(&self) -> String {
+        let mut s = format!("{} frames from {} messages", self.frames, self.messages);
+        let mut skip = |n: u64, what: &str, first: &Option<String>| {
+            if n > 0 {
+                s.push_str(&format!("; {n} {what}"));
+                if let Some(f) = first {
+                    s.push_str(&format!(" (first: {f})"));
+                }
+            }
+        };
+        skip(self.unpaired_color, "colour images without depth within the slop", &None);
+        skip(self.out_of_order, "out-of-order images skipped", &self.first_out_of_order);
+        skip(self.missing_tf, "frames without TF skipped", &self.first_missing_tf);
+        skip(self.bad_images, "damaged images skipped", &None);
+        skip(self.bad_messages, "undecodable messages skipped", &None);
+        if let Some(t) = &self.truncated {
+            s.push_str(&format!("; the bag is damaged, read up to it: {t}"));
+        }
+        s
+    }
+}
+
+fn seconds(ns: u64) -> String {
+    format!("{}.{:09}", ns / 1_000_000_000, ns % 1_000_000_000)
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -189,20 +219,7 @@ impl Ros2Source {
             Some(p) => s.primed = Some(p),
             None => {
                 let c = &s.counters;
-                return Err(Ros2Error::NoFrames {
-                    path: s.path.clone(),
-                    detail: format!(
-                        "{} messages read; colour images without depth {}, out of order {}, without TF {}{}{}",
-                        c.messages,
-                        c.unpaired_color,
-                        c.out_of_order,
-                        c.missing_tf,
-                        c.first_missing_tf.as_ref().map_or_else(String::new, |r| format!(" (first: {r})")),
-                        c.truncated
-                            .as_ref()
-                            .map_or_else(String::new, |t| format!("; the bag is damaged {t}"))
-                    ),
-                });
+                return Err(Ros2Error::NoFrames { path: s.path.clone(), detail: c.summary() });
             }
         }
         Ok(s)
@@ -286,13 +303,21 @@ impl Ros2Source {
                     Role::Depth => 1,
                     _ => 2,
                 };
-                if self.newest[k].is_some_and(|n| stamp_ns <= n) {
+                if let Some(previous) = self.newest[k].filter(|&n| stamp_ns <= n) {
                     self.counters.out_of_order += 1;
+                    self.counters.first_out_of_order.get_or_insert_with(|| {
+                        format!(
+                            "{}: stamp {} s is not after the previous image's {} s",
+                            m.topic,
+                            seconds(stamp_ns),
+                            seconds(previous)
+                        )
+                    });
                     if should_log(self.counters.out_of_order) {
                         warn!(
                             topic = %m.topic,
                             stamp_ns,
-                            previous_ns = self.newest[k],
+                            previous_ns = previous,
                             count = self.counters.out_of_order,
                             "image stamp not after the previous one of its topic (out of order): skipped"
                         );
@@ -582,6 +607,7 @@ impl Ros2Source {
         let c = &self.counters;
         info!(
             file = %self.path.display(),
+            summary = %c.summary(),
             frames = c.frames,
             messages = c.messages,
             unpaired_color = c.unpaired_color,

@@ -472,8 +472,10 @@ fn a_bag_without_any_pose_fails_at_open_with_the_reason() {
     let (_d, p) = bag("notf", &Spec { skip_tf: (0..10).collect(), ..Spec::default() });
     let e = open_err(&p, Ros2Options { fixed_frame: Some("odom".into()), ..Ros2Options::default() });
     assert!(
-        e.contains("no frames: ")
-            && e.contains("without TF 10 (first: no TF chain from \"odom\" to \"cam_optical\""),
+        e.contains(
+            "no frames: 0 frames from 41 messages; 10 frames without TF skipped (first: no TF chain from \"odom\" \
+             to \"cam_optical\""
+        ),
         "{e}"
     );
     // Without a fixed frame named and no map/odom in the tree, the open says so.
@@ -490,6 +492,11 @@ fn out_of_order_stamps_are_skipped_and_counted() {
     assert_eq!(stamps, [0, 1, 2, 3, 4, 6, 7, 8, 9]);
     let c = src.counters();
     assert_eq!((c.out_of_order, c.unpaired_depth), (1, 1));
+    assert_eq!(
+        c.summary(),
+        "9 frames from 51 messages; 1 out-of-order images skipped (first: /cam/color/image_raw: stamp \
+         1.131000000 s is not after the previous image's 1.132000000 s)"
+    );
     assert!(frames.windows(2).all(|w| w[0].0.stamp_ns < w[1].0.stamp_ns));
 }
 
@@ -514,6 +521,7 @@ fn a_truncated_bag_is_read_up_to_the_damage() {
         let i = ((m.stamp_ns - T0) / DT) as usize;
         assert!(close(m, &expected(i)));
     }
+    assert!(src.counters().summary().contains("; the bag is damaged, read up to it: after "));
     let t = src.counters().truncated.clone().unwrap();
     assert!(t.starts_with("after ") && t.contains("MCAP file ended in the middle of a record"), "{t}");
     // Cut inside the first chunk: nothing to read at all.
