@@ -413,6 +413,53 @@ mod tests {
         assert_eq!((o.child_frame_id.as_str(), o.pose.translation.y), ("base_link", 2.0));
     }
 
+    mod prop {
+        use proptest::prelude::*;
+
+        use super::super::*;
+
+        proptest! {
+            /// Whatever a damaged bag holds, decoding returns an error or a value: never a panic
+            /// (nor an allocation the buffer cannot back).
+            #[test]
+            fn arbitrary_bytes_never_panic(data in proptest::collection::vec(any::<u8>(), 0..256)) {
+                let mut wire = vec![0u8, 1, 0, 0];
+                wire.extend_from_slice(&data);
+                let _ = decode::<Image<'_>>(&wire);
+                let _ = decode::<CompressedImage<'_>>(&wire);
+                let _ = decode::<CameraInfo>(&wire);
+                let _ = decode::<TfMessage>(&wire);
+                let _ = decode::<OdometryPose>(&wire);
+                let _ = decode::<Header>(&data);
+            }
+
+            #[test]
+            fn transforms_round_trip(
+                sec in 0i32..i32::MAX,
+                nanosec in 0u32..1_000_000_000,
+                frames in proptest::collection::vec("[a-z_/]{0,12}", 1..4),
+                v in proptest::array::uniform7(-1e6f64..1e6),
+            ) {
+                let t = Transform {
+                    translation: Vector3 { x: v[0], y: v[1], z: v[2] },
+                    rotation: Quaternion { x: v[3], y: v[4], z: v[5], w: v[6] },
+                };
+                let msg = TfMessage {
+                    transforms: frames
+                        .iter()
+                        .map(|f| TransformStamped {
+                            header: Header { stamp: Time { sec, nanosec }, frame_id: f.clone() },
+                            child_frame_id: format!("{f}_child"),
+                            transform: t,
+                        })
+                        .collect(),
+                };
+                let back: TfMessage = decode(&encode(&msg, 256).unwrap()).unwrap();
+                prop_assert_eq!(back, msg);
+            }
+        }
+    }
+
     #[test]
     fn stamps() {
         assert_eq!(Time { sec: 2, nanosec: 5 }.to_ns(), Some(2_000_000_005));

@@ -373,7 +373,7 @@ impl Ros2Source {
 
     fn pop_depth(&mut self) {
         if let Some(d) = self.depths.pop_front() {
-            self.queued_bytes -= d.data.len();
+            self.queued_bytes = self.queued_bytes.saturating_sub(d.data.len());
             self.counters.unpaired_depth += 1;
         }
     }
@@ -393,7 +393,7 @@ impl Ros2Source {
         }
         while self.ids.len() > MAX_QUEUED_PER_STREAM {
             if let Some(i) = self.ids.pop_front() {
-                self.queued_bytes -= i.data.len();
+                self.queued_bytes = self.queued_bytes.saturating_sub(i.data.len());
             }
         }
         while let Some(c) = self.colors.front() {
@@ -411,7 +411,7 @@ impl Ros2Source {
                 self.counters.forced_by_bound += 1;
             }
             let Some(c) = self.colors.pop_front() else { break };
-            self.queued_bytes -= c.data.len();
+            self.queued_bytes = self.queued_bytes.saturating_sub(c.data.len());
             let best = self
                 .depths
                 .iter()
@@ -429,15 +429,15 @@ impl Ros2Source {
                 self.pop_depth();
             }
             let Some(d) = self.depths.pop_front() else { break };
-            self.queued_bytes -= d.data.len();
+            self.queued_bytes = self.queued_bytes.saturating_sub(d.data.len());
             while self.ids.front().is_some_and(|x| x.stamp_ns < c.stamp_ns) {
                 if let Some(x) = self.ids.pop_front() {
-                    self.queued_bytes -= x.data.len();
+                    self.queued_bytes = self.queued_bytes.saturating_sub(x.data.len());
                 }
             }
             let ids = if self.ids.front().is_some_and(|x| x.stamp_ns == c.stamp_ns) {
                 self.ids.pop_front().map(|x| {
-                    self.queued_bytes -= x.data.len();
+                    self.queued_bytes = self.queued_bytes.saturating_sub(x.data.len());
                     x.data
                 })
             } else {
@@ -465,7 +465,7 @@ impl Ros2Source {
                         self.counters.forced_by_bound += 1;
                     }
                     let p = self.waiting.pop_front()?;
-                    self.queued_bytes -= p.bytes();
+                    self.queued_bytes = self.queued_bytes.saturating_sub(p.bytes());
                     match result {
                         Ok(iso) => return Some((p, pose_of(&iso))),
                         Err(e) => {
