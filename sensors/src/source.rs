@@ -1,5 +1,5 @@
 //! The [`FrameSource`] trait: one interface for every producer of RGB-D frames (the synthetic
-//! world, TUM RGB-D sequences, MCAP replay), so the publisher and the driver never care where
+//! world, TUM RGB-D sequences, ROS 2 bags, MCAP replay), so the publisher and the driver never care where
 //! pixels come from.
 //!
 //! A source renders or decodes straight into the caller's buffers, which in `vigil-sensor` are

@@ -1,13 +1,14 @@
 #!/usr/bin/env python3
 """ROS 2 bags between Vigil and the reference Python tools (mcap-ros2-support).
 
-  ros2_bag.py write TUM_DIR OUT.mcap [--compressed] [--tf-gap A:B]
+  ros2_bag.py write TUM_DIR OUT.mcap [--compressed] [--tf-gap A:B] [--lz4]
       Writes the frames of a TUM sequence (as `vigil-sensor export-tum` writes the synthetic
       world) as a ROS 2 bag with mcap-ros2-support's writer, laid out like a RealSense driver's
       recording: bgr8 colour (or JPEG), aligned 16UC1 depth in mm (or compressedDepth PNG), both
       camera infos, /tf_static base_link -> camera_link -> camera_color_optical_frame and /tf
       map -> odom -> base_link, with depth stamped 3 ms after colour and each frame's /tf
-      written after its images. --tf-gap A:B leaves out odom -> base_link for frames A..B-1.
+      written after its images. --tf-gap A:B leaves out odom -> base_link for frames A..B-1;
+      --lz4 compresses the chunks with lz4 instead of zstd.
   ros2_bag.py compare DIRECT_TUM REPLAY_TUM [--colour-tol T] [--skipped A:B]
       Compares a bag replayed through `vigil-sensor export-tum --source ros2:...` with the
       direct export: the same frames (those in A..B-1 skipped), poses within 1e-9 m / rad,
@@ -29,6 +30,7 @@ import sys
 import cv2
 import numpy as np
 from mcap_ros2.reader import read_ros2_messages
+from mcap.writer import CompressionType
 from mcap_ros2.writer import Writer
 
 SEP = "=" * 80 + "\n"
@@ -124,12 +126,12 @@ def camera_info(ns, frame, w, h, cam):
             "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
 
 
-def write(tum, out, compressed, gap):
+def write(tum, out, compressed, gap, lz4=False):
     frames, cam = read_tum(tum)
     optical = "camera_color_optical_frame"
     ns_of = lambda f: f["stamp_us"] * 1000
     with open(out, "wb") as fh:
-        w = Writer(fh)
+        w = Writer(fh, compression=CompressionType.LZ4 if lz4 else CompressionType.ZSTD)
         s = {name: w.register_msgdef(name, text) for name, text in DEFS.items()}
         t0 = ns_of(frames[0])
         w.write_message("/tf_static", s["tf2_msgs/msg/TFMessage"], {"transforms": [
@@ -291,7 +293,7 @@ def main(argv):
     if len(argv) >= 3 and argv[0] == "write":
         rest = argv[3:]
         gap = span(rest[rest.index("--tf-gap") + 1]) if "--tf-gap" in rest else None
-        write(argv[1], argv[2], "--compressed" in rest, gap)
+        write(argv[1], argv[2], "--compressed" in rest, gap, "--lz4" in rest)
     elif len(argv) >= 3 and argv[0] == "compare":
         rest = argv[3:]
         tol = float(rest[rest.index("--colour-tol") + 1]) if "--colour-tol" in rest else 0.0

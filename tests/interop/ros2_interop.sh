@@ -9,7 +9,9 @@
 #      JPEG) and keyframes (tests/interop/ros2_bag.py compare);
 #   3. a bag with a TF gap: the frames in the gap are skipped and counted (missing_tf), the
 #      others are the direct source's;
-#   4. the reverse: `vigil-sensor export-ros2` decodes with mcap-ros2-support's reader (every
+#   4. a bag whose chunks are lz4 (this build reads zstd and uncompressed) is refused with a
+#      message that says so;
+#   5. the reverse: `vigil-sensor export-ros2` decodes with mcap-ros2-support's reader (every
 #      topic, TF chain = poses, depth = direct depth), and replays to the direct frames.
 # Usage: ros2_interop.sh PYTHON BIN_DIR
 set -euo pipefail
@@ -52,6 +54,16 @@ if ! grep -q 'missing_tf=3 ' "$work/gap.log"; then
   exit 1
 fi
 "$py" "$check" compare "$work/direct" "$work/gap" --skipped 8:11
+
+echo "ros2 interop: an lz4-compressed bag is refused with a clear message"
+"$py" "$check" write "$work/direct" "$work/lz4.mcap" --lz4 >/dev/null
+if "$bin/vigil-sensor" export-tum --source "ros2:$work/lz4.mcap" --frames 1 --out "$work/lz4" 2>"$work/lz4.log"; then
+  echo "ros2 interop: FAIL: an lz4 bag was read" >&2
+  exit 1
+fi
+grep -q 'chunks are compressed with lz4, which this build cannot read' "$work/lz4.log" ||
+  { cat "$work/lz4.log" >&2; echo "ros2 interop: FAIL: the lz4 refusal does not say why" >&2; exit 1; }
+grep -o 'chunks are compressed.*' "$work/lz4.log" | sed 's/^/  /'
 
 echo "ros2 interop: vigil-sensor export-ros2 read by mcap-ros2-support, and replayed"
 "$bin/vigil-sensor" export-ros2 --source "tum:$work/direct" --frames "$frames" --out "$work/ours.mcap" 2>/dev/null
