@@ -182,8 +182,15 @@ impl State {
         let mut runs = RunRegistry::new(RUN_HISTORY, now_ms);
         // Baselines on disk survive restarts: the registry learns them back (newest last).
         let found = list_runs(&cfg.archive.data_dir);
-        let baselines: Vec<_> =
+        let mut baselines: Vec<_> =
             found.into_iter().filter(|m| m.kind == ipc_types::RunKind::Baseline && m.keyframes > 0).collect();
+        // A baseline interrupted by a crash (never stopped: not cleared as the operator
+        // recorded it) ranks below every stopped one; a patrol uses it only when it is the
+        // site's only baseline, and then says so (`baseline_note`).
+        baselines.sort_by_key(|m| (m.stopped_ms.is_some(), m.started_ms, m.run_id));
+        for m in baselines.iter().filter(|m| m.stopped_ms.is_none()) {
+            warn!(run = %m.name, keyframes = m.keyframes, "baseline interrupted (the agent stopped before the run): a stopped baseline of its site is preferred");
+        }
         for m in baselines.iter().skip(baselines.len().saturating_sub(RUN_HISTORY)) {
             runs.remember(ipc_types::RunStatus {
                 run_id: m.run_id,
@@ -544,6 +551,7 @@ impl State {
                 ("change_clusters_failed", &c.failed),
                 ("change_evidence_written", &c.evidence_written),
                 ("change_evidence_skipped", &c.evidence_skipped),
+                ("change_images_unreadable", &c.images_unreadable),
             ] {
                 counters.push(CounterEntry { name: name.into(), count: v.load(Ordering::Relaxed) });
             }
@@ -779,12 +787,27 @@ impl State {
             .into_iter()
             .find(|m| m.site == site && m.name == baseline)?;
         let seen = m.keyframes + m.keyframes_lost;
-        (m.keyframes_lost > 0).then(|| {
-            format!(
+        // A damaged index (a torn or overwritten line): those keyframes cannot be used.
+        let bad_lines = crate::archive::ArchivedRun::open(&self.cfg.archive.data_dir, site, baseline)
+            .map_or(0, |r| r.bad_lines);
+        let mut notes = Vec::new();
+        if m.keyframes_lost > 0 {
+            notes.push(format!(
                 "baseline {baseline} is only partly archived: {} of {seen} keyframes kept ({} lost); places it saw without keeping a keyframe read as unseen",
                 m.keyframes, m.keyframes_lost
-            )
-        })
+            ));
+        }
+        if m.stopped_ms.is_none() {
+            notes.push(format!(
+                "baseline {baseline} was interrupted (the agent stopped before the run did): it covers only what it saw until then"
+            ));
+        }
+        if bad_lines > 0 {
+            notes.push(format!(
+                "baseline {baseline}: {bad_lines} unreadable lines in its keyframe index, those keyframes are not used"
+            ));
+        }
+        (!notes.is_empty()).then(|| notes.join("; "))
     }
 
     /// Opens the run's keyframe archive.

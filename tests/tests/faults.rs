@@ -334,3 +334,212 @@ fn a_detector_started_mid_stream_gets_the_object_table() {
     stop(&client, false);
     shut_down(detector, agent);
 }
+
+/// A sensor publishing `frames` of `source` at 30 fps in the background.
+fn sensor(prefix: &str, source: &str, frames: u64) -> Proc {
+    let frames = frames.to_string();
+    let args = [
+        "--prefix",
+        prefix,
+        "--source",
+        source,
+        "--frames",
+        &frames,
+        "--fps",
+        FPS,
+        "--wait-for-subscriber",
+        "10",
+    ];
+    Proc::spawn("vigil-sensor", &args)
+}
+
+/// Every cluster of a settled patrol is decided, or unverified with its reason.
+fn all_decided(c: &[ClusterStatus]) {
+    assert!(!c.is_empty(), "no clusters");
+    for k in c {
+        let ok = matches!(k.state, ChangeState::Changed | ChangeState::Unchanged)
+            || (k.state == ChangeState::Unverified && !k.reason.is_empty());
+        assert!(ok, "undecided, or unverified without a reason: {k:?}");
+    }
+}
+
+/// The single run folder of `site` whose name contains `kind`.
+fn run_folder(data: &std::path::Path, kind: &str) -> std::path::PathBuf {
+    let mut dirs: Vec<_> = std::fs::read_dir(data.join("sites/office"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().contains(kind)))
+        .collect();
+    assert_eq!(dirs.len(), 1, "{dirs:?}");
+    dirs.pop().unwrap()
+}
+
+#[test]
+fn a_damaged_baseline_archive_is_used_where_it_is_intact() {
+    // A disk error or a hand edit damages the baseline's archive: a line of its keyframe index
+    // overwritten, a colour image truncated, a depth image gone. The patrol uses the rest,
+    // counts and says what it could not read, and still decides every cluster.
+    let prefix = unique_prefix("faults-archive");
+    let scratch = Scratch::new("faults-archive");
+    let data = scratch.join("data");
+    let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
+    let (agent, client) = start_agent(&prefix, &["--data-dir", data.to_str().unwrap()]);
+    set_queries(&client);
+    start(&client, RunKind::Baseline);
+    publish(&prefix, &client, "world:office:baseline");
+    stop(&client, false);
+
+    let base = run_folder(&data, "-baseline-");
+    let index = base.join("keyframes.jsonl");
+    let mut lines: Vec<String> =
+        std::fs::read_to_string(&index).unwrap().lines().map(str::to_owned).collect();
+    assert!(lines.len() > 12, "{} keyframes archived", lines.len());
+    lines[3] = "{\"index\": 3, \"garbage".into();
+    std::fs::write(&index, lines.join("\n") + "\n").unwrap();
+    let mut damaged = 0;
+    for i in [5u32, 8, 11] {
+        let jpg = base.join(format!("kf/{i:06}.jpg"));
+        let bytes = std::fs::read(&jpg).unwrap();
+        std::fs::write(&jpg, &bytes[..bytes.len() / 3]).unwrap();
+        std::fs::remove_file(base.join(format!("kf/{:06}.png", i + 1))).unwrap();
+        damaged += 2;
+    }
+
+    start(&client, RunKind::Patrol);
+    let s = client.status(Duration::from_secs(2)).unwrap();
+    assert!(
+        s.warnings.iter().any(|w| w.contains("1 unreadable lines in its keyframe index")),
+        "the operator is not told of the damaged index: {:?}",
+        s.warnings
+    );
+    publish(&prefix, &client, "world:office:change1");
+    let judged = stop(&client, true);
+    all_decided(&judged);
+    let s = client.status(Duration::from_secs(2)).unwrap();
+    assert!(s.counter("change_images_unreadable") > 0, "{:?}", s.counters);
+    // Compared where the baseline is intact: hardly any cluster is left with nothing to
+    // compare (7 of the baseline's keyframes are damaged).
+    let unverified = judged.iter().filter(|c| c.state == ChangeState::Unverified).count();
+    assert!(
+        unverified * 10 <= judged.len(),
+        "{damaged} damaged files of {} keyframes left {unverified} of {} clusters unverified: {judged:?}",
+        lines.len(),
+        judged.len()
+    );
+    eprintln!(
+        "faults-archive: {} clusters, {} changed, {unverified} unverified; {} views without readable images",
+        judged.len(),
+        judged.iter().filter(|c| c.state == ChangeState::Changed).count(),
+        s.counter("change_images_unreadable")
+    );
+    shut_down(detector, agent);
+}
+
+#[test]
+fn an_agent_killed_mid_run_restarts_clean_and_keeps_what_it_wrote() {
+    // SIGKILL (the OOM killer, a power cut of the process) in the middle of a baseline and in
+    // the middle of a patrol. Each time the restarted agent serves at once; the killed run's
+    // log reads up to the kill and recovers into a finished file; a patrol never compares
+    // with the interrupted baseline while a complete one exists, and says so when it must.
+    let prefix = unique_prefix("faults-kill");
+    let scratch = Scratch::new("faults-kill");
+    let data = scratch.join("data");
+    let logs = scratch.join("logs");
+    let args = ["--data-dir", data.to_str().unwrap(), "--record-dir", logs.to_str().unwrap()];
+    let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
+    let (agent, client) = start_agent(&prefix, &args);
+    set_queries(&client);
+    start(&client, RunKind::Baseline);
+    publish(&prefix, &client, "world:office:baseline");
+    stop(&client, false);
+    let complete = client.status(Duration::from_secs(2)).unwrap().run.unwrap().name;
+
+    // A second baseline, killed half-way.
+    let kill_mid_run = |agent: Proc, client: &ControlClient, kind: RunKind, source: &str| {
+        let mut agent = agent;
+        start(client, kind);
+        let mut s = sensor(&prefix, source, 300);
+        let ok = status_when(client, Duration::from_secs(30), |s| {
+            s.run.as_ref().is_some_and(|r| r.keyframes >= 20)
+        });
+        assert!(ok.run.as_ref().is_some_and(|r| r.keyframes >= 20), "{:?}", ok.run);
+        agent.signal(libc::SIGKILL);
+        assert!(agent.wait_exit(Duration::from_secs(5)).is_some());
+        s.signal(libc::SIGKILL);
+        let _ = s.wait_exit(Duration::from_secs(5));
+        ok.run.unwrap().name
+    };
+    let interrupted = kill_mid_run(agent, &client, RunKind::Baseline, "world:office:baseline");
+    drop(client);
+    let (agent, client) = start_agent(&prefix, &args);
+    let s = client.status(Duration::from_secs(2)).unwrap();
+    assert_eq!(s.queries.1, QUERIES, "queries restored after the kill");
+    // The next patrol compares with the complete baseline, not the interrupted one.
+    start(&client, RunKind::Patrol);
+    let run = client.status(Duration::from_secs(2)).unwrap().run.unwrap();
+    assert_eq!(run.baseline.as_deref(), Some(complete.as_str()), "interrupted: {interrupted}");
+    publish(&prefix, &client, "world:office:change1");
+    all_decided(&stop(&client, true));
+
+    // A patrol killed half-way: its log reads up to the kill and recovers.
+    let killed = kill_mid_run(agent, &client, RunKind::Patrol, "world:office:change1");
+    drop(client);
+    let log = std::fs::read_dir(&logs)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with(&format!("{killed}-"))))
+        .unwrap_or_else(|| panic!("no log of {killed}"));
+    let check = agent::record::logs::check(&log).unwrap();
+    assert!(check.messages > 0 && !check.finished, "{check:?}");
+    let fixed = scratch.join("recovered.mcap");
+    agent::record::logs::recover(&log, &fixed).unwrap();
+    let again = agent::record::logs::check(&fixed).unwrap();
+    assert!(again.finished && again.messages >= check.messages * 9 / 10, "{again:?} from {check:?}");
+    let (agent, client) = start_agent(&prefix, &args);
+    start(&client, RunKind::Patrol);
+    publish(&prefix, &client, "world:office:change1");
+    all_decided(&stop(&client, true));
+    eprintln!(
+        "faults-kill: interrupted baseline {interrupted} skipped for {complete}; killed patrol's log: {} messages read, {} recovered",
+        check.messages, again.messages
+    );
+    shut_down(detector, agent);
+}
+
+#[test]
+fn a_detector_frozen_mid_patrol_costs_only_its_keyframes() {
+    // SIGSTOP of the detector (a hung GPU driver) for 3 s of a patrol, then SIGCONT: the
+    // keyframes it did not answer in time expire (counted), the run goes on, and every
+    // cluster is decided.
+    let prefix = unique_prefix("faults-freeze");
+    let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
+    let (agent, client) = start_agent(&prefix, &[]);
+    set_queries(&client);
+    start(&client, RunKind::Baseline);
+    publish(&prefix, &client, "world:office:baseline");
+    stop(&client, false);
+    start(&client, RunKind::Patrol);
+    let mut s = sensor(&prefix, "world:office:change1", 240);
+    status_when(&client, Duration::from_secs(30), |s| s.run.as_ref().is_some_and(|r| r.keyframes >= 10));
+    detector.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_secs(3));
+    let frozen = client.status(Duration::from_secs(2)).unwrap();
+    assert!(frozen.run.as_ref().is_some_and(|r| r.active), "the agent stalled with the detector");
+    detector.signal(libc::SIGCONT);
+    assert!(s.wait_exit(Duration::from_secs(40)).is_some_and(|e| e.success()));
+    let after = status_when(&client, Duration::from_secs(20), |s| {
+        s.counter("join_joined") + s.counter("join_expired") + s.counter("join_evicted")
+            >= s.counter("join_keyframes")
+    });
+    let judged = stop(&client, true);
+    all_decided(&judged);
+    assert!(after.counter("run_detections_fused") > 0, "{:?}", after.counters);
+    eprintln!(
+        "faults-freeze: keyframes {} joined {} expired {} evicted {}",
+        after.counter("join_keyframes"),
+        after.counter("join_joined"),
+        after.counter("join_expired"),
+        after.counter("join_evicted")
+    );
+    shut_down(detector, agent);
+}

@@ -92,6 +92,9 @@ pub struct WorkerCounters {
     pub evidence_written: AtomicU64,
     /// Evidence not written: per-run bound reached or write error.
     pub evidence_skipped: AtomicU64,
+    /// Views left out of assessments because a keyframe's images could not be read from the
+    /// archive (missing, truncated or corrupt files; an index without the keyframe).
+    pub images_unreadable: AtomicU64,
     /// Image cache: bytes held.
     pub cache_bytes: AtomicU64,
 }
@@ -361,6 +364,7 @@ impl Worker {
                 }
             }
             self.counters.assessed.fetch_add(1, Ordering::Relaxed);
+            self.counters.images_unreadable.fetch_add(u64::from(a.image_errors), Ordering::Relaxed);
             self.counters.cache_bytes.store(self.cache.fill().0, Ordering::Relaxed);
             let _ = out.send(Outcome {
                 run_id: batch.run_id,
