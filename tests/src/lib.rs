@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use agent::client::ControlClient;
-use ipc_types::AgentStatus;
+use ipc_types::{AgentStatus, ChangeState, ClusterStatus, ControlRequest, ControlResponse, RunKind};
 
 pub mod vlm_server;
 
@@ -198,6 +198,15 @@ pub fn publish_frames(
     extra: &[&str],
     timeout: Duration,
 ) -> u64 {
+    let mut sensor = spawn_sensor(prefix, source, frames, fps, extra);
+    let exit = sensor.wait_exit(timeout).unwrap_or_else(|| panic!("sensor {source} did not finish"));
+    assert!(exit.success(), "sensor {source} failed: {exit}");
+    sensor_summary(&sensor.stdout())["frames_published"].as_u64().expect("the sensor's summary")
+}
+
+/// Starts `vigil-sensor` publishing `frames` frames of `source` at `fps` (waiting up to 10 s
+/// for the agent to subscribe), `extra` arguments after those.
+pub fn spawn_sensor(prefix: &str, source: &str, frames: u64, fps: &str, extra: &[&str]) -> Proc {
     let frames = frames.to_string();
     let mut args = vec![
         "--prefix",
@@ -212,10 +221,7 @@ pub fn publish_frames(
         "10",
     ];
     args.extend_from_slice(extra);
-    let mut sensor = Proc::spawn("vigil-sensor", &args);
-    let exit = sensor.wait_exit(timeout).unwrap_or_else(|| panic!("sensor {source} did not finish"));
-    assert!(exit.success(), "sensor {source} failed: {exit}");
-    sensor_summary(&sensor.stdout())["frames_published"].as_u64().expect("the sensor's summary")
+    Proc::spawn("vigil-sensor", &args)
 }
 
 /// Path of a workspace example program (`cargo test --workspace` builds the examples; for a
@@ -267,19 +273,53 @@ impl Drop for Scratch {
     }
 }
 
+/// Sends a control request that must succeed; returns the answer.
+pub fn command(client: &ControlClient, r: ControlRequest) -> ControlResponse {
+    let resp = client.command(&r, Duration::from_secs(5)).unwrap();
+    assert!(matches!(resp, ControlResponse::Ok { .. }), "{r:?} -> {resp:?}");
+    resp
+}
+
+/// Starts a run of `kind` at `site` (a patrol against the site's latest baseline).
+pub fn start_run(client: &ControlClient, kind: RunKind, site: &str) {
+    command(
+        client,
+        ControlRequest::StartRun { kind, site: site.into(), baseline: None, unregistered: false },
+    );
+}
+
 /// Starts a baseline run of `site`: frames that arrive while no run is active make no
 /// keyframes, detections or clusters, so a test that expects them starts a run first.
 pub fn start_baseline(client: &ControlClient, site: &str) {
-    let r = client.command(
-        &ipc_types::ControlRequest::StartRun {
-            kind: ipc_types::RunKind::Baseline,
-            site: site.into(),
-            baseline: None,
-            unregistered: false,
-        },
-        Duration::from_secs(5),
-    );
-    assert!(matches!(r, Ok(ipc_types::ControlResponse::Ok { .. })), "baseline of {site} not started: {r:?}");
+    start_run(client, RunKind::Baseline, site);
+}
+
+/// Stops the active run. A baseline (with keyframes): waits until its vocabulary is trained
+/// (CPU the next steps would otherwise share) and returns its clusters. A patrol: waits until
+/// the change filter is idle and every cluster has left `Candidate`, and returns them.
+pub fn stop_run(client: &ControlClient, patrol: bool) -> Vec<ClusterStatus> {
+    let vocabularies = |s: &AgentStatus| {
+        s.counter("registration_vocabularies_saved") + s.counter("registration_vocabularies_failed")
+    };
+    let before = client.status(Duration::from_secs(2)).unwrap();
+    let baseline = before.run.as_ref().is_some_and(|r| r.kind == RunKind::Baseline && r.keyframes > 0);
+    command(client, ControlRequest::StopRun);
+    if !patrol {
+        if baseline {
+            status_when(client, Duration::from_secs(60), |s| vocabularies(s) > vocabularies(&before));
+        }
+        return client.clusters(None, Duration::from_secs(2)).unwrap();
+    }
+    let mut last = Vec::new();
+    let judged = wait_for(Duration::from_secs(90), || {
+        let s = client.status(Duration::from_secs(2)).ok()?;
+        let idle = s.bounded.iter().any(|b| b.name == "change_queue_batches" && b.len == 0);
+        let c = client.clusters(None, Duration::from_secs(2)).ok()?;
+        let done = idle && !c.is_empty() && c.iter().all(|k| k.state != ChangeState::Candidate);
+        last = c.clone();
+        done.then_some(c)
+    });
+    judged.unwrap_or_else(|| panic!("clusters still without a verdict: {last:?}"))
 }
 
 /// Runs `vigil-sensor` to the end ([`publish_frames`]: `frames` of `source` at `fps`, then

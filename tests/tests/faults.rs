@@ -17,63 +17,28 @@ use std::net::TcpStream;
 use std::time::Duration;
 
 use agent::client::ControlClient;
-use ipc_types::{AgentStatus, ChangeState, ClusterStatus, ControlRequest, ControlResponse, RunKind};
+use ipc_types::{AgentStatus, ChangeState, ClusterStatus, ControlRequest, RunKind};
 use tests::{
-    Proc, Scratch, bin, free_port, publish_frames, start_agent, status_when, unique_prefix, wait_for,
+    Proc, Scratch, bin, command, free_port, publish_frames, spawn_sensor, start_agent, status_when, stop_run,
+    unique_prefix, wait_for,
 };
 
 const QUERIES: [&str; 2] = ["small items", "electronics"];
 const FRAMES: u64 = 150;
 const FPS: &str = "30";
 
-fn command(client: &ControlClient, r: ControlRequest) -> ControlResponse {
-    let resp = client.command(&r, Duration::from_secs(5)).unwrap();
-    assert!(matches!(resp, ControlResponse::Ok { .. }), "{r:?} -> {resp:?}");
-    resp
-}
-
 fn set_queries(client: &ControlClient) {
     command(client, ControlRequest::SetQueries { texts: QUERIES.iter().map(|q| q.to_string()).collect() });
 }
 
 fn start(client: &ControlClient, kind: RunKind) {
-    command(
-        client,
-        ControlRequest::StartRun { kind, site: "office".into(), baseline: None, unregistered: false },
-    );
+    tests::start_run(client, kind, "office");
 }
 
 /// Publishes `FRAMES` frames of `source`; waits until the agent has taken them and, in a run,
 /// until (nearly) every keyframe's detection is joined or expired.
 fn publish(prefix: &str, client: &ControlClient, source: &str) -> AgentStatus {
     tests::publish_and_join(prefix, client, source, FRAMES, FPS, &[])
-}
-
-/// Stops the active run; for a baseline waits until its vocabulary is trained (CPU the next
-/// steps would otherwise share), for a patrol until every cluster has its verdict.
-fn stop(client: &ControlClient, patrol: bool) -> Vec<ClusterStatus> {
-    let vocabularies = |s: &AgentStatus| {
-        s.counter("registration_vocabularies_saved") + s.counter("registration_vocabularies_failed")
-    };
-    let before = client.status(Duration::from_secs(2)).unwrap();
-    let baseline = before.run.as_ref().is_some_and(|r| r.kind == RunKind::Baseline && r.keyframes > 0);
-    command(client, ControlRequest::StopRun);
-    if !patrol {
-        if baseline {
-            status_when(client, Duration::from_secs(60), |s| vocabularies(s) > vocabularies(&before));
-        }
-        return client.clusters(None, Duration::from_secs(2)).unwrap();
-    }
-    let mut last = Vec::new();
-    let judged = wait_for(Duration::from_secs(90), || {
-        let s = client.status(Duration::from_secs(2)).ok()?;
-        let idle = s.bounded.iter().any(|b| b.name == "change_queue_batches" && b.len == 0);
-        let c = client.clusters(None, Duration::from_secs(2)).ok()?;
-        let done = idle && !c.is_empty() && c.iter().all(|k| k.state != ChangeState::Candidate);
-        last = c.clone();
-        done.then_some(c)
-    });
-    judged.unwrap_or_else(|| panic!("clusters still without a verdict: {last:?}"))
 }
 
 /// What the operator sees of clusters: id, query, size, verdict.
@@ -163,7 +128,7 @@ fn frames_between_runs_and_a_refused_start_change_no_run() {
 
     start(&client, RunKind::Baseline);
     publish(&prefix, &client, "world:office:baseline");
-    let baseline = stop(&client, false);
+    let baseline = stop_run(&client, false);
     assert!(!baseline.is_empty(), "the baseline made no cluster");
     // The sensor keeps publishing: nothing of it may reach the stopped baseline.
     let s = publish(&prefix, &client, "world:office:change1");
@@ -173,7 +138,7 @@ fn frames_between_runs_and_a_refused_start_change_no_run() {
 
     start(&client, RunKind::Patrol);
     publish(&prefix, &client, "world:office:change1");
-    let judged = stop(&client, true);
+    let judged = stop_run(&client, true);
     let changed = judged.iter().filter(|c| c.state == ChangeState::Changed).count();
     eprintln!("patrol: {} clusters, {changed} changed", judged.len());
     let outside0 = client.status(Duration::from_secs(2)).unwrap().counter("frames_outside_run");
@@ -223,7 +188,7 @@ fn frames_between_runs_and_a_refused_start_change_no_run() {
     // Room again: the next start works.
     std::fs::remove_file(filler).unwrap();
     start(&client, RunKind::Patrol);
-    stop(&client, false);
+    stop_run(&client, false);
 
     shut_down(detector, agent);
 }
@@ -240,7 +205,7 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
     start(&client, RunKind::Baseline);
     let s = publish(&prefix, &client, "world:office:baseline");
     assert!(s.counter("run_detections_fused") > 0, "{:?}", s.counters);
-    stop(&client, false);
+    stop_run(&client, false);
     agent.signal(libc::SIGTERM);
     assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
     drop(client);
@@ -257,7 +222,7 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
         s.counters
     );
     assert!(s.warnings.is_empty(), "{:?}", s.warnings);
-    let judged = stop(&client, true);
+    let judged = stop_run(&client, true);
     assert!(!judged.is_empty());
     agent.signal(libc::SIGTERM);
     assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
@@ -288,7 +253,7 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
         screen.lines().any(|l| l.starts_with("WARNING") && l.contains("every detection refused")),
         "{screen}"
     );
-    stop(&client, false);
+    stop_run(&client, false);
 
     shut_down(detector, agent);
 }
@@ -331,26 +296,8 @@ fn a_detector_started_mid_stream_gets_the_object_table() {
         s.counter("run_detections_fused") - before,
         s.counters
     );
-    stop(&client, false);
+    stop_run(&client, false);
     shut_down(detector, agent);
-}
-
-/// A sensor publishing `frames` of `source` at 30 fps in the background.
-fn sensor(prefix: &str, source: &str, frames: u64) -> Proc {
-    let frames = frames.to_string();
-    let args = [
-        "--prefix",
-        prefix,
-        "--source",
-        source,
-        "--frames",
-        &frames,
-        "--fps",
-        FPS,
-        "--wait-for-subscriber",
-        "10",
-    ];
-    Proc::spawn("vigil-sensor", &args)
 }
 
 /// Every cluster of a settled patrol is decided, or unverified with its reason.
@@ -387,7 +334,7 @@ fn a_damaged_baseline_archive_is_used_where_it_is_intact() {
     set_queries(&client);
     start(&client, RunKind::Baseline);
     publish(&prefix, &client, "world:office:baseline");
-    stop(&client, false);
+    stop_run(&client, false);
 
     let base = run_folder(&data, "-baseline-");
     let index = base.join("keyframes.jsonl");
@@ -413,7 +360,7 @@ fn a_damaged_baseline_archive_is_used_where_it_is_intact() {
         s.warnings
     );
     publish(&prefix, &client, "world:office:change1");
-    let judged = stop(&client, true);
+    let judged = stop_run(&client, true);
     all_decided(&judged);
     let s = client.status(Duration::from_secs(2)).unwrap();
     assert!(s.counter("change_images_unreadable") > 0, "{:?}", s.counters);
@@ -451,18 +398,24 @@ fn an_agent_killed_mid_run_restarts_clean_and_keeps_what_it_wrote() {
     set_queries(&client);
     start(&client, RunKind::Baseline);
     publish(&prefix, &client, "world:office:baseline");
-    stop(&client, false);
+    stop_run(&client, false);
     let complete = client.status(Duration::from_secs(2)).unwrap().run.unwrap().name;
 
     // A second baseline, killed half-way.
     let kill_mid_run = |agent: Proc, client: &ControlClient, kind: RunKind, source: &str| {
         let mut agent = agent;
         start(client, kind);
-        let mut s = sensor(&prefix, source, 300);
-        let ok = status_when(client, Duration::from_secs(30), |s| {
-            s.run.as_ref().is_some_and(|r| r.keyframes >= 20)
-        });
-        assert!(ok.run.as_ref().is_some_and(|r| r.keyframes >= 20), "{:?}", ok.run);
+        // The recorder closes its open chunk every `record.flush_interval_ms` (1 s): what it
+        // flushed before the kill is what the log keeps. Killed once the run has 20
+        // keyframes and the recorder has flushed twice since the start (on a loaded machine
+        // its thread can lag the keyframes by more than the interval).
+        let flushes = client.status(Duration::from_secs(2)).unwrap().counter("record_flushes");
+        let mut s = spawn_sensor(&prefix, source, 300, FPS, &[]);
+        let due = |s: &AgentStatus| {
+            s.run.as_ref().is_some_and(|r| r.keyframes >= 20) && s.counter("record_flushes") >= flushes + 2
+        };
+        let ok = status_when(client, Duration::from_secs(30), due);
+        assert!(due(&ok), "{:?} {:?}", ok.run, ok.counters);
         agent.signal(libc::SIGKILL);
         assert!(agent.wait_exit(Duration::from_secs(5)).is_some());
         s.signal(libc::SIGKILL);
@@ -479,7 +432,7 @@ fn an_agent_killed_mid_run_restarts_clean_and_keeps_what_it_wrote() {
     let run = client.status(Duration::from_secs(2)).unwrap().run.unwrap();
     assert_eq!(run.baseline.as_deref(), Some(complete.as_str()), "interrupted: {interrupted}");
     publish(&prefix, &client, "world:office:change1");
-    all_decided(&stop(&client, true));
+    all_decided(&stop_run(&client, true));
 
     // A patrol killed half-way: its log reads up to the kill and recovers.
     let killed = kill_mid_run(agent, &client, RunKind::Patrol, "world:office:change1");
@@ -498,7 +451,7 @@ fn an_agent_killed_mid_run_restarts_clean_and_keeps_what_it_wrote() {
     let (agent, client) = start_agent(&prefix, &args);
     start(&client, RunKind::Patrol);
     publish(&prefix, &client, "world:office:change1");
-    all_decided(&stop(&client, true));
+    all_decided(&stop_run(&client, true));
     eprintln!(
         "faults-kill: interrupted baseline {interrupted} skipped for {complete}; killed patrol's log: {} messages read, {} recovered",
         check.messages, again.messages
@@ -517,9 +470,9 @@ fn a_detector_frozen_mid_patrol_costs_only_its_keyframes() {
     set_queries(&client);
     start(&client, RunKind::Baseline);
     publish(&prefix, &client, "world:office:baseline");
-    stop(&client, false);
+    stop_run(&client, false);
     start(&client, RunKind::Patrol);
-    let mut s = sensor(&prefix, "world:office:change1", 240);
+    let mut s = spawn_sensor(&prefix, "world:office:change1", 240, FPS, &[]);
     status_when(&client, Duration::from_secs(30), |s| s.run.as_ref().is_some_and(|r| r.keyframes >= 10));
     detector.signal(libc::SIGSTOP);
     std::thread::sleep(Duration::from_secs(3));
@@ -531,7 +484,7 @@ fn a_detector_frozen_mid_patrol_costs_only_its_keyframes() {
         s.counter("join_joined") + s.counter("join_expired") + s.counter("join_evicted")
             >= s.counter("join_keyframes")
     });
-    let judged = stop(&client, true);
+    let judged = stop_run(&client, true);
     all_decided(&judged);
     assert!(after.counter("run_detections_fused") > 0, "{:?}", after.counters);
     eprintln!(

@@ -16,8 +16,8 @@ use agent::archive::ArchivedRun;
 use agent::change::worker::EvidencePair;
 use agent::client::ControlClient;
 use agent::geometry::{Pose, rotation_angle_between};
-use ipc_types::{AgentStatus, ClusterStatus, ControlRequest, ControlResponse, RunKind};
-use tests::{Proc, bin, free_port, start_agent, status_when, unique_prefix};
+use ipc_types::{AgentStatus, ClusterStatus, ControlRequest, RunKind};
+use tests::{Proc, bin, command, free_port, start_agent, status_when, unique_prefix};
 
 /// Frames per run (the first part of the office lap), published at [`fps`]: slow enough that
 /// a loaded 2-core machine loses few frames, whose keyframes would make the runs differ.
@@ -27,12 +27,6 @@ fn fps() -> String {
     std::env::var("VIGIL_REGISTRATION_FPS").unwrap_or_else(|_| "15".into())
 }
 const QUERIES: [&str; 3] = ["small items", "electronics", "general clutter"];
-
-fn command(client: &ControlClient, r: ControlRequest) -> ControlResponse {
-    let resp = client.command(&r, Duration::from_secs(5)).unwrap();
-    assert!(matches!(resp, ControlResponse::Ok { .. }), "{r:?} -> {resp:?}");
-    resp
-}
 
 fn start(client: &ControlClient, kind: RunKind, unregistered: bool) {
     command(client, ControlRequest::StartRun { kind, site: "office".into(), baseline: None, unregistered });

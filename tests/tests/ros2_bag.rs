@@ -10,8 +10,8 @@
 use std::time::Duration;
 
 use agent::client::ControlClient;
-use ipc_types::{AgentStatus, ChangeState, ClusterStatus, ControlRequest, ControlResponse, RunKind};
-use tests::{Proc, Scratch, bin, start_agent, status_when, unique_prefix, wait_for};
+use ipc_types::{ChangeState, ControlRequest, RunKind};
+use tests::{Proc, Scratch, bin, command, start_agent, unique_prefix};
 
 const QUERIES: [&str; 2] = ["small items", "electronics"];
 /// Enough of the office's route to see its changes; 90 fps keeps each run at 5 s (the agent
@@ -20,40 +20,8 @@ const FRAMES: u64 = 450;
 const FPS: &str = "90";
 const SIZE: [&str; 4] = ["--width", "320", "--height", "240"];
 
-fn command(client: &ControlClient, r: ControlRequest) {
-    let resp = client.command(&r, Duration::from_secs(5)).unwrap();
-    assert!(matches!(resp, ControlResponse::Ok { .. }), "{r:?} -> {resp:?}");
-}
-
 fn start(client: &ControlClient, kind: RunKind) {
-    command(
-        client,
-        ControlRequest::StartRun { kind, site: "office".into(), baseline: None, unregistered: false },
-    );
-}
-
-/// Stops the run; a baseline once its vocabulary is trained, a patrol once every cluster has
-/// its verdict.
-fn stop(client: &ControlClient, patrol: bool) -> Vec<ClusterStatus> {
-    let vocabularies = |s: &AgentStatus| {
-        s.counter("registration_vocabularies_saved") + s.counter("registration_vocabularies_failed")
-    };
-    let before = client.status(Duration::from_secs(2)).unwrap();
-    command(client, ControlRequest::StopRun);
-    if !patrol {
-        status_when(client, Duration::from_secs(60), |s| vocabularies(s) > vocabularies(&before));
-        return Vec::new();
-    }
-    let mut last = Vec::new();
-    let judged = wait_for(Duration::from_secs(90), || {
-        let s = client.status(Duration::from_secs(2)).ok()?;
-        let idle = s.bounded.iter().any(|b| b.name == "change_queue_batches" && b.len == 0);
-        let c = client.clusters(None, Duration::from_secs(2)).ok()?;
-        let done = idle && !c.is_empty() && c.iter().all(|k| k.state != ChangeState::Candidate);
-        last = c.clone();
-        done.then_some(c)
-    });
-    judged.unwrap_or_else(|| panic!("clusters still without a verdict: {last:?}"))
+    tests::start_run(client, kind, "office");
 }
 
 /// A cluster as compared: query, verdict, centroid.
@@ -68,10 +36,10 @@ fn mission(tag: &str, baseline: &str, patrol: &str) -> Vec<Seen> {
     command(&client, ControlRequest::SetQueries { texts: QUERIES.iter().map(|q| q.to_string()).collect() });
     start(&client, RunKind::Baseline);
     tests::publish_and_join(&prefix, &client, baseline, FRAMES, FPS, &SIZE);
-    stop(&client, false);
+    tests::stop_run(&client, false);
     start(&client, RunKind::Patrol);
     tests::publish_and_join(&prefix, &client, patrol, FRAMES, FPS, &SIZE);
-    let judged = stop(&client, true);
+    let judged = tests::stop_run(&client, true);
     detector.signal(libc::SIGTERM);
     agent.signal(libc::SIGTERM);
     assert!(agent.wait_exit(Duration::from_secs(20)).is_some(), "the agent did not stop");

@@ -22,11 +22,10 @@ use agent::report::{ReportOptions, State, read_run};
 use iceoryx2::prelude::*;
 use ipc_types::services::{self, Ipc};
 use ipc_types::{
-    AgentStatus, ChangeEvent, ChangeState, ClusterStatus, ControlRequest, ControlResponse, RunKind,
-    ServiceNames,
+    AgentStatus, ChangeEvent, ChangeState, ClusterStatus, ControlRequest, RunKind, ServiceNames,
 };
 use tests::vlm_server::{Protocol, Recorded, Reply, Server, refused_port};
-use tests::{Proc, Scratch, publish_and_join, start_agent, status_when, unique_prefix, wait_for};
+use tests::{Proc, Scratch, command, publish_and_join, start_agent, status_when, unique_prefix, wait_for};
 
 const QUERIES: [&str; 2] = ["small items", "electronics"];
 const FRAMES: u64 = 150;
@@ -35,16 +34,8 @@ const MODEL: &str = "vigil-test-vlm";
 /// `vlm.timeout_s` of the test agents.
 const TIMEOUT: Duration = Duration::from_secs(3);
 
-fn command(client: &ControlClient, r: ControlRequest) {
-    let resp = client.command(&r, Duration::from_secs(5)).unwrap();
-    assert!(matches!(resp, ControlResponse::Ok { .. }), "{r:?} -> {resp:?}");
-}
-
 fn start(client: &ControlClient, kind: RunKind) {
-    command(
-        client,
-        ControlRequest::StartRun { kind, site: "office".into(), baseline: None, unregistered: false },
-    );
+    tests::start_run(client, kind, "office");
 }
 
 /// The agent's configuration: the VLM at `port`, with timeouts and back-offs short enough for
@@ -122,12 +113,7 @@ fn baseline_then_patrol(prefix: &str, client: &ControlClient) {
     command(client, ControlRequest::SetQueries { texts: QUERIES.iter().map(|q| q.to_string()).collect() });
     start(client, RunKind::Baseline);
     publish_and_join(prefix, client, "world:office:baseline", FRAMES, FPS, &[]);
-    let saved = |s: &AgentStatus| {
-        s.counter("registration_vocabularies_saved") + s.counter("registration_vocabularies_failed")
-    };
-    let before = saved(&client.status(Duration::from_secs(2)).unwrap());
-    command(client, ControlRequest::StopRun);
-    status_when(client, Duration::from_secs(60), |s| saved(s) > before);
+    tests::stop_run(client, false);
     start(client, RunKind::Patrol);
     publish_and_join(prefix, client, "world:office:change1", FRAMES, FPS, &[]);
 }
