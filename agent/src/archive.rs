@@ -108,6 +108,10 @@ pub enum ArchiveError {
     /// A name would leave the archive directory.
     #[error("invalid name {0:?}: 1..=128 characters of [A-Za-z0-9_.-], not starting with '.'")]
     BadName(String),
+    /// A run folder of that name is already in the archive: a new run never writes into an
+    /// old one.
+    #[error("{0}: a run of that name is already archived")]
+    Exists(PathBuf),
 }
 
 impl ArchiveError {
@@ -336,7 +340,8 @@ fn dir_bytes(dir: &Path) -> u64 {
     total
 }
 
-/// Every run of the archive (unreadable manifests are skipped with a warning), oldest first.
+/// Every run of the archive (unreadable manifests are skipped with a warning), oldest (lowest
+/// run id) first.
 pub fn list_runs(data_dir: &Path) -> Vec<RunManifest> {
     let mut out = Vec::new();
     let Ok(sites) = fs::read_dir(data_dir.join("sites")) else { return out };
@@ -349,8 +354,23 @@ pub fn list_runs(data_dir: &Path) -> Vec<RunManifest> {
             }
         }
     }
-    out.sort_by_key(|m| (m.started_ms, m.run_id));
+    // Run ids only grow (each agent continues above every run on disk, see
+    // [`highest_run_id`]); start times follow the wall clock, which can step back.
+    out.sort_by_key(|m| (m.run_id, m.started_ms));
     out
+}
+
+/// The highest run id of any run folder of the archive (by folder name, so a run whose
+/// manifest cannot be read still counts); 0 for an empty archive.
+pub fn highest_run_id(data_dir: &Path) -> u64 {
+    let Ok(sites) = fs::read_dir(data_dir.join("sites")) else { return 0 };
+    sites
+        .flatten()
+        .filter_map(|site| fs::read_dir(site.path()).ok())
+        .flat_map(|runs| runs.flatten())
+        .filter_map(|run| crate::control::run_id_in(&run.file_name().to_string_lossy()))
+        .max()
+        .unwrap_or(0)
 }
 
 /// The latest baseline run of `site` with at least one keyframe.
@@ -409,14 +429,20 @@ impl ArchiveWriter {
         check_name(&manifest.name)?;
         let dir = run_dir(&cfg.data_dir, &manifest.site, &manifest.name);
         let kf = dir.join("kf");
+        // Never into an old run's folder (its manifest and index would be overwritten).
+        if let Some(parent) = dir.parent() {
+            fs::create_dir_all(parent).map_err(io(parent))?;
+        }
+        match fs::create_dir(&dir) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => return Err(ArchiveError::Exists(dir)),
+            Err(e) => return Err(ArchiveError::Io { path: dir, source: e }),
+        }
         // A start that fails leaves nothing behind: no folder a later listing would mistake
-        // for a run (run names are unique, so the folder is this start's own).
-        let fresh = !dir.exists();
-        let created = fs::create_dir_all(&kf).map_err(io(&kf)).and_then(|()| write_manifest(&dir, &manifest));
+        // for a run (the folder is this start's own).
+        let created = fs::create_dir(&kf).map_err(io(&kf)).and_then(|()| write_manifest(&dir, &manifest));
         if let Err(e) = created {
-            if fresh {
-                let _ = fs::remove_dir_all(&dir);
-            }
+            let _ = fs::remove_dir_all(&dir);
             return Err(e);
         }
         let counters = Arc::new(ArchiveCounters::default());

@@ -93,6 +93,9 @@ pub struct IngestConfig {
     pub reject_log_interval_s: f64,
     /// Sensor streams whose frame-id sequence is tracked at once (oldest forgotten first).
     pub max_tracked_streams: usize,
+    /// A run that received no frame for this many seconds says so in status (the sensor is
+    /// frozen, dead or unplugged); 0 = never. Set it above the slowest source's frame period.
+    pub sensor_silent_after_s: f64,
 }
 
 impl Default for IngestConfig {
@@ -105,6 +108,7 @@ impl Default for IngestConfig {
             verify_checksum: true,
             reject_log_interval_s: 5.0,
             max_tracked_streams: 8,
+            sensor_silent_after_s: 5.0,
         }
     }
 }
@@ -243,6 +247,9 @@ impl AgentConfig {
         }
         if i.max_tracked_streams == 0 || i.max_tracked_streams > 1024 {
             return bad("ingest.max_tracked_streams must be in 1..=1024");
+        }
+        if !(i.sensor_silent_after_s >= 0.0 && i.sensor_silent_after_s.is_finite()) {
+            return bad("ingest.sensor_silent_after_s must be >= 0");
         }
         let k = &self.keyframes;
         if !(k.min_translation_m >= 0.0 && k.min_translation_m.is_finite()) {

@@ -151,6 +151,23 @@ impl RunRegistry {
     }
 }
 
+/// The run id in a run name (`<site>-baseline-<id>`, `<site>-patrol-<id>`), or in a name that
+/// starts with one and goes on after a `-` (a run log's `<run>-<unix s>[.<part>].mcap`).
+/// `None` for names of other shapes.
+pub fn run_id_in(name: &str) -> Option<u64> {
+    let parts: Vec<&str> = name.split('-').collect();
+    // The id follows the kind; the site may itself contain dashes, so look for the last kind.
+    let at = parts.iter().rposition(|p| *p == "baseline" || *p == "patrol")?;
+    if at == 0 {
+        return None;
+    }
+    let id = parts.get(at + 1)?;
+    if id.is_empty() || !id.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    id.parse().ok()
+}
+
 /// Builds the next query set from request texts.
 pub fn next_query_set(current: &QuerySet, texts: &[String]) -> Result<QuerySet, ControlError> {
     QuerySet::new(current.version + 1, texts).map_err(|e| ControlError::BadRequest(e.to_string()))
@@ -189,6 +206,19 @@ mod tests {
         r.stop().unwrap();
         assert_eq!(r.history_len(), 2);
         assert_eq!(r.evicted, 1);
+    }
+
+    #[test]
+    fn run_ids_are_read_from_run_and_log_names() {
+        assert_eq!(run_id_in("office-patrol-1765000000123"), Some(1_765_000_000_123));
+        assert_eq!(run_id_in("lab-2-baseline-7"), Some(7));
+        assert_eq!(run_id_in("office-patrol-42-1765000000.mcap"), Some(42));
+        assert_eq!(run_id_in("office-patrol-42-1765000000.3.mcap"), Some(42));
+        assert_eq!(run_id_in("office-baseline-x"), None);
+        assert_eq!(run_id_in("baseline-5"), None);
+        assert_eq!(run_id_in("office-patrol-"), None);
+        assert_eq!(run_id_in("filler"), None);
+        assert_eq!(run_id_in("office-patrol-99999999999999999999999"), None);
     }
 
     #[test]

@@ -174,12 +174,27 @@ struct State {
     baseline_warning: Option<String>,
     /// The alignment last written to the run log (`world → odom`).
     alignment_recorded: Option<crate::geometry::Pose>,
+    /// When the active run started, and when it last received a frame (a silent sensor).
+    run_started_at: Instant,
+    last_frame_at: Option<Instant>,
 }
 
 impl State {
     fn new(cfg: AgentConfig, names: ServiceNames) -> Self {
         let now_ms = SystemTime::now().duration_since(UNIX_EPOCH).map_or(1, |d| d.as_millis() as u64);
-        let mut runs = RunRegistry::new(RUN_HISTORY, now_ms);
+        // Run ids start from the wall clock but never at or below a run on disk: a clock that
+        // stepped back (an RTC wrong at boot, then corrected) must not hand a new run the
+        // name, folder and log of an old one, nor rank a new baseline below an old one.
+        let on_disk = crate::archive::highest_run_id(&cfg.archive.data_dir)
+            .max(crate::record::file::highest_run_id(std::path::Path::new(&cfg.record.dir)));
+        if on_disk >= now_ms {
+            warn!(
+                highest_run_id = on_disk,
+                clock_ms = now_ms,
+                "the wall clock is behind runs on disk (stepped back?): new run ids continue above them"
+            );
+        }
+        let mut runs = RunRegistry::new(RUN_HISTORY, now_ms.max(on_disk.saturating_add(1)));
         // Baselines on disk survive restarts: the registry learns them back (newest last).
         let found = list_runs(&cfg.archive.data_dir);
         let mut baselines: Vec<_> =
@@ -187,7 +202,8 @@ impl State {
         // A baseline interrupted by a crash (never stopped: not cleared as the operator
         // recorded it) ranks below every stopped one; a patrol uses it only when it is the
         // site's only baseline, and then says so (`baseline_note`).
-        baselines.sort_by_key(|m| (m.stopped_ms.is_some(), m.started_ms, m.run_id));
+        // By run id, not start time: ids only grow, the wall clock can step back.
+        baselines.sort_by_key(|m| (m.stopped_ms.is_some(), m.run_id));
         for m in baselines.iter().filter(|m| m.stopped_ms.is_none()) {
             warn!(run = %m.name, keyframes = m.keyframes, "baseline interrupted (the agent stopped before the run): a stopped baseline of its site is preferred");
         }
@@ -258,6 +274,8 @@ impl State {
             detection_last_refusal: None,
             baseline_warning: None,
             alignment_recorded: None,
+            run_started_at: Instant::now(),
+            last_frame_at: None,
             vlm_orphaned: 0,
             archive: None,
             archive_counters: None,
@@ -312,6 +330,7 @@ impl State {
     /// when it became a keyframe.
     fn on_frame(&mut self, header: &FrameHeader, payload: &[u8]) -> Option<KeyframeNotice> {
         self.counters.frames_received += 1;
+        self.last_frame_at = Some(Instant::now());
         let frame = match validate_frame(header, payload, &self.cfg.ingest) {
             Ok(f) => f,
             Err(reason) => {
@@ -629,6 +648,45 @@ impl State {
         if let Some(note) = &self.baseline_warning {
             w.push(note.clone());
         }
+        let silent_after = self.cfg.ingest.sensor_silent_after_s;
+        if let Some(run) = self.runs.active()
+            && silent_after > 0.0
+        {
+            // Since the last frame, or since the start when none came in this run.
+            let since = match self.last_frame_at {
+                Some(t) if t > self.run_started_at => t,
+                _ => self.run_started_at,
+            };
+            let silent = since.elapsed().as_secs_f64();
+            if silent >= silent_after {
+                let last = self.last_frame_at.filter(|t| *t > self.run_started_at).map_or_else(
+                    || " since the run started".to_owned(),
+                    |_| format!(" (last: frame {:?})", self.counters.last_frame.map_or(0, |f| f.1)),
+                );
+                w.push(format!(
+                    "run {}: no frame from the sensor for {silent:.0} s{last}: is it frozen, dead or unplugged?",
+                    run.name
+                ));
+            }
+        }
+        if let Some(run) = self.runs.active()
+            && let Some(c) = &self.archive_counters
+        {
+            let failed = c.write_errors.load(Ordering::Relaxed);
+            if failed > 0 {
+                w.push(format!(
+                    "run {}: {failed} keyframes not archived: the disk refused the writes (full?)",
+                    run.name
+                ));
+            }
+        }
+        let rec = self.recorder.stats();
+        if let Some(paused) = rec.paused_s {
+            w.push(format!(
+                "recording paused for {paused:.0} s: the disk refused a write (full?); {} items held (images dropped first), resumes when there is room",
+                rec.queue_len
+            ));
+        }
         w
     }
 
@@ -701,6 +759,7 @@ impl State {
                 self.alignment_recorded = None;
                 self.detections_run = [0; 2];
                 self.detection_last_refusal = None;
+                self.run_started_at = Instant::now();
                 self.baseline_warning = run.baseline.as_ref().and_then(|b| self.baseline_note(&run.site, b));
                 if let Some(w) = &self.baseline_warning {
                     warn!(run = %run.name, "{w}");

@@ -153,6 +153,8 @@ pub struct DriverConfig {
     /// Publish the header poses in another frame (synthetic and TUM sources; the truth
     /// channel keeps the true poses).
     pub pose_offset: Option<crate::offset::PoseOffset>,
+    /// Step the frame stamps from a frame on (a clock step; not for `mcap:` replays).
+    pub stamp_step: Option<crate::clock::StampStep>,
     /// How a `ros2:` source reads its bag (topics, frames, pairing slop).
     pub ros2: Ros2Options,
 }
@@ -171,6 +173,7 @@ impl Default for DriverConfig {
             wait_for_subscriber: Duration::ZERO,
             log_every: Duration::from_secs(5),
             pose_offset: None,
+            stamp_step: None,
             ros2: Ros2Options::default(),
         }
     }
@@ -440,6 +443,10 @@ pub fn run(cfg: DriverConfig) -> Result<RunSummary, DriverError> {
     if let Some(o) = cfg.pose_offset {
         info!(offset = ?o, "header poses published in an offset frame");
         source = Box::new(crate::offset::OffsetSource::new(source, o));
+    }
+    if let Some(step) = cfg.stamp_step {
+        info!(at_frame = step.at_frame, step_ns = step.step_ns, "frame stamps step (a clock step)");
+        source = Box::new(crate::clock::SteppedClock::new(source, step));
     }
     let layout = source.layout();
     let stream_id = new_stream_id();

@@ -9,6 +9,7 @@
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod classes;
+pub mod clock;
 pub mod detector;
 pub mod driver;
 pub mod mcap_source;

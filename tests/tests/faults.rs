@@ -9,7 +9,10 @@
 //!   stays the last run with its clusters, verdicts and archive, no phantom run folder;
 //! - an agent restarted while the detector runs: it restores and re-publishes its query set, so
 //!   the next patrol detects; an agent that has no query set while the detector answers an old
-//!   one says loudly, in status and in `vigil status`, that its run detects nothing.
+//!   one says loudly, in status and in `vigil status`, that its run detects nothing;
+//! - frozen peers (SIGSTOP of the detector, then of the sensor) and a sensor clock that steps
+//!   back; an agent clock that stepped back below the runs on disk; a disk that fills mid-patrol
+//!   (see each test's opening comment, and the README's reliability table).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::io::{Read, Write};
@@ -404,13 +407,18 @@ fn an_agent_killed_mid_run_restarts_clean_and_keeps_what_it_wrote() {
     // A second baseline, killed half-way.
     let kill_mid_run = |agent: Proc, client: &ControlClient, kind: RunKind, source: &str| {
         let mut agent = agent;
-        start(client, kind);
         // The recorder closes its open chunk every `record.flush_interval_ms` (1 s): what it
         // flushed before the kill is what the log keeps. Killed once the run has 20
-        // keyframes and the recorder has flushed twice since the start (on a loaded machine
-        // its thread can lag the keyframes by more than the interval).
-        let flushes = client.status(Duration::from_secs(2)).unwrap().counter("record_flushes");
+        // keyframes and the recorder has flushed this run's file twice. Under load its thread
+        // can still be writing the last run's backlog when the run starts: wait for it to open
+        // this run's file first.
+        let opened = client.status(Duration::from_secs(2)).unwrap().counter("record_files_opened");
+        start(client, kind);
         let mut s = spawn_sensor(&prefix, source, 300, FPS, &[]);
+        let open =
+            status_when(client, Duration::from_secs(30), |s| s.counter("record_files_opened") > opened);
+        assert!(open.counter("record_files_opened") > opened, "the run's log was never opened");
+        let flushes = open.counter("record_flushes");
         let due = |s: &AgentStatus| {
             s.run.as_ref().is_some_and(|r| r.keyframes >= 20) && s.counter("record_flushes") >= flushes + 2
         };
@@ -460,10 +468,12 @@ fn an_agent_killed_mid_run_restarts_clean_and_keeps_what_it_wrote() {
 }
 
 #[test]
-fn a_detector_frozen_mid_patrol_costs_only_its_keyframes() {
+fn frozen_peers_and_a_stepped_clock_cost_only_what_they_must() {
     // SIGSTOP of the detector (a hung GPU driver) for 3 s of a patrol, then SIGCONT: the
     // keyframes it did not answer in time expire (counted), the run goes on, and every
-    // cluster is decided.
+    // cluster is decided. Then SIGSTOP of the sensor (a hung camera driver) past the agent's
+    // silence bound: the operator is told, in status, that no frame comes; SIGCONT, and the
+    // warning goes. Its clock steps back an hour mid-run (NTP): no frame is refused or lost.
     let prefix = unique_prefix("faults-freeze");
     let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
     let (agent, client) = start_agent(&prefix, &[]);
@@ -472,27 +482,252 @@ fn a_detector_frozen_mid_patrol_costs_only_its_keyframes() {
     publish(&prefix, &client, "world:office:baseline");
     stop_run(&client, false);
     start(&client, RunKind::Patrol);
-    let mut s = spawn_sensor(&prefix, "world:office:change1", 240, FPS, &[]);
+    let before = client.status(Duration::from_secs(2)).unwrap();
+    let mut s = spawn_sensor(&prefix, "world:office:change1", 300, FPS, &["--stamp-step", "100:-3600"]);
     status_when(&client, Duration::from_secs(30), |s| s.run.as_ref().is_some_and(|r| r.keyframes >= 10));
     detector.signal(libc::SIGSTOP);
     std::thread::sleep(Duration::from_secs(3));
     let frozen = client.status(Duration::from_secs(2)).unwrap();
     assert!(frozen.run.as_ref().is_some_and(|r| r.active), "the agent stalled with the detector");
     detector.signal(libc::SIGCONT);
+
+    let silent = |s: &AgentStatus| s.warnings.iter().any(|w| w.contains("no frame from the sensor"));
+    assert!(!silent(&frozen), "{:?}", frozen.warnings);
+    s.signal(libc::SIGSTOP);
+    let told = status_when(&client, Duration::from_secs(15), silent);
+    s.signal(libc::SIGCONT);
+    assert!(silent(&told), "a frozen sensor is not reported: {:?}", told.warnings);
+    let taken = told.frames_received;
+    let going = status_when(&client, Duration::from_secs(10), |s| s.frames_received > taken && !silent(s));
+    assert!(!silent(&going), "the warning stays after the sensor is back: {:?}", going.warnings);
+
+    assert!(s.wait_exit(Duration::from_secs(40)).is_some_and(|e| e.success()));
+    let published = tests::sensor_summary(&s.stdout())["frames_published"].as_u64().unwrap();
+    assert_eq!(published, 300);
+    let after = status_when(&client, Duration::from_secs(20), |s| {
+        s.counter("join_joined") + s.counter("join_expired") + s.counter("join_evicted")
+            >= s.counter("join_keyframes")
+    });
+    // Neither the freeze nor the clock step cost a frame.
+    assert_eq!(after.frames_accepted - before.frames_accepted, published, "{:?}", after.frames_rejected);
+    assert_eq!(after.frames_lost, before.frames_lost);
+    let judged = stop_run(&client, true);
+    all_decided(&judged);
+    assert!(after.counter("run_detections_fused") > 0, "{:?}", after.counters);
+    eprintln!(
+        "faults-freeze: keyframes {} joined {} expired {} evicted {}; sensor frozen: told {:?}",
+        after.counter("join_keyframes"),
+        after.counter("join_joined"),
+        after.counter("join_expired"),
+        after.counter("join_evicted"),
+        told.warnings
+    );
+    shut_down(detector, agent);
+}
+
+/// Every run folder of `office`: name → its `run.json`.
+fn manifests(data: &std::path::Path) -> std::collections::BTreeMap<String, serde_json::Value> {
+    std::fs::read_dir(data.join("sites/office"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .map(|p| {
+            let m = serde_json::from_slice(&std::fs::read(p.join("run.json")).unwrap()).unwrap();
+            (p.file_name().unwrap().to_string_lossy().into_owned(), m)
+        })
+        .collect()
+}
+
+#[test]
+fn a_clock_stepped_back_reuses_no_run_and_outranks_no_baseline() {
+    // The archive's runs were made while the wall clock was a day ahead (an RTC wrong at
+    // boot; here: the runs' ids, names, times and logs moved a day ahead), then the clock was
+    // corrected. A new run must not take an old run's name, folder or log, and the baseline the
+    // operator clears now is the one the next patrol compares with, after a restart too.
+    const DAY_MS: u64 = 86_400_000;
+    let prefix = unique_prefix("faults-clock");
+    let scratch = Scratch::new("faults-clock");
+    let (data, logs) = (scratch.join("data"), scratch.join("logs"));
+    let args = ["--data-dir", data.to_str().unwrap(), "--record-dir", logs.to_str().unwrap()];
+    let publish = |frames| {
+        tests::publish_frames(&prefix, "world:office:baseline", frames, FPS, &[], Duration::from_secs(60))
+    };
+    let taken = |client: &ControlClient, n: u64| {
+        status_when(client, Duration::from_secs(10), |s| s.frames_received >= n);
+    };
+    let (mut agent, client) = start_agent(&prefix, &args);
+    start(&client, RunKind::Baseline);
+    publish(60);
+    taken(&client, 60);
+    stop_run(&client, false);
+    start(&client, RunKind::Patrol);
+    publish(30);
+    taken(&client, 90);
+    stop_run(&client, false);
+    agent.signal(libc::SIGTERM);
+    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
+
+    // A day ahead: ids, names (folders, logs, a patrol's baseline) and times.
+    let ahead = |name: &str| {
+        let (stem, id) = name.rsplit_once('-').unwrap();
+        format!("{stem}-{}", id.parse::<u64>().unwrap() + DAY_MS)
+    };
+    let mut renamed = std::collections::BTreeMap::new();
+    for (name, mut m) in manifests(&data) {
+        let new = ahead(&name);
+        for key in ["run_id", "started_ms", "stopped_ms"] {
+            m[key] = (m[key].as_u64().unwrap() + DAY_MS).into();
+        }
+        m["name"] = new.clone().into();
+        if let Some(b) = m["baseline"].as_str() {
+            m["baseline"] = ahead(b).into();
+        }
+        let dir = data.join("sites/office").join(&new);
+        std::fs::rename(data.join("sites/office").join(&name), &dir).unwrap();
+        std::fs::write(dir.join("run.json"), serde_json::to_vec(&m).unwrap()).unwrap();
+        for log in std::fs::read_dir(&logs).unwrap().map(|e| e.unwrap().path()) {
+            let file = log.file_name().unwrap().to_string_lossy().into_owned();
+            if let Some(rest) = file.strip_prefix(&format!("{name}-")) {
+                std::fs::rename(&log, logs.join(format!("{new}-{rest}"))).unwrap();
+            }
+        }
+        renamed.insert(m["kind"].as_str().unwrap().to_lowercase(), (new, m));
+    }
+    let (old_baseline, old_patrol) = (&renamed["baseline"].0, &renamed["patrol"]);
+    // A patrol whose archive the disk budget deleted: only its log is left, ids ahead of all.
+    let log_only = format!("office-patrol-{}", old_patrol.1["run_id"].as_u64().unwrap() + 5);
+    std::fs::write(logs.join(format!("{log_only}-1.mcap")), b"").unwrap();
+
+    let (mut agent, client) = start_agent(&prefix, &args);
+    start(&client, RunKind::Patrol);
+    let patrol = client.status(Duration::from_secs(2)).unwrap().run.unwrap();
+    assert_eq!(patrol.baseline.as_ref(), Some(old_baseline));
+    let above = agent::control::run_id_in(&log_only).unwrap();
+    assert!(patrol.run_id > above, "{} reuses an id at or below {log_only}", patrol.name);
+    publish(30);
+    taken(&client, 30);
+    stop_run(&client, false);
+    let now = manifests(&data);
+    assert_eq!(now[&old_patrol.0], old_patrol.1, "the old patrol's archive was written to");
+    assert!(now.contains_key(&patrol.name), "{:?}", now.keys());
+    start(&client, RunKind::Baseline);
+    publish(60);
+    taken(&client, 90);
+    stop_run(&client, false);
+    let cleared = client.status(Duration::from_secs(2)).unwrap().run.unwrap().name;
+    agent.signal(libc::SIGTERM);
+    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
+
+    // After a restart the baseline cleared last is still the site's latest.
+    let (agent, client) = start_agent(&prefix, &args);
+    start(&client, RunKind::Patrol);
+    let next = client.status(Duration::from_secs(2)).unwrap().run.unwrap();
+    assert_eq!(next.baseline.as_ref(), Some(&cleared), "an older baseline (started 'later') won");
+    let mut agent = agent;
+    agent.signal(libc::SIGTERM);
+    assert!(agent.wait_exit(Duration::from_secs(20)).is_some());
+    eprintln!(
+        "faults-clock: {} then {} after runs up to {log_only}; next patrol uses {cleared}",
+        patrol.name, cleared
+    );
+}
+
+/// The run logs (parts in order) of `run` in `logs`.
+fn run_logs(logs: &std::path::Path, run: &str) -> Vec<std::path::PathBuf> {
+    let part = |p: &std::path::Path| {
+        let n = p.file_name().unwrap().to_string_lossy().into_owned();
+        let stem = n.trim_end_matches(".mcap");
+        stem.rsplit_once('.').map_or(0, |(_, k)| k.parse::<u32>().unwrap_or(0))
+    };
+    let mut v: Vec<_> = std::fs::read_dir(logs)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.extension().is_some_and(|x| x == "mcap")
+                && p.file_name().unwrap().to_string_lossy().starts_with(&format!("{run}-"))
+        })
+        .collect();
+    v.sort_by_key(|p| part(p));
+    v
+}
+
+#[test]
+fn a_disk_that_fills_mid_patrol_loses_no_verdict() {
+    // The disk holding the archive and the logs fills in the middle of a patrol (a small
+    // tmpfs the test mounts and fills), then space comes back. The operator is told (status
+    // warnings), the run goes on, and once there is room the recorder writes what it held in a
+    // new part: every verdict the agent reports is in the run's log.
+    let prefix = unique_prefix("faults-fill");
+    let scratch = Scratch::new("faults-fill");
+    let disk = scratch.join("disk");
+    let Some(tmpfs) = Tmpfs::mount(&disk, 256) else {
+        eprintln!("SKIP: no tmpfs (not root)");
+        return;
+    };
+    let (data, logs) = (disk.join("data"), disk.join("logs"));
+    let args = ["--data-dir", data.to_str().unwrap(), "--record-dir", logs.to_str().unwrap()];
+    let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
+    let (agent, client) = start_agent(&prefix, &args);
+    set_queries(&client);
+    start(&client, RunKind::Baseline);
+    publish(&prefix, &client, "world:office:baseline");
+    stop_run(&client, false);
+    start(&client, RunKind::Patrol);
+    let run = client.status(Duration::from_secs(2)).unwrap().run.unwrap().name;
+    let mut s = spawn_sensor(&prefix, "world:office:change1", 300, FPS, &[]);
+    status_when(&client, Duration::from_secs(30), |s| s.run.as_ref().is_some_and(|r| r.keyframes >= 8));
+    let filler = fill(&tmpfs.0);
+    let warned = |s: &AgentStatus, what: &str| s.warnings.iter().any(|w| w.contains(what));
+    let full = status_when(&client, Duration::from_secs(15), |s| {
+        warned(s, "recording paused") && warned(s, "keyframes not archived")
+    });
+    assert!(
+        warned(&full, "recording paused") && warned(&full, "keyframes not archived"),
+        "a full disk is not reported: {:?}",
+        full.warnings
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    std::fs::remove_file(filler).unwrap();
+    let back = status_when(&client, Duration::from_secs(10), |s| s.counter("record_resumes") >= 1);
+    assert!(!warned(&back, "recording paused"), "{:?} {:?}", back.warnings, back.counters);
     assert!(s.wait_exit(Duration::from_secs(40)).is_some_and(|e| e.success()));
     let after = status_when(&client, Duration::from_secs(20), |s| {
         s.counter("join_joined") + s.counter("join_expired") + s.counter("join_evicted")
             >= s.counter("join_keyframes")
     });
+    assert!(after.counter("archive_write_errors") > 0, "{:?}", after.counters);
     let judged = stop_run(&client, true);
     all_decided(&judged);
-    assert!(after.counter("run_detections_fused") > 0, "{:?}", after.counters);
-    eprintln!(
-        "faults-freeze: keyframes {} joined {} expired {} evicted {}",
-        after.counter("join_keyframes"),
-        after.counter("join_joined"),
-        after.counter("join_expired"),
-        after.counter("join_evicted")
-    );
+    let st = client.status(Duration::from_secs(2)).unwrap();
+    assert_eq!(st.counter("record_verdict_dropped_unwritable"), 0, "{:?}", st.counters);
     shut_down(detector, agent);
+
+    // The log: the part cut by the full disk, then the part after it; later verdicts win.
+    let parts = run_logs(&logs, &run);
+    assert!(parts.len() >= 2, "no new part after the disk had room: {parts:?}");
+    let mut logged = std::collections::BTreeMap::new();
+    for p in &parts {
+        let read = agent::report::read_run(p, &agent::report::ReportOptions::default()).unwrap();
+        for (k, c) in read.clusters {
+            if c.verdicts > 0 {
+                logged.insert(k, c.state);
+            }
+        }
+    }
+    let mut decided = 0;
+    for c in judged.iter().filter(|c| c.state != ChangeState::Unverified) {
+        let want = match c.state {
+            ChangeState::Changed => agent::report::State::Changed,
+            _ => agent::report::State::Unchanged,
+        };
+        assert_eq!(logged.get(&(c.query.clone(), c.cluster_id)), Some(&want), "{}/{}", c.query, c.cluster_id);
+        decided += 1;
+    }
+    assert!(decided > 0, "{judged:?}");
+    eprintln!(
+        "faults-fill: {} parts, {decided} verdicts all logged; archive write errors {}, recorder pauses {} resumes {}",
+        parts.len(),
+        after.counter("archive_write_errors"),
+        st.counter("record_pauses"),
+        st.counter("record_resumes")
+    );
 }

@@ -95,6 +95,17 @@ pub fn dir_usage(dir: &Path) -> u64 {
         .sum()
 }
 
+/// The highest run id of the run logs in `dir` (`<run>-<unix s>[.<part>].mcap`); 0 when none.
+pub fn highest_run_id(dir: &Path) -> u64 {
+    let Ok(entries) = std::fs::read_dir(dir) else { return 0 };
+    entries
+        .filter_map(Result::ok)
+        .filter(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+        .filter_map(|e| crate::control::run_id_in(&e.file_name().to_string_lossy()))
+        .max()
+        .unwrap_or(0)
+}
+
 fn safe_name(name: &str) -> String {
     let s: String = name
         .chars()

@@ -16,6 +16,14 @@
 //! **Disk budget** over all `.mcap` files of the folder: at `dir_budget_bytes −
 //! metadata_reserve_bytes` image and point-cloud messages are refused; at the budget every
 //! message is (counted per channel). Items outside a run are counted, not written.
+//!
+//! **A disk that fills (or fails) mid-run**: the part being written ends at the failed write
+//! (what it flushed stays readable; the unflushed chunk, at most `flush_interval_ms` of
+//! messages, is lost) and recording is *paused*: items stay in the queue, where its bound
+//! evicts images first and keeps verdicts. Every [`RESUME_EVERY`] the recorder checks the
+//! free space and, once [`RESUME_FREE_BYTES`] plus a chunk are free, opens the run's next part
+//! and writes what it held. A run finished, or the agent stopped, while paused drops what is
+//! held (counted per kind as `dropped_unwritable`).
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
@@ -31,6 +39,11 @@ use super::channels::ChannelEncoder;
 use super::config::RecordConfig;
 use super::file::{FileOptions, RunFile, dir_usage};
 use super::item::{KINDS, Priority, RecordItem, RunInfo};
+
+/// How often a paused recorder (a write failed: disk full) checks whether it can go on.
+pub const RESUME_EVERY: Duration = Duration::from_secs(1);
+/// Free space a paused recorder needs, beyond one chunk, before it opens the next part.
+pub const RESUME_FREE_BYTES: u64 = 4 * 1024 * 1024;
 
 /// Why the recorder could not start.
 #[derive(Debug, thiserror::Error)]
@@ -56,6 +69,9 @@ pub struct KindStats {
     pub dropped_no_run: u64,
     /// Items that could not be encoded (bad sizes).
     pub encode_errors: u64,
+    /// Items dropped because the disk refused writes (held while paused, then dropped when
+    /// their run was finished, or the agent stopped, before the disk had room again).
+    pub dropped_unwritable: u64,
 }
 
 /// Counters of one channel (topic).
@@ -102,6 +118,13 @@ pub struct RecordStats {
     pub all_stopped: bool,
     /// Chunk flushes on the time bound.
     pub flushes: u64,
+    /// Recording is paused: a write failed (disk full) and the recorder holds its queue until
+    /// the disk has room (seconds since, as of the last check).
+    pub paused_s: Option<f64>,
+    /// Times recording was paused by a failed write.
+    pub pauses: u64,
+    /// Times it went on in a new part after a pause.
+    pub resumes: u64,
 }
 
 enum Control {
@@ -139,6 +162,17 @@ impl Inner {
     fn lock(&self) -> MutexGuard<'_, Shared> {
         self.shared.lock().unwrap_or_else(|e| e.into_inner())
     }
+}
+
+/// Bytes free to an unprivileged writer on the file system holding `dir`; `None` when it
+/// cannot be asked.
+fn free_bytes(dir: &std::path::Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
+    // SAFETY: `c` is a valid NUL-terminated path and `st` a plain C struct statvfs fills.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
+    (rc == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
 }
 
 fn now_ns() -> u64 {
@@ -346,6 +380,7 @@ impl Recorder {
             add(format!("record_{k}_dropped_queue"), v.dropped_queue);
             add(format!("record_{k}_dropped_no_run"), v.dropped_no_run);
             add(format!("record_{k}_encode_errors"), v.encode_errors);
+            add(format!("record_{k}_dropped_unwritable"), v.dropped_unwritable);
         }
         for (topic, v) in &st.channels {
             add(format!("record_topic{}_messages", topic.replace('/', "_")), v.messages);
@@ -360,6 +395,9 @@ impl Recorder {
         add("record_dir_bytes".into(), st.dir_bytes);
         add("record_images_stopped".into(), u64::from(st.images_stopped));
         add("record_all_stopped".into(), u64::from(st.all_stopped));
+        add("record_paused".into(), u64::from(st.paused_s.is_some()));
+        add("record_pauses".into(), st.pauses);
+        add("record_resumes".into(), st.resumes);
         (fill, c)
     }
 
@@ -392,6 +430,10 @@ struct Worker {
     dir_base: u64,
     last_flush: Instant,
     error_logs: u64,
+    /// Since when recording is paused by a failed write (see the module docs).
+    paused: Option<Instant>,
+    /// When a paused recorder last checked whether it can go on.
+    last_resume_try: Instant,
 }
 
 impl Worker {
@@ -412,6 +454,8 @@ impl Worker {
             dir_base: 0,
             last_flush: Instant::now(),
             error_logs: 0,
+            paused: None,
+            last_resume_try: Instant::now(),
         }
     }
 
@@ -429,9 +473,25 @@ impl Worker {
             warn!(nice = self.cfg.thread_nice, "recorder thread priority not lowered");
         }
         loop {
+            if self.paused.is_some() && self.last_resume_try.elapsed() >= RESUME_EVERY {
+                self.try_resume();
+            }
             let entry = {
                 let mut s = self.inner.lock();
                 loop {
+                    // Paused with a run to write: hold the items (the queue's bound decides
+                    // what is kept) unless a control entry waits behind them.
+                    if self.paused.is_some()
+                        && self.run.is_some()
+                        && !s.queue.iter().any(|e| matches!(e, Entry::Control(_)))
+                    {
+                        let wait = RESUME_EVERY.saturating_sub(self.last_resume_try.elapsed());
+                        if wait.is_zero() {
+                            break None;
+                        }
+                        s = self.inner.wake.wait_timeout(s, wait).map_or_else(|e| e.into_inner().0, |r| r.0);
+                        continue;
+                    }
                     if let Some(e) = s.queue.pop_front() {
                         if let Entry::Item { bytes, .. } = &e {
                             s.queued_items -= 1;
@@ -453,7 +513,8 @@ impl Worker {
                 }
                 Some(Entry::Control(Control::StartRun(info))) => self.open(info),
                 Some(Entry::Control(Control::StopRun)) => {
-                    if self.file.is_some() {
+                    // Paused: the run's post-run items are held for the grace, too.
+                    if self.file.is_some() || self.paused.is_some() {
                         self.closing = Some(Instant::now());
                     } else {
                         self.run = None;
@@ -489,9 +550,51 @@ impl Worker {
         }
     }
 
+    /// A write, flush or open failed: end the part and hold the queue until the disk has room.
+    fn pause(&mut self) {
+        self.close();
+        if self.paused.is_none() {
+            self.paused = Some(Instant::now());
+            warn!(dir = %self.opts.dir.display(), "recording paused: the disk refused a write; holding the queue until there is room");
+            let mut s = self.inner.lock();
+            s.stats.pauses += 1;
+            s.stats.paused_s = Some(0.0);
+        }
+        self.last_resume_try = Instant::now();
+    }
+
+    /// A paused recorder goes on in the run's next part once the disk has room.
+    fn try_resume(&mut self) {
+        self.last_resume_try = Instant::now();
+        let Some(since) = self.paused else { return };
+        self.inner.lock().stats.paused_s = Some(since.elapsed().as_secs_f64());
+        if self.run.is_none() {
+            return;
+        }
+        let need = RESUME_FREE_BYTES + self.cfg.chunk_bytes;
+        if free_bytes(&self.opts.dir).is_some_and(|free| free < need) {
+            return;
+        }
+        if let Some((_, _, part)) = self.run.as_mut() {
+            *part += 1;
+        }
+        // A failed open keeps the recorder paused (`pause` counts a pause only once).
+        self.open_part();
+        if self.file.is_some() {
+            self.paused = None;
+            info!(paused_s = since.elapsed().as_secs_f64(), "recording resumed in a new part");
+            let mut s = self.inner.lock();
+            s.stats.resumes += 1;
+            s.stats.paused_s = None;
+        }
+    }
+
     fn open(&mut self, info: Box<RunInfo>) {
         self.close();
         self.closing = None;
+        if self.paused.take().is_some() {
+            self.inner.lock().stats.paused_s = None;
+        }
         let started = now_ns() / 1_000_000_000;
         self.run = Some((info, started, 0));
         self.open_part();
@@ -512,19 +615,31 @@ impl Worker {
                 self.file = Some(f);
                 self.last_flush = Instant::now();
             }
-            Err(e) => self.file_error("cannot open the run file", &e),
+            Err(e) => {
+                self.file_error("cannot open the run file", &e);
+                self.pause();
+            }
         }
     }
 
     fn close(&mut self) {
         let Some(f) = self.file.take() else { return };
+        let path = f.path().to_path_buf();
         match f.finish() {
             Ok(path) => {
                 let size = std::fs::metadata(&path).map_or(0, |m| m.len());
                 info!(file = %path.display(), bytes = size, "recording finished");
                 self.inner.lock().stats.files_finished += 1;
             }
-            Err(e) => self.file_error("cannot finish the run file", &e),
+            Err(e) => {
+                self.file_error("cannot finish the run file", &e);
+                // A part the disk took nothing of (full from its start) is no log: remove it
+                // rather than leave an empty file a reader would refuse.
+                if std::fs::metadata(&path).is_ok_and(|m| m.len() == 0) && std::fs::remove_file(&path).is_ok()
+                {
+                    info!(file = %path.display(), "empty run file removed");
+                }
+            }
         }
         let mut s = self.inner.lock();
         s.stats.current_file = None;
@@ -547,7 +662,10 @@ impl Worker {
                 s.stats.current_file_bytes = bytes;
                 s.stats.dir_bytes = self.dir_base + bytes;
             }
-            Err(e) => self.file_error("flush failed", &e),
+            Err(e) => {
+                self.file_error("flush failed; the part is closed", &e);
+                self.pause();
+            }
         }
     }
 
@@ -562,6 +680,10 @@ impl Worker {
                 | RecordItem::Status(_)
                 | RecordItem::Log(_)
         );
+        if self.file.is_none() && self.paused.is_some() {
+            self.inner.lock().stats.kinds.entry(kind).or_default().dropped_unwritable += 1;
+            return;
+        }
         if self.file.is_none() || (self.closing.is_some() && !post_run) {
             self.inner.lock().stats.kinds.entry(kind).or_default().dropped_no_run += 1;
             return;
@@ -607,9 +729,9 @@ impl Worker {
             self.inner.lock().stats.kinds.entry(kind).or_default().written += 1;
         }
         if let Some(e) = failed {
-            self.file_error("write failed; the run file is closed", &e);
-            // The file may still be finishable; whatever was complete stays readable.
-            self.close();
+            self.file_error("write failed; the part is closed", &e);
+            // The file may still be finishable; whatever was flushed stays readable.
+            self.pause();
             return;
         }
         let size = self.file.as_ref().map_or(0, RunFile::bytes);

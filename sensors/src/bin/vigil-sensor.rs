@@ -173,6 +173,10 @@ struct RunArgs {
     /// With `--pose-offset`: slow drift per 1000 frames, `dx,dy,dz,dyaw_deg`.
     #[arg(long, requires = "pose_offset", value_parser = parse_drift)]
     pose_drift: Option<([f64; 3], f64)>,
+    /// Step the frame stamps by SECONDS (negative: back) from frame FRAME on, as a clock
+    /// stepped by NTP or a GPS fix would: `FRAME:SECONDS`, e.g. `120:-3600`.
+    #[arg(long)]
+    stamp_step: Option<sensors::clock::StampStep>,
     #[command(flatten)]
     ros2: Ros2Args,
 }
@@ -307,6 +311,7 @@ fn run(args: RunArgs) -> anyhow::Result<String> {
             }
             o
         }),
+        stamp_step: args.stamp_step,
         ros2: args.ros2.options(),
     })
     .context("vigil-sensor failed")?;
