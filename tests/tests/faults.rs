@@ -240,7 +240,9 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
     assert_eq!(client.status(Duration::from_secs(2)).unwrap().queries.0, 0);
     start(&client, RunKind::Baseline);
     publish_frames(&prefix, "world:office:baseline", FRAMES, FPS, &[], Duration::from_secs(60));
-    let s = status_when(&client, Duration::from_secs(10), |s| !s.warnings.is_empty());
+    let s = status_when(&client, Duration::from_secs(10), |s| {
+        s.warnings.iter().any(|w| w.contains("every detection refused"))
+    });
     assert!(
         s.warnings.iter().any(|w| w.contains("every detection refused") && w.contains("v1")),
         "no warning of a run that detects nothing: {:?} {:?}",
