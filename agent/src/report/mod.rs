@@ -254,7 +254,7 @@ impl RunLog {
     pub fn apply_truth(&mut self, truth: &Truth) -> (usize, usize) {
         let mut labelled = 0;
         for (key, c) in &mut self.clusters {
-            c.truth = truth.label(&key.0, key.1);
+            c.truth = truth.label(&key.0, key.1, c.centroid_m);
             labelled += usize::from(c.truth.is_some());
         }
         let orphans = truth.keys().filter(|k| !self.clusters.contains_key(*k)).count();

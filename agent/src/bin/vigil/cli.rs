@@ -56,7 +56,8 @@ pub struct ReportArgs {
     /// The HTML file to write.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Ground truth, for the ROC: `vigil demo`'s clusters.json, or {"QUERY/CLUSTER_ID": true|false}.
+    /// Ground truth, for the ROC: `vigil demo`'s clusters.json, {"QUERY/CLUSTER_ID": true|false}, or a
+    /// world's object table (`vigil-sensor truth`), labelled by the one rule of `agent::report::truth`.
     #[arg(long)]
     pub truth: Option<PathBuf>,
     /// Evidence images embedded, at most (changed clusters first).

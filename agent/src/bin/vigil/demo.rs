@@ -5,9 +5,10 @@
 //! verdict and the ground truth, plus counts and timings. Evidence images, the run archive,
 //! logs and a JSON table go to the output folder.
 //!
-//! Ground truth comes from `vigil-sensor truth` (the world's object table): a cluster counts as
-//! a real change when its centroid lies inside an object added since the baseline (box grown
-//! by 5 cm).
+//! Ground truth comes from `vigil-sensor truth` (the world's object table), labelled by the one
+//! rule the bench and the report use too ([`agent::report::truth`]): a cluster is a real change
+//! when its centroid lies inside an object added since the baseline (box grown by 5 cm); the
+//! demo prints the precision and recall of its flagged clusters and the IoU of their boxes.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -15,10 +16,10 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use agent::client::ControlClient;
+use agent::report::truth::{TruthObject, box_iou, changed_object, truth_objects};
 use agent::status::status_line;
 use anyhow::{Context, bail};
 use ipc_types::{ChangeState, ClusterStatus, ControlRequest, RunKind};
-use serde::Deserialize;
 
 use crate::cli::DemoArgs;
 use crate::term::{self, esc};
@@ -93,36 +94,10 @@ fn spawn(dir: &Path, name: &'static str, args: &[&str], log: &Path) -> anyhow::R
     Ok(Guard { name, child })
 }
 
-/// An object of the ground truth (the fields the demo reads).
-#[derive(Debug, Deserialize)]
-struct TruthObject {
-    name: String,
-    centre_world_m: [f64; 3],
-    extent_m: [f64; 3],
-    yaw_rad: f64,
-    change: String,
-}
-
-#[derive(Debug, Deserialize)]
-struct TruthTable {
-    objects: Vec<TruthObject>,
-}
-
-#[derive(Debug, Deserialize)]
-struct Truth {
-    objects: TruthTable,
-}
-
-fn inside(o: &TruthObject, p: &[f64; 3], margin: f64) -> bool {
-    let d = [p[0] - o.centre_world_m[0], p[1] - o.centre_world_m[1], p[2] - o.centre_world_m[2]];
-    let (s, c) = o.yaw_rad.sin_cos();
-    let local = [c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]];
-    (0..3).all(|i| local[i].abs() <= o.extent_m[i] / 2.0 + margin)
-}
-
-/// The added object a cluster lies on, if any.
-fn truth_of<'a>(truth: &'a Truth, c: &ClusterStatus) -> Option<&'a TruthObject> {
-    truth.objects.objects.iter().filter(|o| o.change == "added").find(|o| inside(o, &c.centroid_m, 0.05))
+/// The added object a cluster is a true change of, by the one ground-truth rule
+/// ([`agent::report::truth`]), with the 3D IoU of their boxes.
+fn truth_of<'a>(objects: &'a [TruthObject], c: &ClusterStatus) -> Option<(&'a TruthObject, f64)> {
+    changed_object(objects, &c.centroid_m).map(|o| (o, box_iou((c.min_m, c.max_m), o.aabb())))
 }
 
 /// Publishes one run of the office and waits for the sensor to finish.
@@ -301,10 +276,13 @@ pub fn run(args: DemoArgs, json: bool) -> anyhow::Result<()> {
     if !st.success() {
         bail!("vigil-sensor truth failed ({st})");
     }
-    let truth: Truth =
+    let truth_json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&truth_path)?).context("reading the ground truth")?;
+    let objects = truth_objects(&truth_json).context("the ground truth has no object table")?;
 
-    say!("\nclusters of the patrol (largest first; truth: the added object under the centroid)");
+    say!(
+        "\nclusters of the patrol (largest first; truth: the added object under the centroid, with the IoU of their boxes)"
+    );
     say!(
         "  {:>4} {:<16} {:>6} {:>9} {:>6} {:>6} {:<10} {:<10} truth",
         "id",
@@ -318,8 +296,12 @@ pub fn run(args: DemoArgs, json: bool) -> anyhow::Result<()> {
     );
     let (mut tp, mut fp, mut tn, mut fn_, mut unv) = (0, 0, 0, 0, 0);
     let mut rows = Vec::new();
+    let mut ious = Vec::new();
     for c in &clusters {
-        let t = truth_of(&truth, c);
+        let t = truth_of(&objects, c);
+        if let (ChangeState::Changed, Some((_, iou))) = (c.state, t) {
+            ious.push(iou);
+        }
         match (c.state, t.is_some()) {
             (ChangeState::Changed, true) => tp += 1,
             (ChangeState::Changed, false) => fp += 1,
@@ -337,20 +319,20 @@ pub fn run(args: DemoArgs, json: bool) -> anyhow::Result<()> {
             f(c.likelihood),
             state_name(c.state),
             esc(&c.decided_by),
-            t.map_or("-".to_owned(), |o| format!("added {}", o.name))
+            t.map_or("-".to_owned(), |(o, iou)| format!("added {} (IoU {iou:.2})", o.name))
         );
         rows.push(serde_json::json!({
             "cluster_id": c.cluster_id, "query": c.query, "voxels": c.voxels, "centroid_m": c.centroid_m,
             "prefilter": c.prefilter, "prefilter_score": c.prefilter_score, "local_likelihood": c.local_likelihood,
             "likelihood": c.likelihood, "state": state_name(c.state), "decided_by": c.decided_by,
-            "truth_added_object": t.map(|o| o.name.clone()),
+            "truth_added_object": t.map(|(o, _)| o.name.clone()), "truth_box_iou": t.map(|(_, iou)| iou),
         }));
     }
-    let added = truth.objects.objects.iter().filter(|o| o.change == "added").count();
+    let added = objects.iter().filter(|o| o.change == "added").count();
     let found: std::collections::BTreeSet<&str> = clusters
         .iter()
         .filter(|c| c.state == ChangeState::Changed)
-        .filter_map(|c| truth_of(&truth, c).map(|o| o.name.as_str()))
+        .filter_map(|c| truth_of(&objects, c).map(|(o, _)| o.name.as_str()))
         .collect();
     say!("\ncounts");
     say!(
@@ -360,6 +342,19 @@ pub fn run(args: DemoArgs, json: bool) -> anyhow::Result<()> {
         tn + fn_
     );
     say!("  added objects in the run {added}; reported by a changed cluster {}: {:?}", found.len(), found);
+    // Of the flagged clusters, by the shared rule: how many are changes (precision); of the
+    // decided clusters that are changes, how many were flagged (recall).
+    let ratio =
+        |a: usize, b: usize| if b == 0 { "-".to_owned() } else { format!("{:.2}", a as f64 / b as f64) };
+    ious.sort_by(f64::total_cmp);
+    let median_iou = ious.get(ious.len() / 2).map_or("-".to_owned(), |m| format!("{m:.2}"));
+    say!(
+        "  flagged clusters: precision {} ({tp} of {}), recall {} ({tp} of {}); median box IoU of the true ones {median_iou}",
+        ratio(tp, tp + fp),
+        tp + fp,
+        ratio(tp, tp + fn_),
+        tp + fn_
+    );
     for (run, n) in &published {
         say!("  {run}: {n} frames published");
     }

@@ -2,11 +2,12 @@
 //!
 //! Per environment (home, presentation space, office): the baseline run and every change run
 //! go through the agent's own pipeline in-process ([`pipeline`]); every cluster that passes the
-//! hypothesis filter is assessed by the change filter and labelled from the ground truth:
-//! *changed* when at least half of its voxels lie on an object added since the baseline
-//! (objects removed leave no pixels, hence no changed cluster; objects moved slightly,
-//! furniture shifted, people and posters are *unchanged*; the world moves no object farther
-//! than its own extent, so "moved" never counts as a change here).
+//! hypothesis filter is assessed by the change filter and labelled from the ground truth by
+//! the one rule the demo and the report use too (`agent::report::truth`): *changed* when its
+//! centroid lies on an object added since the baseline (box grown by 5 cm); objects removed
+//! leave no pixels, hence no changed cluster; objects moved slightly, furniture shifted, people
+//! and posters are *unchanged*. A changed cluster's localisation is the 3D IoU of its box with
+//! its object's (`median_changed_box_iou`).
 //!
 //! Figures: Table 1 (unchanged/changed clusters per query per environment), and per
 //! environment the ROC of the local change likelihood (prefilter + photometric; clusters with
@@ -130,6 +131,9 @@ fn env_json(env: Environment, r: &EnvResult, out: &std::path::Path) -> Result<Va
         .filter(|c| !c.changed && c.assessment.decision == agent::change::prefilter::Prefilter::New)
         .count();
     let unverified = r.cases.iter().filter(|c| !c.assessment.local_likelihood.is_finite()).count();
+    let mut ious: Vec<f64> = r.cases.iter().filter_map(|c| c.box_iou).collect();
+    ious.sort_by(f64::total_cmp);
+    let median_iou = ious.get(ious.len() / 2).copied();
     let mut table = Map::new();
     for q in paper_queries(env) {
         let of_q: Vec<&Case> = r.cases.iter().filter(|c| c.query == q).collect();
@@ -153,6 +157,7 @@ fn env_json(env: Environment, r: &EnvResult, out: &std::path::Path) -> Result<Va
         "changed_clusters": changed,
         "unchanged_clusters": r.cases.len() - changed,
         "table1": table,
+        "median_changed_box_iou": median_iou.map(r4),
         "auc": r4(auc),
         "hm_best": r4(hm),
         "spec_at_sens_0_9": r4(s09),
@@ -227,7 +232,7 @@ pub fn run(args: &ChangeArgs) -> Result<()> {
         for c in &r.cases {
             all_cases.push(json!({
                 "env": env.name(), "run": c.run, "query": c.query, "cluster_id": c.summary.cluster_id,
-                "voxels": c.summary.voxels, "changed": c.changed, "objects": c.objects,
+                "voxels": c.summary.voxels, "changed": c.changed, "box_iou": c.box_iou, "objects": c.objects,
                 "local_likelihood": c.assessment.local_likelihood, "photometric": c.assessment.photometric,
                 "prefilter_score": c.assessment.prefilter.score, "prefilter": c.assessment.decision,
                 "geometric_verdict": c.assessment.prefilter.verdict,
@@ -253,7 +258,7 @@ pub fn run(args: &ChangeArgs) -> Result<()> {
             "change_runs": args.change_runs,
             "scorer": "local (geometric prefilter + photometric), no VLM",
             "change": serde_json::to_value(&cfg)?,
-            "labels": "changed = at least half of the cluster's voxels on objects added since the baseline",
+            "labels": "changed = the cluster's centroid lies on an object added since the baseline (its box grown by 5 cm; agent::report::truth)",
         },
         "environments": per_env,
         "clusters_json": clusters_path.display().to_string(),

@@ -16,6 +16,7 @@ use agent::fusion::{ClusterSummary, FusionStage, KeyframeGeometry};
 use agent::geometry::Pose;
 use agent::ingest::Intrinsics;
 use agent::keyframe::{Decision, KeyframeSelector};
+use agent::report::truth::TruthObject;
 use anyhow::{Context, Result, anyhow};
 use ipc_types::{DetectionHeader, QuerySet, RunKind};
 use sensors::classes::ObjectTable;
@@ -33,8 +34,10 @@ pub struct Case {
     pub summary: ClusterSummary,
     /// The change filter's assessment.
     pub assessment: Assessment,
-    /// Ground truth: the cluster is on an added object.
+    /// Ground truth: the cluster is on an added object (the shared rule).
     pub changed: bool,
+    /// For a changed cluster: the 3D IoU of its box with its object's.
+    pub box_iou: Option<f64>,
     /// Names of the objects its voxels lie on (most voxels first).
     pub objects: Vec<String>,
 }
@@ -173,27 +176,38 @@ fn in_object(o: &sensors::classes::ObjectInfo, p: &[f64; 3], margin: f64) -> boo
     (0..3).all(|i| local[i].abs() <= o.extent_m[i] / 2.0 + margin)
 }
 
-/// Ground truth of a cluster: the objects its voxels lie on, by voxel count; it is *changed*
-/// when at least half of its voxels lie on objects added since the baseline.
-pub fn label(voxels: &[[f64; 3]], table: &ObjectTable) -> (bool, Vec<String>) {
-    use sensors::classes::ChangeKind;
+/// The world's objects as the shared ground-truth rule reads them.
+pub fn truth_objects(table: &ObjectTable) -> Vec<TruthObject> {
+    serde_json::to_value(table).ok().and_then(|v| agent::report::truth::truth_objects(&v)).unwrap_or_default()
+}
+
+/// Ground truth of a cluster by the one rule of bench, demo and report
+/// ([`agent::report::truth`]): *changed* when its centroid lies on an object added since the
+/// baseline, with the 3D IoU of its box with that object's; plus (for reading the cases) the
+/// objects its voxels lie on, by voxel count.
+pub fn label(
+    voxels: &[[f64; 3]],
+    summary: &ClusterSummary,
+    table: &ObjectTable,
+    objects: &[TruthObject],
+) -> (bool, Option<f64>, Vec<String>) {
+    let truth = agent::report::truth::changed_object(objects, &summary.centroid_m)
+        .map(|o| agent::report::truth::box_iou((summary.min_m, summary.max_m), o.aabb()));
     let mut per: Vec<(usize, usize)> = Vec::new(); // (object index, voxels)
-    let mut on_added = 0usize;
     for p in voxels {
         // Smallest containing object (a mug on a desk: the mug).
         let best = table
             .objects
             .iter()
             .enumerate()
-            .filter(|(_, o)| o.id > 6 && o.change != ChangeKind::Removed && in_object(o, p, 0.03))
+            .filter(|(_, o)| {
+                o.id > 6 && o.change != sensors::classes::ChangeKind::Removed && in_object(o, p, 0.03)
+            })
             .min_by(|a, b| {
                 let vol = |o: &sensors::classes::ObjectInfo| o.extent_m.iter().product::<f64>();
                 vol(a.1).total_cmp(&vol(b.1))
             });
-        if let Some((i, o)) = best {
-            if o.change == ChangeKind::Added {
-                on_added += 1;
-            }
+        if let Some((i, _)) = best {
             match per.iter_mut().find(|(k, _)| *k == i) {
                 Some(e) => e.1 += 1,
                 None => per.push((i, 1)),
@@ -203,7 +217,7 @@ pub fn label(voxels: &[[f64; 3]], table: &ObjectTable) -> (bool, Vec<String>) {
     per.sort_by_key(|e| std::cmp::Reverse(e.1));
     let names =
         per.iter().take(3).filter_map(|(i, _)| table.objects.get(*i).map(|o| o.name.clone())).collect();
-    (!voxels.is_empty() && on_added * 2 >= voxels.len(), names)
+    (truth.is_some(), truth, names)
 }
 
 /// The paper's queries of an environment (§5.1).
@@ -252,6 +266,7 @@ pub fn evaluate_env(
             Some(baseline.manifest.name.clone()),
         )?;
         let t = Instant::now();
+        let truth = truth_objects(&table);
         for (query, summary, _retired) in fusion.hypotheses() {
             let voxels = fusion.cluster_voxels(&query, summary.cluster_id);
             let views = fusion.views(&summary);
@@ -268,8 +283,8 @@ pub fn evaluate_env(
                 &mut src,
                 change_cfg,
             );
-            let (changed, objects) = label(&voxels, &table);
-            cases.push(Case { query, run: n, summary, assessment, changed, objects });
+            let (changed, box_iou, objects) = label(&voxels, &summary, &table, &truth);
+            cases.push(Case { query, run: n, summary, assessment, changed, box_iou, objects });
         }
         counts.assess_s = t.elapsed().as_secs_f64();
         runs.push((run.to_string(), counts));
