@@ -13,11 +13,19 @@ use serde::{Deserialize, Serialize};
 use crate::classes::ObjectClass;
 use crate::detector::queries::{RecallCategory, recall_category};
 
+/// Largest size of an object a detection merges with, relative to the detected object's
+/// (pixels in view): a mug merges with a plate or a book, not with the table.
+pub const MERGE_MAX_AREA_RATIO: u32 = 4;
+
 /// The documented default [`ProcessConfig`], as TOML (every key, with comments).
 pub const DEFAULT_TOML: &str = include_str!("default.toml");
 
 /// Largest accepted `downscale` (a 4096-pixel-wide frame still gives 256-pixel masks).
 pub const MAX_DOWNSCALE: u32 = 16;
+/// Largest accepted `segment_downscale`.
+pub const MAX_SEGMENT_DOWNSCALE: u32 = 8;
+/// Largest accepted `mask_edge_px`.
+pub const MAX_MASK_EDGE_PX: u32 = 16;
 
 /// Why a configuration is unusable.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -145,6 +153,24 @@ pub struct DetectorConfig {
     /// Largest bleed of a detection into its surroundings, frame pixels; each detection
     /// bleeds by 0..=this (divided by `downscale`, rounded). Default 3.
     pub bleed_px: u32,
+    /// Largest edge error of a detection, frame pixels: per frame, each detection's mask is
+    /// grown or shrunk by a whole number of pixels drawn uniformly from 0..=this (divided by
+    /// the mask's downscale), as a real segmenter's boundary sits a few pixels off the
+    /// object's (a grown mask covers its neighbours' edges). Default 0: off, today's masks.
+    pub mask_edge_px: u32,
+    /// Probability that a detection's edge error shrinks rather than grows its mask.
+    /// Default 0.5.
+    pub mask_edge_shrink_prob: f64,
+    /// Probability per frame that a detection spills onto one adjacent object — a thing or
+    /// piece of furniture whose pixels touch it and that is at most [`MERGE_MAX_AREA_RATIO`]
+    /// times its size — and covers it too, as segmenters merge a mug with its plate or a bag
+    /// with the chair it leans on. Default 0: off.
+    pub merge_prob: f64,
+    /// The segmenter works at 1/this of the mask resolution and its masks are upsampled
+    /// bilinearly to the mask size (SAM-style low-resolution logits): edges come out blocky
+    /// and soft, thin things thinner or gone. Default 1: masks are made at the mask
+    /// resolution.
+    pub segment_downscale: u32,
     /// Largest background likelihood; background values are mostly near 0. Default 0.2.
     pub background_max: f64,
     /// Spacing of the smooth background field's control points, frame pixels. Default 32.
@@ -182,6 +208,10 @@ impl Default for DetectorConfig {
             partial_prob: 0.3,
             partial_min_fraction: 0.45,
             bleed_px: 3,
+            mask_edge_px: 0,
+            mask_edge_shrink_prob: 0.5,
+            merge_prob: 0.0,
+            segment_downscale: 1,
             background_max: 0.2,
             background_cell_px: 32,
             noise_blobs: 2.0,
@@ -239,6 +269,8 @@ impl DetectorConfig {
             ("partial_min_fraction", self.partial_min_fraction),
             ("background_max", self.background_max),
             ("blob_peak_mean", self.blob_peak_mean),
+            ("mask_edge_shrink_prob", self.mask_edge_shrink_prob),
+            ("merge_prob", self.merge_prob),
         ] {
             check(name, v, 0.0, 1.0, P)?;
         }
@@ -254,6 +286,14 @@ impl DetectorConfig {
         check("partial_min_fraction", self.partial_min_fraction, 0.05, 1.0, "0.05..=1")?;
         check("min_object_px", f64::from(self.min_object_px), 0.0, 1e6, "0..=1000000")?;
         check("bleed_px", f64::from(self.bleed_px), 0.0, 64.0, "0..=64")?;
+        check("mask_edge_px", f64::from(self.mask_edge_px), 0.0, f64::from(MAX_MASK_EDGE_PX), "0..=16")?;
+        check(
+            "segment_downscale",
+            f64::from(self.segment_downscale),
+            1.0,
+            f64::from(MAX_SEGMENT_DOWNSCALE),
+            "1..=8",
+        )?;
         check("background_cell_px", f64::from(self.background_cell_px), 1.0, 4096.0, "1..=4096")?;
         check("noise_blobs", self.noise_blobs, 0.0, 64.0, "0..=64")?;
         check("blob_min_radius_px", self.blob_min_radius_px, 0.5, 1024.0, "0.5..=1024")?;
@@ -370,5 +410,17 @@ mod tests {
             DetectorConfig::from_toml_str("blob_min_radius_px = 30.0"),
             Err(ConfigError::OutOfRange { .. })
         ));
+        let field =
+            DetectorConfig::from_toml_str("mask_edge_px = 3\nmerge_prob = 0.2\nsegment_downscale = 4")
+                .unwrap();
+        assert_eq!((field.mask_edge_px, field.merge_prob, field.segment_downscale), (3, 0.2, 4));
+        for bad in
+            ["mask_edge_px = 17", "merge_prob = 1.5", "segment_downscale = 0", "mask_edge_shrink_prob = -0.1"]
+        {
+            assert!(
+                matches!(DetectorConfig::from_toml_str(bad), Err(ConfigError::OutOfRange { .. })),
+                "{bad}"
+            );
+        }
     }
 }

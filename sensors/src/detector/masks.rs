@@ -11,9 +11,13 @@
 //! Per frame: one pass over the id image samples it at mask resolution and collects each
 //! object's pixel count and bounding box. Per query: a smooth low background field, then for
 //! each object the query relates to (see [`crate::detector::queries`]) a detection decision,
-//! a likelihood, a region (whole, sub-rectangle, eroded; the picture part of a poster) and a
-//! bleed, written only inside the object's box plus the bleed margin; then noise blobs.
-//! Pixels combine by maximum, as overlapping detections do in a likelihood map.
+//! a likelihood, a region (whole, sub-rectangle, eroded; the picture part of a poster), an
+//! edge error (the region grown or shrunk by a few pixels) and a bleed, written only inside
+//! the object's box plus those margins; sometimes the detection spills onto an adjacent
+//! object (merged objects); then noise blobs. Pixels combine by maximum, as overlapping
+//! detections do in a likelihood map. With `segment_downscale > 1` all this happens at a
+//! lower resolution and the masks are upsampled bilinearly, as from a segmenter's
+//! low-resolution logits.
 //!
 //! Randomness: every choice is a hash of (seed, frame id, query text, object, purpose), so a
 //! decision about one object never depends on which other objects are in view. Choices that
@@ -24,7 +28,7 @@
 use std::f64::consts::PI;
 
 use crate::classes::{ObjectClass, ObjectTable};
-use crate::detector::config::{ConfigError, DetectorConfig};
+use crate::detector::config::{ConfigError, DetectorConfig, MERGE_MAX_AREA_RATIO};
 use crate::detector::queries::{Match, QueryProfile, normalize};
 use crate::rng::{SplitMix64, hash, mix64, unit_f64};
 
@@ -105,6 +109,10 @@ const T_BACKGROUND: u64 = 9;
 const T_BLOBS: u64 = 10;
 const T_SPURIOUS: u64 = 11;
 const T_PIXEL: u64 = 12;
+const T_EDGE: u64 = 13;
+const T_EDGE_SIGN: u64 = 14;
+const T_MERGE: u64 = 15;
+const T_MERGE_PICK: u64 = 16;
 
 /// Chamfer distance units per pixel step (3-4 chamfer: 3 orthogonal, 4 diagonal).
 const STEP: u16 = 3;
@@ -141,8 +149,12 @@ struct Plan {
     rect: Option<[f64; 4]>,
     /// Pixels eroded from the region's boundary.
     erode: u16,
-    /// Pixels the detection bleeds past its region.
+    /// Pixels the detection bleeds past its (grown) region.
     bleed: u16,
+    /// Edge error growing the region, chamfer units (3 per pixel).
+    grow: u16,
+    /// Edge error shrinking the region, chamfer units.
+    shrink: u16,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -165,6 +177,10 @@ pub struct MaskGenerator {
     grid: Vec<f64>,
     grid_row: Vec<f64>,
     columns: Vec<(usize, f64)>,
+    /// Pairs of ids whose pixels touch (both orders), sorted; only when merging is on.
+    adjacency: Vec<(u16, u16)>,
+    /// Masks at the segmenter's working resolution, before upsampling.
+    low: Vec<u8>,
 }
 
 /// Stable 64-bit FNV-1a of a string (object names, query texts).
@@ -261,6 +277,8 @@ impl MaskGenerator {
             grid: Vec::new(),
             grid_row: Vec::new(),
             columns: Vec::new(),
+            adjacency: Vec::new(),
+            low: Vec::new(),
         })
     }
 
@@ -310,14 +328,49 @@ impl MaskGenerator {
                 height_px: size.height_px,
             });
         }
-        self.index(image, size, table);
-        if size.pixels() == 0 {
+        if self.cfg.segment_downscale <= 1 {
+            self.index(image, size, table, self.factor());
+            for (q, mask) in queries.iter().zip(out.chunks_exact_mut(size.pixels())) {
+                self.one_mask(q, table, frame_id, mask);
+            }
             return Ok(size);
         }
-        for (q, mask) in queries.iter().zip(out.chunks_exact_mut(size.pixels())) {
+        let work = mask_size(image.width_px, image.height_px, self.factor());
+        self.index(image, work, table, self.factor());
+        let mut low = std::mem::take(&mut self.low);
+        low.clear();
+        low.resize(work.pixels() * queries.len(), 0);
+        for (q, mask) in queries.iter().zip(low.chunks_exact_mut(work.pixels())) {
             self.one_mask(q, table, frame_id, mask);
         }
+        for (src, dst) in low.chunks_exact(work.pixels()).zip(out.chunks_exact_mut(size.pixels())) {
+            upsample(src, work, dst, size);
+        }
+        self.low = low;
+        // What each output pixel shows, for the statistics of flagged pixels.
+        self.sample_ids(image, size, self.cfg.downscale.max(1));
         Ok(size)
+    }
+
+    /// Frame pixels per working mask pixel: the mask's downscale times the segmenter's.
+    fn factor(&self) -> u32 {
+        self.cfg.downscale.max(1) * self.cfg.segment_downscale.max(1)
+    }
+
+    /// Samples the id image at `size` (block centres of `factor` pixels) into `mask_ids`.
+    fn sample_ids(&mut self, image: IdImage<'_>, size: MaskSize, factor: u32) {
+        let f = factor.max(1) as usize;
+        let (w, h) = (image.width_px as usize, image.height_px as usize);
+        let (mw, mh) = (size.width_px as usize, size.height_px as usize);
+        self.mask_ids.clear();
+        self.mask_ids.resize(mw * mh, 0);
+        for my in 0..mh {
+            let sy = (my * f + f / 2).min(h - 1);
+            let src = &image.ids[sy * w..(sy + 1) * w];
+            for (mx, slot) in self.mask_ids[my * mw..(my + 1) * mw].iter_mut().enumerate() {
+                *slot = src[(mx * f + f / 2).min(w - 1)];
+            }
+        }
     }
 
     /// Like [`Self::generate_into`], allocating the output.
@@ -336,8 +389,8 @@ impl MaskGenerator {
 
     /// Samples the id image at mask resolution (block centres) and collects per-object
     /// counts and boxes, in one pass.
-    fn index(&mut self, image: IdImage<'_>, size: MaskSize, table: &ObjectTable) {
-        let f = self.cfg.downscale.max(1) as usize;
+    fn index(&mut self, image: IdImage<'_>, size: MaskSize, table: &ObjectTable, factor: u32) {
+        let f = factor.max(1) as usize;
         let (w, h) = (image.width_px as usize, image.height_px as usize);
         let (mw, mh) = (size.width_px as usize, size.height_px as usize);
         self.mask = size;
@@ -372,6 +425,45 @@ impl MaskGenerator {
         }
         // Ids whose table entry does not carry that id are unknown: treat them as background.
         self.visible.retain(|id| table.get(*id).is_some());
+        self.adjacency.clear();
+        if self.cfg.merge_prob > 0.0 {
+            let ids = &self.mask_ids;
+            for y in 0..mh {
+                for x in 0..mw {
+                    let a = ids[y * mw + x];
+                    let right = if x + 1 < mw { ids[y * mw + x + 1] } else { 0 };
+                    let below = if y + 1 < mh { ids[(y + 1) * mw + x] } else { 0 };
+                    for b in [right, below] {
+                        if a != 0 && b != 0 && a != b {
+                            self.adjacency.push((a, b));
+                            self.adjacency.push((b, a));
+                        }
+                    }
+                }
+            }
+            self.adjacency.sort_unstable();
+            self.adjacency.dedup();
+        }
+    }
+
+    /// The adjacent object a detection of `id` spills onto, if it merges this frame: a thing
+    /// or piece of furniture touching it, not much bigger, picked by hash.
+    fn merge_partner(&self, id: u16, table: &ObjectTable, pick: u64) -> Option<u16> {
+        let own = self.stats.get(usize::from(id))?.count;
+        let lo = self.adjacency.partition_point(|p| p.0 < id);
+        let hi = self.adjacency.partition_point(|p| p.0 <= id);
+        let candidates: Vec<u16> = self.adjacency[lo..hi]
+            .iter()
+            .map(|p| p.1)
+            .filter(|nb| {
+                let class = table.get(*nb).map(|o| o.class);
+                let count = self.stats.get(usize::from(*nb)).map_or(0, |s| s.count);
+                class.is_some_and(|c| !c.is_structure() && c != ObjectClass::Poster)
+                    && count > 0
+                    && count <= MERGE_MAX_AREA_RATIO * own
+            })
+            .collect();
+        (!candidates.is_empty()).then(|| candidates[(pick % candidates.len() as u64) as usize])
     }
 
     fn one_mask(&mut self, q: &QueryProfile, table: &ObjectTable, frame_id: u64, mask: &mut [u8]) {
@@ -394,6 +486,19 @@ impl MaskGenerator {
             };
             if let Some(plan) = self.plan(kind, info.class, q, stat, okey, qhash, fbase) {
                 self.paint(mask, id, stat, &plan, hash(&[fbase, okey, T_PIXEL]));
+                let merges = self.cfg.merge_prob > 0.0
+                    && matches!(kind, Kind::Hit(_))
+                    && unit_f64(hash(&[fbase, okey, T_MERGE])) < self.cfg.merge_prob;
+                let partner = if merges {
+                    self.merge_partner(id, table, hash(&[fbase, okey, T_MERGE_PICK]))
+                } else {
+                    None
+                };
+                if let Some(nb) = partner {
+                    let spill = Plan { rect: None, erode: 0, bleed: 0, grow: 0, shrink: 0, ..plan };
+                    let nstat = self.stats[usize::from(nb)];
+                    self.paint(mask, nb, nstat, &spill, hash(&[fbase, okey, T_PIXEL, u64::from(nb)]));
+                }
             }
         }
         self.blobs(fbase, mask);
@@ -412,7 +517,7 @@ impl MaskGenerator {
         fbase: u64,
     ) -> Option<Plan> {
         let c = &self.cfg;
-        let f = f64::from(c.downscale.max(1));
+        let f = f64::from(self.factor());
         let per_frame = |tag: u64| hash(&[fbase, okey, tag]);
         let pbase = hash(&[c.seed, okey, qhash]);
         let persistent = |tag: u64| hash(&[pbase, tag]);
@@ -473,14 +578,23 @@ impl MaskGenerator {
             }
             _ => (None, 0),
         };
+        // The segmenter's edge error: a whole number of frame pixels, grown or shrunk.
+        let (grow, shrink) = if c.mask_edge_px == 0 || matches!(kind, Kind::Spurious) {
+            (0, 0)
+        } else {
+            let px =
+                ((unit_f64(per_frame(T_EDGE)) * f64::from(c.mask_edge_px + 1)) as u32).min(c.mask_edge_px);
+            let units = (f64::from(STEP) * f64::from(px) / f).round() as u16;
+            if unit_f64(per_frame(T_EDGE_SIGN)) < c.mask_edge_shrink_prob { (0, units) } else { (units, 0) }
+        };
         // An eroded mask does not also bleed: its missing rim would sit between mask and halo.
         let max_bleed = (f64::from(c.bleed_px) / f).round() as u16;
-        let bleed = if erode > 0 {
+        let bleed = if erode > 0 || shrink > 0 {
             0
         } else {
             ((unit_f64(per_frame(T_BLEED)) * f64::from(max_bleed + 1)) as u16).min(max_bleed)
         };
-        Some(Plan { score, rect, erode, bleed })
+        Some(Plan { score, rect, erode, bleed, grow, shrink })
     }
 
     /// Writes one detection into `mask` (by maximum), touching only the object's box plus
@@ -500,8 +614,9 @@ impl MaskGenerator {
             }
             None => (bx0, by0, s.x1 as usize, s.y1 as usize),
         };
-        // One pixel beyond the bleed so that the region's boundary is always inside the patch.
-        let margin = usize::from(plan.bleed) + 1;
+        // One pixel beyond growth and bleed so that the region's boundary is always inside the
+        // patch.
+        let margin = usize::from(plan.bleed) + usize::from(plan.grow.div_ceil(STEP)) + 1;
         let (px0, py0) = (rx0.saturating_sub(margin), ry0.saturating_sub(margin));
         let (px1, py1) = ((rx1 + margin).min(mw - 1), (ry1 + margin).min(mh - 1));
         let (pw, ph) = (px1 - px0 + 1, py1 - py0 + 1);
@@ -524,27 +639,32 @@ impl MaskGenerator {
             return;
         }
         chamfer(&mut self.patch_in, pw, ph);
-        if plan.bleed > 0 {
+        if plan.bleed > 0 || plan.grow > 0 {
             chamfer(&mut self.patch_out, pw, ph);
         }
         let jitter = self.cfg.pixel_jitter;
-        let eroded = STEP * plan.erode;
+        let eroded = STEP * plan.erode + plan.shrink;
         let rim = eroded + STEP;
-        let reach = STEP * plan.bleed;
+        let grow = plan.grow;
+        let reach = grow + STEP * plan.bleed;
         for y in 0..ph {
             let base = (y + py0) * mw + px0;
             for x in 0..pw {
                 let i = y * pw + x;
                 let (din, dout) = (self.patch_in[i], self.patch_out[i]);
+                let j = || (2.0 * unit_f64(mix64(pixel_seed ^ (base + x) as u64)) - 1.0) * jitter;
                 let v = if din > 0 {
                     if din <= eroded {
                         continue;
                     }
-                    let edge = if din <= rim { EDGE_FACTOR } else { 1.0 };
-                    let j = (2.0 * unit_f64(mix64(pixel_seed ^ (base + x) as u64)) - 1.0) * jitter;
-                    plan.score * edge + j
+                    let edge = if grow == 0 && din <= rim { EDGE_FACTOR } else { 1.0 };
+                    plan.score * edge + j()
+                } else if grow > 0 && dout <= grow {
+                    // Grown past the object: the new boundary ring is the soft one.
+                    let edge = if dout + STEP > grow { EDGE_FACTOR } else { 1.0 };
+                    plan.score * edge + j()
                 } else if plan.bleed > 0 && dout <= reach {
-                    let dist = f64::from(dout) / f64::from(STEP);
+                    let dist = f64::from(dout - grow) / f64::from(STEP);
                     plan.score * EDGE_FACTOR * (1.0 - dist / (f64::from(plan.bleed) + 1.0))
                 } else {
                     continue;
@@ -560,7 +680,7 @@ impl MaskGenerator {
     fn background(&mut self, fbase: u64, mask: &mut [u8]) {
         let mw = self.mask.width_px as usize;
         let mh = self.mask.height_px as usize;
-        let cell = ((self.cfg.background_cell_px / self.cfg.downscale.max(1)).max(1)) as usize;
+        let cell = ((self.cfg.background_cell_px / self.factor()).max(1)) as usize;
         let (gw, gh) = (mw / cell + 2, mh / cell + 2);
         let max = self.cfg.background_max;
         self.grid.clear();
@@ -592,7 +712,7 @@ impl MaskGenerator {
     /// Random elliptical blobs of moderate likelihood, peaking in their centre.
     fn blobs(&self, fbase: u64, mask: &mut [u8]) {
         let c = &self.cfg;
-        let f = f64::from(c.downscale.max(1));
+        let f = f64::from(self.factor());
         let mw = self.mask.width_px as usize;
         let mh = self.mask.height_px as usize;
         let mut rng = SplitMix64::new(hash(&[fbase, T_BLOBS]));
@@ -622,6 +742,30 @@ impl MaskGenerator {
                     }
                 }
             }
+        }
+    }
+}
+
+/// Bilinear upsampling of one mask from `s` to `d` (pixel centres aligned, edges clamped).
+fn upsample(src: &[u8], s: MaskSize, dst: &mut [u8], d: MaskSize) {
+    let (sw, sh) = (s.width_px as usize, s.height_px as usize);
+    let (dw, dh) = (d.width_px as usize, d.height_px as usize);
+    if sw == 0 || sh == 0 {
+        return;
+    }
+    let axis = |i: usize, from: usize, to: usize| {
+        let f = ((i as f64 + 0.5) * from as f64 / to as f64 - 0.5).clamp(0.0, (from - 1) as f64);
+        let i0 = f as usize;
+        (i0, (i0 + 1).min(from - 1), f - i0 as f64)
+    };
+    for y in 0..dh {
+        let (y0, y1, ty) = axis(y, sh, dh);
+        for x in 0..dw {
+            let (x0, x1, tx) = axis(x, sw, dw);
+            let at = |yy: usize, xx: usize| f64::from(src[yy * sw + xx]);
+            let top = at(y0, x0) + (at(y0, x1) - at(y0, x0)) * tx;
+            let bottom = at(y1, x0) + (at(y1, x1) - at(y1, x0)) * tx;
+            dst[y * dw + x] = (top + (bottom - top) * ty).round().clamp(0.0, 255.0) as u8;
         }
     }
 }
@@ -752,6 +896,9 @@ mod tests {
             assert_eq!((size.width_px, size.height_px), (w, h), "downscale {f}");
             assert_eq!(out.len(), w as usize * h as usize * 2);
         }
+        let cfg = DetectorConfig { downscale: 2, segment_downscale: 3, ..DetectorConfig::default() };
+        let (size, out) = render_masks(&cfg, img, &table, &qs, 1).unwrap();
+        assert_eq!((size.width_px, size.height_px, out.len()), (80, 60, 80 * 60 * 2));
         assert_eq!(mask_size(640, 480, 2), MaskSize { width_px: 320, height_px: 240 });
         assert_eq!(mask_size(3, 3, 8), MaskSize { width_px: 1, height_px: 1 });
         let mut g = MaskGenerator::new(DetectorConfig::default()).unwrap();
@@ -878,6 +1025,149 @@ mod tests {
         // Blobs and bleeding reach the wall now and then, but rarely.
         let frac = high as f64 / total as f64;
         assert!(frac > 0.0 && frac < 0.03, "{frac}");
+    }
+
+    /// A detector that finds every laptop whole, with nothing else in its masks.
+    fn exact() -> DetectorConfig {
+        DetectorConfig {
+            downscale: 1,
+            noise_blobs: 0.0,
+            spurious_rate: 0.0,
+            partial_prob: 0.0,
+            bleed_px: 0,
+            pixel_jitter: 0.0,
+            background_max: 0.0,
+            per_object_variation: 0.0,
+            recall: crate::detector::RecallConfig {
+                small_thing: 1.0,
+                large_thing: 1.0,
+                ..Default::default()
+            },
+            ..DetectorConfig::default()
+        }
+    }
+
+    /// Lit pixels (> 0.3) around the laptop of [`scene`] (box 60..100 × 60..82, 880 pixels,
+    /// perimeter 124), at full resolution.
+    fn laptop_area(m: &[u8]) -> f64 {
+        (54..88)
+            .flat_map(|y| (54..106).map(move |x| m[y * W as usize + x]))
+            .filter(|v| *v > to_u8(0.3))
+            .count() as f64
+    }
+
+    #[test]
+    fn edge_error_changes_mask_area_by_about_perimeter_times_pixels() {
+        let (ids, table) = scene();
+        let img = IdImage { ids: &ids, width_px: W, height_px: H };
+        let qs = profiles(&["laptop"]);
+        let (area, perimeter) = (880.0, 124.0);
+        // Off (the default): every detection covers exactly the laptop.
+        let mut g = MaskGenerator::new(exact()).unwrap();
+        for frame in 0..40 {
+            let (_, m) = g.generate(img, &table, &qs, frame).unwrap();
+            let a = laptop_area(&m);
+            assert!(a == 0.0 || a == area, "frame {frame}: {a}");
+        }
+        for (shrink_prob, sign, lo, hi) in [(0.0, 1.0, 1.8, 2.4), (1.0, -1.0, 1.6, 2.1)] {
+            let cfg = DetectorConfig { mask_edge_px: 4, mask_edge_shrink_prob: shrink_prob, ..exact() };
+            let mut g = MaskGenerator::new(cfg).unwrap();
+            let mut px = Vec::new();
+            for frame in 0..300 {
+                let (_, m) = g.generate(img, &table, &qs, frame).unwrap();
+                let a = laptop_area(&m);
+                if a > 0.0 {
+                    px.push(sign * (a - area) / perimeter);
+                }
+            }
+            assert!(px.len() > 200, "{} detections", px.len());
+            // Whole pixels 0..=4, uniformly: about 2 on average, both ends reached (corners add
+            // a little to growth and take a little from shrinkage).
+            let mean = px.iter().sum::<f64>() / px.len() as f64;
+            assert!((lo..hi).contains(&mean), "shrink {shrink_prob}: {mean} px");
+            let (min, max) = px.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+            assert!(min.abs() < 1e-9 && max > 3.4 && max < 4.4, "{min}..{max}");
+        }
+        // At downscale 2 the same error is half as many (mask) pixels.
+        let cfg = DetectorConfig { mask_edge_px: 4, mask_edge_shrink_prob: 0.0, downscale: 2, ..exact() };
+        let (size, m) = render_masks(&cfg, img, &table, &qs, 3).unwrap();
+        let (mw, m) = (size.width_px as usize, &m);
+        let lit =
+            (27..44).flat_map(|y| (27..53).map(move |x| m[y * mw + x])).filter(|v| *v > to_u8(0.3)).count();
+        assert!((220..=220 + 62 * 2 + 8).contains(&lit), "{lit}");
+    }
+
+    /// A mug (2) touching a book (3), a phone (4) apart, all on a big table (5), on a wall (1).
+    fn pair_scene() -> (Vec<u16>, ObjectTable) {
+        let mut ids = vec![1u16; (W * H) as usize];
+        for (id, [x0, y0, x1, y1]) in
+            [(5, [0, 60, 160, 120]), (2, [40, 40, 60, 60]), (3, [60, 40, 90, 60]), (4, [120, 40, 132, 48])]
+        {
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    ids[(y * W + x) as usize] = id;
+                }
+            }
+        }
+        let table = ObjectTable {
+            objects: vec![
+                obj(1, "wall-1", Wall, None),
+                obj(2, "mug-1", Mug, None),
+                obj(3, "book-1", Book, None),
+                obj(4, "phone-1", Phone, None),
+                obj(5, "table-1", Table, None),
+            ],
+        };
+        (ids, table)
+    }
+
+    #[test]
+    fn merged_detections_spill_onto_one_adjacent_object() {
+        let (ids, table) = pair_scene();
+        let img = IdImage { ids: &ids, width_px: W, height_px: H };
+        let qs = profiles(&["mug"]);
+        for (merge_prob, lo, hi) in [(0.0, 0.0, 0.0), (0.3, 0.15, 0.45), (1.0, 1.0, 1.0)] {
+            let mut g = MaskGenerator::new(DetectorConfig { merge_prob, ..exact() }).unwrap();
+            let (mut found, mut merged) = (0, 0);
+            for frame in 0..200 {
+                let (_, m) = g.generate(img, &table, &qs, frame).unwrap();
+                let lit = |id: u16| values_of(&g, &m, id).iter().filter(|v| **v > 0.3).count();
+                if lit(2) == 0 {
+                    continue;
+                }
+                found += 1;
+                let book = lit(3);
+                assert!(book == 0 || book == 600, "the whole book or none: {book}");
+                merged += usize::from(book > 0);
+                // Not the phone (not adjacent), nor the table (much bigger), nor the wall.
+                assert_eq!((lit(4), lit(5), lit(1)), (0, 0, 0), "frame {frame}");
+            }
+            let frac = merged as f64 / found as f64;
+            assert!(found > 150 && (lo..=hi).contains(&frac), "merge {merge_prob}: {merged} of {found}");
+        }
+    }
+
+    #[test]
+    fn masks_made_at_reduced_resolution_have_soft_blocky_edges() {
+        let (ids, table) = scene();
+        let img = IdImage { ids: &ids, width_px: W, height_px: H };
+        let qs = profiles(&["laptop"]);
+        let transition = |segment_downscale: u32| {
+            let cfg = DetectorConfig { segment_downscale, ..exact() };
+            let mut g = MaskGenerator::new(cfg).unwrap();
+            let (size, m) = g.generate(img, &table, &qs, 2).unwrap();
+            assert_eq!((size.width_px, size.height_px), (W, H));
+            assert_eq!(g.mask_ids(), &ids[..], "statistics see the output pixels");
+            let row = &m[71 * W as usize..72 * W as usize];
+            let peak = f64::from(*row.iter().max().unwrap());
+            let soft = row.iter().filter(|v| (0.1 * peak..0.85 * peak).contains(&f64::from(**v))).count();
+            (soft, laptop_area(&m) / 880.0)
+        };
+        let (sharp, full) = transition(1);
+        assert_eq!((sharp, full), (0, 1.0));
+        let (soft, cover) = transition(4);
+        assert!(soft >= 4, "{soft} soft pixels across the two edges");
+        assert!((0.85..1.15).contains(&cover), "{cover}");
     }
 
     #[test]
