@@ -32,6 +32,7 @@ pub mod site;
 pub mod snapshot;
 pub mod source;
 pub mod stats;
+pub mod stereo;
 pub mod texture;
 pub mod trajectory;
 pub mod truth;
