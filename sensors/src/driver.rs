@@ -26,7 +26,7 @@ use crate::simple::{SimpleConfig, SimpleSource};
 use crate::source::{FrameSource, SourceError};
 use crate::truth_channel::{TruthError, TruthPublisher};
 use crate::tum::TumSource;
-use crate::world::{Environment, PathKind, RunSpec, WorldConfig, WorldSource};
+use crate::world::{DepthSensor, Environment, PathKind, Route, RunSpec, WorldConfig, WorldSource};
 
 /// Name of the iceoryx2 node, as listed by `iox2 node list`.
 pub const NODE_NAME: &str = "vigil-sensor";
@@ -36,7 +36,10 @@ pub const NOMINAL_FPS_UNPACED: f64 = 30.0;
 pub const REANCHOR_AFTER: Duration = Duration::from_secs(1);
 
 /// Where frames come from. Parsed from `simple`, `tum:DIR`,
-/// `world:ENV:RUN[:robot|:handheld][:pose-noise]`, `mcap:FILE` or `ros2:BAG.mcap`.
+/// `world:ENV:RUN[:robot|:handheld][:route=ROUTE][:depth=kinect|stereo][:pose-noise]`,
+/// `mcap:FILE` or `ros2:BAG.mcap`. `ROUTE` is one of `baseline`, `offset[:METRES]`,
+/// `reversed`, `brisk`, `handheld` ([`crate::world::route`]); left out, change runs take
+/// another route than their baseline.
 #[derive(Debug, Clone, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum SourceSpec {
@@ -52,6 +55,10 @@ pub enum SourceSpec {
         run: RunSpec,
         /// Robot (default) or handheld camera.
         path: PathKind,
+        /// Which way round (`:route=offset`); `None` = the run's default.
+        route: Option<Route>,
+        /// Depth sensor model (`:depth=stereo`); Kinect-like by default.
+        depth: DepthSensor,
         /// Simulated odometry error on the header poses (`:pose-noise`).
         pose_noise: bool,
     },
@@ -65,18 +72,29 @@ pub enum SourceSpec {
 
 impl SourceSpec {
     fn parse_world(rest: &str) -> Result<Self, String> {
-        let usage = "expected world:ENV:RUN[:robot|:handheld][:pose-noise], e.g. world:office:change2";
-        let mut parts = rest.split(':');
+        let usage = "expected world:ENV:RUN[:robot|:handheld][:route=ROUTE][:depth=kinect|stereo]\
+                     [:pose-noise], e.g. world:office:change2:route=offset:0.6";
+        let mut parts = rest.split(':').peekable();
         let env = parts.next().filter(|p| !p.is_empty()).ok_or_else(|| usage.to_owned())?.parse()?;
         let run = parts.next().map_or(Ok(RunSpec::Baseline), str::parse)?;
-        let (mut path, mut pose_noise) = (PathKind::Robot, false);
-        for p in parts {
-            match p {
-                "pose-noise" => pose_noise = true,
-                _ => path = p.parse().map_err(|e| format!("{e}; {usage}"))?,
+        let (mut path, mut pose_noise, mut route, mut depth) =
+            (PathKind::Robot, false, None, DepthSensor::Kinect);
+        while let Some(p) = parts.next() {
+            if let Some(r) = p.strip_prefix("route=") {
+                // `route=offset:0.6`: the distance is the next field when it starts like a number.
+                let distance = parts
+                    .next_if(|v| r == "offset" && v.starts_with(|c: char| c.is_ascii_digit() || c == '.'));
+                let spelled = distance.map_or_else(|| r.to_owned(), |v| format!("{r}:{v}"));
+                route = Some(spelled.parse::<Route>().map_err(|e| format!("{e}; {usage}"))?);
+            } else if let Some(d) = p.strip_prefix("depth=") {
+                depth = d.parse().map_err(|e| format!("{e}; {usage}"))?;
+            } else if p == "pose-noise" {
+                pose_noise = true;
+            } else {
+                path = p.parse().map_err(|e| format!("{e}; {usage}"))?;
             }
         }
-        Ok(SourceSpec::World { env, run, path, pose_noise })
+        Ok(SourceSpec::World { env, run, path, route, depth, pose_noise })
     }
 }
 
@@ -87,10 +105,16 @@ impl fmt::Display for SourceSpec {
             SourceSpec::Tum(dir) => write!(f, "tum:{}", dir.display()),
             SourceSpec::Mcap(file) => write!(f, "mcap:{}", file.display()),
             SourceSpec::Ros2(file) => write!(f, "ros2:{}", file.display()),
-            SourceSpec::World { env, run, path, pose_noise } => {
+            SourceSpec::World { env, run, path, route, depth, pose_noise } => {
                 write!(f, "world:{env}:{run}")?;
                 if *path != PathKind::Robot {
                     write!(f, ":{path}")?;
+                }
+                if let Some(route) = route {
+                    write!(f, ":route={route}")?;
+                }
+                if *depth != DepthSensor::Kinect {
+                    write!(f, ":depth={depth}")?;
                 }
                 if *pose_noise {
                     f.write_str(":pose-noise")?;
@@ -318,7 +342,7 @@ pub fn open_source_with_objects(
              detections), not opened as a plain frame source",
             file.display()
         ))),
-        SourceSpec::World { env, run, path, pose_noise } => {
+        SourceSpec::World { env, run, path, route, depth, pose_noise } => {
             let cfg = WorldConfig {
                 env: *env,
                 run: *run,
@@ -326,6 +350,8 @@ pub fn open_source_with_objects(
                 height_px,
                 seed,
                 path: *path,
+                route: *route,
+                depth: *depth,
                 frames,
                 fps: nominal,
                 pose_noise: *pose_noise,
@@ -602,10 +628,40 @@ mod tests {
                 env: Environment::Office,
                 run: RunSpec::Change(2),
                 path: PathKind::Robot,
+                route: None,
+                depth: DepthSensor::Kinect,
                 pose_noise: false
             }
         );
         assert_eq!(w.to_string(), "world:office:change2");
+        for s in [
+            "world:office:change1:route=offset",
+            "world:office:change1:route=offset:0.6",
+            "world:home:baseline:handheld:route=reversed:depth=stereo:pose-noise",
+            "world:presentation:change3:route=brisk",
+            "world:presentation:change2:route=handheld",
+            "world:office:change1:route=baseline:depth=stereo",
+        ] {
+            let spec = s.parse::<SourceSpec>().unwrap();
+            assert_eq!(spec.to_string(), s);
+            assert_eq!(spec.to_string().parse::<SourceSpec>(), Ok(spec));
+        }
+        let o = "world:office:change1:depth=stereo:route=offset:0.45".parse::<SourceSpec>().unwrap();
+        assert!(matches!(
+            o,
+            SourceSpec::World { route: Some(Route::Offset { mm: 450 }), depth: DepthSensor::Stereo, .. }
+        ));
+        for bad in [
+            "world:office:change1:route=offset:5",
+            "world:office:change1:route=offset:0.1",
+            "world:office:change1:route=sideways",
+            "world:office:change1:route=",
+            "world:office:change1:depth=lidar",
+            "world:office:change1:route=reversed:0.5",
+        ] {
+            let e = bad.parse::<SourceSpec>().unwrap_err();
+            assert!(e.contains("expected world:"), "{bad}: {e}");
+        }
         let h = "world:home:baseline:handheld:pose-noise".parse::<SourceSpec>().unwrap();
         assert_eq!(h.to_string(), "world:home:baseline:handheld:pose-noise");
         assert_eq!(h.to_string().parse::<SourceSpec>(), Ok(h));

@@ -57,6 +57,13 @@ struct WorldArgs {
     /// Camera path: robot or handheld.
     #[arg(long, default_value = "robot")]
     path: sensors::world::PathKind,
+    /// Route: baseline, offset[:METRES], reversed, brisk or handheld (default: the run's,
+    /// i.e. baseline for the baseline run, another route for change runs).
+    #[arg(long)]
+    route: Option<sensors::world::Route>,
+    /// Depth sensor model: kinect or stereo.
+    #[arg(long, default_value = "kinect")]
+    depth: sensors::world::DepthSensor,
     /// Image width, pixels.
     #[arg(long, default_value_t = 640)]
     width: u32,
@@ -74,6 +81,8 @@ impl WorldArgs {
             env: self.env,
             run: self.run,
             path: self.path,
+            route: self.route,
+            depth: self.depth,
             width_px: self.width,
             height_px: self.height,
             seed: self.seed,
@@ -133,8 +142,11 @@ struct TruthArgs {
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// Frame source: `simple` (synthetic room), `world:ENV:RUN[:robot|:handheld][:pose-noise]`
-    /// (the synthetic world, e.g. `world:office:change2`), `tum:DIR` (a TUM RGB-D sequence),
+    /// Frame source: `simple` (synthetic room),
+    /// `world:ENV:RUN[:robot|:handheld][:route=ROUTE][:depth=kinect|stereo][:pose-noise]`
+    /// (the synthetic world, e.g. `world:office:change2:route=offset:0.6`; ROUTE is baseline,
+    /// offset[:METRES], reversed, brisk or handheld, by default another than the baseline's
+    /// for change runs), `tum:DIR` (a TUM RGB-D sequence),
     /// `ros2:BAG.mcap` (a ROS 2 bag; see the --ros2-* options) or `mcap:FILE` (replay of a run
     /// the agent recorded, its detections included).
     #[arg(long, default_value = "simple")]

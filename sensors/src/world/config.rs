@@ -1,6 +1,7 @@
-//! What one synthetic-world run is: which site, which run of it, how the camera moves, and the
-//! camera model. Parsed from command lines (`home`, `change2`, `handheld`), so every name here
-//! has a stable spelling that round-trips through `FromStr` and `Display`.
+//! What one synthetic-world run is: which site, which run of it, which way round and how the
+//! camera moves, and the camera and depth sensor models. Parsed from command lines (`home`,
+//! `change2`, `handheld`, `offset`, `stereo`), so every name here has a stable spelling that
+//! round-trips through `FromStr` and `Display`.
 
 use std::fmt;
 use std::str::FromStr;
@@ -8,6 +9,7 @@ use std::str::FromStr;
 use ipc_types::FrameLayout;
 use serde::{Deserialize, Serialize};
 
+use super::route::Route;
 use crate::source::{Intrinsics, SourceError};
 
 /// Smallest accepted image side, pixels.
@@ -169,6 +171,47 @@ impl FromStr for PathKind {
     }
 }
 
+/// Which depth sensor the camera carries (see [`super::render`] and [`super::stereo`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthSensor {
+    /// Structured light (Kinect-like): σ = 1.5 mm · z², clean edges. The default.
+    #[default]
+    Kinect,
+    /// Active stereo (RealSense D4xx-like): disparity noise and quantisation (error ∝ z²),
+    /// flying pixels at depth edges, an invalid band on the left, holes on dark and shiny
+    /// surfaces.
+    Stereo,
+}
+
+impl DepthSensor {
+    /// Stable lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            DepthSensor::Kinect => "kinect",
+            DepthSensor::Stereo => "stereo",
+        }
+    }
+}
+
+impl fmt::Display for DepthSensor {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for DepthSensor {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "kinect" => Ok(DepthSensor::Kinect),
+            "stereo" => Ok(DepthSensor::Stereo),
+            _ => Err(format!("unknown depth sensor {s:?}; available: kinect, stereo")),
+        }
+    }
+}
+
 /// Settings of one synthetic-world run. Everything rendered is a pure function of these.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WorldConfig {
@@ -182,8 +225,13 @@ pub struct WorldConfig {
     pub height_px: u32,
     /// Seed of the site layout, its change runs, textures, lighting and noise.
     pub seed: u64,
-    /// How the camera is carried.
+    /// How the camera is carried (`route = Some(Route::Handheld)` also carries it by hand).
     pub path: PathKind,
+    /// Which way round the site; `None` = the run's default ([`Route::default_for`]: the
+    /// baseline route for the baseline run, another variant for change runs).
+    pub route: Option<Route>,
+    /// The depth sensor model.
+    pub depth: DepthSensor,
     /// Frames before the end of the source; 0 = one patrol lap.
     pub frames: u64,
     /// Nominal frame rate, used for stamps and people's motion (pacing is the driver's job).
@@ -205,6 +253,8 @@ impl Default for WorldConfig {
             height_px: 480,
             seed: 1,
             path: PathKind::Robot,
+            route: None,
+            depth: DepthSensor::Kinect,
             frames: 0,
             fps: 30.0,
             pose_noise: false,
@@ -214,6 +264,16 @@ impl Default for WorldConfig {
 }
 
 impl WorldConfig {
+    /// The route this run takes: the one set, else the run's default.
+    pub fn route(&self) -> Route {
+        self.route.unwrap_or_else(|| Route::default_for(self.run))
+    }
+
+    /// How the camera is carried: by hand when `path` or the route says so.
+    pub fn carry(&self) -> PathKind {
+        if self.route() == Route::Handheld { PathKind::Handheld } else { self.path }
+    }
+
     /// The camera model of every frame.
     pub fn intrinsics(&self) -> Intrinsics {
         self.intrinsics.unwrap_or_else(|| {
@@ -260,6 +320,7 @@ impl WorldConfig {
         {
             return Err(SourceError::InvalidConfig(format!("change run {n} outside 1..={MAX_CHANGE_RUN}")));
         }
+        self.route().validate().map_err(|e| SourceError::InvalidConfig(e.to_string()))?;
         let k = self.intrinsics();
         let finite = [k.fx_px, k.fy_px, k.cx_px, k.cy_px].iter().all(|v| v.is_finite());
         if !finite || k.fx_px <= 0.0 || k.fy_px <= 0.0 {
@@ -290,6 +351,24 @@ mod tests {
         }
         assert_eq!("handheld".parse::<PathKind>(), Ok(PathKind::Handheld));
         assert!("drone".parse::<PathKind>().is_err());
+        for d in [DepthSensor::Kinect, DepthSensor::Stereo] {
+            assert_eq!(d.to_string().parse::<DepthSensor>(), Ok(d));
+        }
+        assert!("lidar".parse::<DepthSensor>().is_err());
+    }
+
+    #[test]
+    fn route_defaults_per_run_and_handheld_route_carries_by_hand() {
+        let c = WorldConfig::default();
+        assert_eq!(c.route(), Route::Baseline);
+        let change = WorldConfig { run: RunSpec::Change(1), ..c };
+        assert_ne!(change.route(), Route::Baseline);
+        assert_eq!(WorldConfig { route: Some(Route::Baseline), ..change }.route(), Route::Baseline);
+        assert_eq!(change.carry(), PathKind::Robot);
+        assert_eq!(WorldConfig { route: Some(Route::Handheld), ..c }.carry(), PathKind::Handheld);
+        assert_eq!(WorldConfig { path: PathKind::Handheld, ..change }.carry(), PathKind::Handheld);
+        let bad = WorldConfig { route: Some(Route::Offset { mm: 5000 }), ..c };
+        assert!(matches!(bad.validate(), Err(SourceError::InvalidConfig(_))));
     }
 
     #[test]

@@ -6,14 +6,16 @@
 //! developed, tested and evaluated; it is hard in the ways the paper's data was hard: posters
 //! whose pictures fool the detector, look-alike furniture (monitors, bins, plants), lighting
 //! that differs between runs, things nudged and furniture shifted a little (not changes),
-//! people in the office, depth noise growing with range, optional odometry drift.
+//! people in the office, depth noise growing with range, optional odometry drift, change runs
+//! that take another route than their baseline, an optional stereo depth sensor.
 //!
 //! Everything is a pure function of the [`WorldConfig`]: `(environment, run, seed)` decide the
 //! scene, the frame index decides the camera, the people and the depth noise. Layout:
 //! [`config`] (what a run is), [`site`] and the sites [`home`], [`presentation`], [`office`]
 //! (what stands where), [`changes`] (what a change run does), [`models`], [`scene`],
 //! [`geometry`], [`texture`], [`poster`], [`lighting`], [`people`] (how things look and move),
-//! [`trajectory`] (the camera), [`render`] (the caster and sensor model), [`source`] (the
+//! [`route`] (which way round), [`trajectory`] (the camera), [`render`] (the caster and the
+//! Kinect-like depth model), [`stereo`] (the stereo depth model), [`source`] (the
 //! [`crate::FrameSource`]), [`truth`], [`snapshot`], [`stats`] (what comes out).
 
 pub mod changes;
@@ -27,6 +29,7 @@ pub mod people;
 pub mod poster;
 pub mod presentation;
 pub mod render;
+pub mod route;
 pub mod scene;
 pub mod site;
 pub mod snapshot;
@@ -42,8 +45,9 @@ use std::path::PathBuf;
 
 use ipc_types::FrameLayout;
 
-pub use config::{Environment, PathKind, RunSpec, WorldConfig};
+pub use config::{DepthSensor, Environment, PathKind, RunSpec, WorldConfig};
 pub use render::Hit;
+pub use route::Route;
 pub use source::WorldSource;
 pub use truth::GroundTruth;
 
@@ -54,6 +58,7 @@ use geometry::{Part, V3};
 use lighting::Lighting;
 use people::Person;
 use render::{Renderer, Targets};
+use scene::Resting;
 use site::Site;
 use texture::TextureBank;
 use trajectory::Trajectory;
@@ -145,6 +150,7 @@ pub struct World {
     people: Vec<(Person, u16)>,
     renderer: Renderer,
     trajectory: Trajectory,
+    route: route::RouteStops,
     lighting: Lighting,
     noise_seed: u64,
 }
@@ -201,7 +207,7 @@ impl World {
         let env_seed = rng::hash(&[cfg.seed, cfg.env.code()]);
         let lighting = Lighting::for_run(&site.lamps, site.window_towards, env_seed, cfg.run);
         let bank = TextureBank::new(env_seed, site.pictures);
-        let renderer = Renderer::new(
+        let mut renderer = Renderer::new(
             cfg.width_px as usize,
             cfg.height_px as usize,
             cfg.intrinsics(),
@@ -211,10 +217,36 @@ impl World {
             lighting.shader(),
             parts,
         );
-        let trajectory =
-            Trajectory::new(&site.patrol, cfg.path, rng::hash(&[env_seed, u64::from(cfg.run.number())]));
+        renderer.set_depth_sensor(cfg.depth);
+        // The route avoids what stands on the floor in this run, as a robot's planner would.
+        let obstacles = run
+            .objects
+            .iter()
+            .zip(&run.kinds)
+            .filter(|(o, k)| {
+                **k != ChangeKind::Removed && matches!(o.resting, Resting::Floor | Resting::FloorZone(_))
+            })
+            .map(|(o, _)| o.footprint())
+            .collect();
+        let stops = route::stops_for(cfg.route(), &site.patrol, &route::Floor::new(site.room, obstacles));
+        let trajectory = Trajectory::with_pace(
+            &stops.stops,
+            cfg.carry(),
+            rng::hash(&[env_seed, u64::from(cfg.run.number())]),
+            stops.pace,
+        );
         let noise_seed = rng::hash(&[env_seed, u64::from(cfg.run.number()), 0xde9]);
-        Ok(Self { cfg: *cfg, room: site.room, table, people, renderer, trajectory, lighting, noise_seed })
+        Ok(Self {
+            cfg: *cfg,
+            room: site.room,
+            table,
+            people,
+            renderer,
+            trajectory,
+            route: stops,
+            lighting,
+            noise_seed,
+        })
     }
 
     /// The configuration.
@@ -235,6 +267,11 @@ impl World {
     /// This run's lighting.
     pub fn lighting(&self) -> &Lighting {
         &self.lighting
+    }
+
+    /// The stops this run's route visits (after any offset and its clamping) and its pace.
+    pub fn route_stops(&self) -> &route::RouteStops {
+        &self.route
     }
 
     /// Frames in one patrol lap.

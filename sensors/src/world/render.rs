@@ -11,17 +11,21 @@
 //! analytically. Tile rows are shared between threads through an atomic counter; every pixel
 //! is a pure function of its coordinates, so the image does not depend on the thread count.
 //!
-//! Sensor model ([`DepthModel`]): z-depth in millimetres with Gaussian-like noise
-//! σ = 1.5 mm · (z / 1 m)², drawn from a hash of (frame, pixel); 0 below 0.4 m, beyond 6 m
-//! and where the ray meets the surface at more than 75° from its normal. Colour and ids are
-//! exact.
+//! Sensor model ([`DepthModel`], the default Kinect-like one): z-depth in millimetres with
+//! Gaussian-like noise σ = 1.5 mm · (z / 1 m)², drawn from a hash of (frame, pixel); 0 below
+//! 0.4 m, beyond 6 m and where the ray meets the surface at more than 75° from its normal.
+//! With [`DepthSensor::Stereo`] the caster hands true depths and hole probabilities to
+//! [`StereoModel::measure`] instead (flying pixels need a pixel's neighbours). Colour and ids
+//! are exact.
 
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use super::config::DepthSensor;
 use super::geometry::{Part, Prepared, Shape, V3, add, dot, nudge, scale};
 use super::lighting::Shader;
-use super::texture::{FACE_FRONT, Material, TextureBank};
+use super::stereo::{StereoModel, hole_probability};
+use super::texture::{FACE_FRONT, Material, Pattern, TextureBank};
 use crate::rng::mix64;
 use crate::source::{Intrinsics, Pose};
 
@@ -74,6 +78,8 @@ pub struct Renderer {
     shader: Shader,
     parts: Vec<Part>,
     depth: DepthModel,
+    sensor: DepthSensor,
+    stereo: StereoModel,
     threads: usize,
 }
 
@@ -103,8 +109,12 @@ struct Bins {
     entries: Vec<(f32, u32)>,
 }
 
-/// One tile row of the output: its index and its colour, depth and id rows.
-type Band<'a> = (usize, &'a mut [u8], &'a mut [u8], &'a mut [u16]);
+/// The stereo model's inputs of one tile row: true z-depths and hole probabilities.
+type StereoRows<'a> = (&'a mut [f32], &'a mut [u8]);
+
+/// One tile row of the output: its index, its colour, depth and id rows, and for the stereo
+/// sensor its true depths and hole probabilities (then the depth row is left alone).
+type Band<'a> = (usize, &'a mut [u8], &'a mut [u8], &'a mut [u16], Option<StereoRows<'a>>);
 
 /// What a ray hit.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -143,6 +153,8 @@ impl Renderer {
             shader,
             parts,
             depth: DepthModel::default(),
+            sensor: DepthSensor::Kinect,
+            stereo: StereoModel::default(),
             threads: default_threads(),
         }
     }
@@ -162,9 +174,32 @@ impl Renderer {
         &self.parts
     }
 
-    /// The sensor model.
+    /// The Kinect-like sensor model.
     pub fn depth_model(&self) -> DepthModel {
         self.depth
+    }
+
+    /// Which depth sensor renders depth.
+    pub fn set_depth_sensor(&mut self, sensor: DepthSensor) {
+        self.sensor = sensor;
+    }
+
+    /// Which depth sensor renders depth.
+    pub fn depth_sensor(&self) -> DepthSensor {
+        self.sensor
+    }
+
+    /// The stereo sensor model.
+    pub fn stereo_model(&self) -> StereoModel {
+        self.stereo
+    }
+
+    /// The valid range `(min, max)` of the selected sensor, metres.
+    pub fn depth_range_m(&self) -> (f32, f32) {
+        match self.sensor {
+            DepthSensor::Kinect => (self.depth.min_m, self.depth.max_m),
+            DepthSensor::Stereo => (self.stereo.min_m, self.stereo.max_m),
+        }
     }
 
     fn cam(pose: &Pose) -> Cam {
@@ -191,12 +226,22 @@ impl Renderer {
         let (w, h) = (self.width, self.height);
         let n = (w * h).min(out.color.len() / 3).min(out.depth.len() / 2).min(out.ids.len());
         let rows = n / w.max(1);
+        let stereo = self.sensor == DepthSensor::Stereo && rows > 0;
+        let (mut z, mut holes) =
+            if stereo { (vec![0f32; rows * w], vec![0u8; rows * w]) } else { Default::default() };
+        let mut stereo_rows: Vec<Option<StereoRows<'_>>> = if stereo {
+            z.chunks_mut(TILE * w).zip(holes.chunks_mut(TILE * w)).map(Some).collect()
+        } else {
+            Vec::new()
+        };
         let bands: Vec<Mutex<Option<Band<'_>>>> = out.color[..rows * w * 3]
             .chunks_mut(TILE * w * 3)
             .zip(out.depth[..rows * w * 2].chunks_mut(TILE * w * 2))
             .zip(out.ids[..rows * w].chunks_mut(TILE * w))
             .enumerate()
-            .map(|(ty, ((c, d), i))| Mutex::new(Some((ty, c, d, i))))
+            .map(|(ty, ((c, d), i))| {
+                Mutex::new(Some((ty, c, d, i, stereo_rows.get_mut(ty).and_then(Option::take))))
+            })
             .collect();
         let next = AtomicUsize::new(0);
         let work = || {
@@ -204,8 +249,8 @@ impl Renderer {
                 let k = next.fetch_add(1, Ordering::Relaxed);
                 let Some(slot) = bands.get(k) else { break };
                 let job = slot.lock().ok().and_then(|mut g| g.take());
-                if let Some((ty, c, d, i)) = job {
-                    self.band(ty, &cam, &prepared, dynamic, &bins, noise_key, c, d, i);
+                if let Some((ty, c, d, i, st)) = job {
+                    self.band(ty, &cam, &prepared, dynamic, &bins, noise_key, c, d, i, st);
                 }
             }
         };
@@ -217,6 +262,10 @@ impl Renderer {
             }
             work();
         });
+        drop(bands);
+        if stereo {
+            self.stereo.measure(self.k[0], w, &z, &holes, noise_key, &mut out.depth[..rows * w * 2]);
+        }
     }
 
     /// Screen rectangle `[u0, v0, u1, v1]` (pixels, inclusive) and nearest camera depth of a
@@ -351,11 +400,14 @@ impl Renderer {
         color: &mut [u8],
         depth: &mut [u8],
         ids: &mut [u16],
+        mut stereo: Option<StereoRows<'_>>,
     ) {
         let (w, [fx, fy, cx, cy]) = (self.width, self.k);
         let r = &cam.r;
         let rows = ids.len() / w.max(1);
-        let cos2_max = self.depth.max_incidence_rad.cos().powi(2);
+        let max_incidence =
+            if stereo.is_some() { self.stereo.max_incidence_rad } else { self.depth.max_incidence_rad };
+        let cos2_max = max_incidence.cos().powi(2);
         for row in 0..rows {
             let v = ty * TILE + row;
             let yn = (v as f32 - cy) / fy;
@@ -385,15 +437,17 @@ impl Renderer {
                         }
                     }
                     let p = add(cam.o, scale(d, best_t));
-                    let (n, albedo, id) = if best == u32::MAX {
-                        self.room_surface(face, p)
+                    let (n, albedo, id, shiny) = if best == u32::MAX {
+                        let (n, albedo, id) = self.room_surface(face, p);
+                        (n, albedo, id, false)
                     } else {
                         let pr = &prepared[best as usize];
                         let part = part_at(&self.parts, dynamic, pr.index);
                         let q = add(pr.origin, scale(pr.to_local(d), best_t));
                         let (nl, uv, f) = pr.surface(q);
                         let size = face_size(part, f);
-                        (pr.to_world(nl), self.bank.albedo(&part.material, f, uv, size), part.object)
+                        let shiny = matches!(part.material.pattern, Pattern::Screen | Pattern::Window);
+                        (pr.to_world(nl), self.bank.albedo(&part.material, f, uv, size), part.object, shiny)
                     };
                     let e = self.shader.irradiance(p, n);
                     let i = row * w + u;
@@ -403,6 +457,11 @@ impl Renderer {
                     ids[i] = id;
                     let dn = dot(d, n);
                     let grazing = dn * dn < cos2_max * dot(d, d);
+                    if let Some((zs, hs)) = stereo.as_mut() {
+                        zs[i] = if grazing { 0.0 } else { best_t };
+                        hs[i] = hole_probability(albedo, shiny);
+                        continue;
+                    }
                     let units = if grazing || best_t < self.depth.min_m || best_t > self.depth.max_m {
                         0
                     } else {

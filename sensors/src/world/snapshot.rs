@@ -96,8 +96,7 @@ pub fn id_colour(id: u16) -> [u8; 3] {
 impl World {
     /// The depth sensor's valid range `(min, max)`, metres.
     pub fn renderer_depth_range(&self) -> (f32, f32) {
-        let d = self.renderer.depth_model();
-        (d.min_m, d.max_m)
+        self.renderer.depth_range_m()
     }
 }
 

@@ -203,22 +203,129 @@ fn truth_pose_and_pose_noise() {
     }
 }
 
+const ROUTES: [Route; 6] = [
+    Route::Baseline,
+    Route::Offset { mm: 400 },
+    Route::Offset { mm: 800 },
+    Route::Reversed,
+    Route::Brisk,
+    Route::Handheld,
+];
+
 #[test]
 fn cameras_stay_in_the_room_and_out_of_the_furniture() {
     for env in Environment::ALL {
         for path in [PathKind::Robot, PathKind::Handheld] {
-            let w = World::new(&WorldConfig { path, ..cfg(env, RunSpec::Change(3), 16, 12) }).unwrap();
-            let room = w.room_m();
-            for i in (0..w.lap_len()).step_by(5) {
-                let p = w.true_pose(i).translation_m;
-                assert!((0..3).all(|a| p[a] > 0.25 && p[a] < room[a] - 0.25), "{env} {path} {i}: {p:?}");
-                for part in w.renderer.parts() {
-                    let (lo, hi) = part.aabb();
-                    let inside = (0..3).all(|a| (p[a] as f32) > lo[a] - 0.05 && (p[a] as f32) < hi[a] + 0.05);
-                    assert!(!inside, "{env} {path} frame {i}: camera {p:?} inside object {}", part.object);
+            for route in ROUTES {
+                let c = WorldConfig { path, route: Some(route), ..cfg(env, RunSpec::Change(3), 16, 12) };
+                let w = World::new(&c).unwrap();
+                let room = w.room_m();
+                for i in (0..w.lap_len()).step_by(5) {
+                    let p = w.true_pose(i).translation_m;
+                    let ok = (0..3).all(|a| p[a] > 0.25 && p[a] < room[a] - 0.25);
+                    assert!(ok, "{env} {path} {route} {i}: {p:?}");
+                    for part in w.renderer.parts() {
+                        let (lo, hi) = part.aabb();
+                        let inside =
+                            (0..3).all(|a| (p[a] as f32) > lo[a] - 0.05 && (p[a] as f32) < hi[a] + 0.05);
+                        assert!(
+                            !inside,
+                            "{env} {path} {route} frame {i}: camera {p:?} inside {}",
+                            part.object
+                        );
+                    }
                 }
             }
         }
+    }
+}
+
+/// Where the camera holds still (looking at something), in the order of the lap.
+fn hold_positions(w: &World) -> Vec<[f64; 2]> {
+    let mut out: Vec<[f64; 2]> = Vec::new();
+    let mut prev = w.true_pose(0);
+    let mut held = false;
+    for i in 1..=w.lap_len() {
+        let p = w.true_pose(i);
+        let still = p == prev;
+        if still && !held {
+            out.push([p.translation_m[0], p.translation_m[1]]);
+        }
+        held = still;
+        prev = p;
+    }
+    out
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+#[test]
+fn offset_route_holds_are_the_set_distance_from_the_baselines() {
+    for env in Environment::ALL {
+        let base = World::new(&cfg(env, RunSpec::Baseline, 16, 12)).unwrap();
+        let b = hold_positions(&base);
+        assert_eq!(b.len(), base.route_stops().stops.len(), "{env}: one hold per stop");
+        for mm in [200, 400, 600, 800] {
+            let d = f64::from(mm) / 1000.0;
+            let c = WorldConfig { route: Some(Route::Offset { mm }), ..cfg(env, RunSpec::Change(1), 16, 12) };
+            let w = World::new(&c).unwrap();
+            let o = hold_positions(&w);
+            assert_eq!(o.len(), b.len(), "{env} {mm}");
+            let offsets = &w.route_stops().offsets_m;
+            for ((h, hb), m) in o.iter().zip(&b).zip(offsets) {
+                let got = dist(*h, *hb);
+                // What the route says it did is what the camera does, and never more than set.
+                assert!((got - f64::from(m.abs())).abs() < 1e-4, "{env} {mm}: {got} vs {m}");
+                assert!(got <= d + 1e-4, "{env} {mm}: {got}");
+            }
+            // Furniture clamps some stops (the presentation table, the home's coffee table),
+            // but the route as a whole is well off the baseline's: on average at least half
+            // the set distance (0.2 m for the larger ones), and at the default 0.4 m at least
+            // half the stops get three quarters of it.
+            let mean = offsets.iter().map(|m| f64::from(m.abs())).sum::<f64>() / offsets.len() as f64;
+            assert!(mean >= (0.5 * d).min(0.2) - 1e-6, "{env} {mm}: mean {mean}, {offsets:?}");
+            if mm == 400 {
+                let most = offsets.iter().filter(|m| f64::from(m.abs()) >= 0.75 * d - 1e-6).count();
+                assert!(2 * most >= offsets.len(), "{env}: {offsets:?}");
+            }
+            assert!(offsets.iter().any(|m| m.abs() >= 0.15), "{env} {mm}: {offsets:?}");
+        }
+    }
+}
+
+#[test]
+fn reversed_route_visits_the_stops_in_reverse_order() {
+    for env in Environment::ALL {
+        let b = hold_positions(&World::new(&cfg(env, RunSpec::Baseline, 16, 12)).unwrap());
+        let c = WorldConfig { route: Some(Route::Reversed), ..cfg(env, RunSpec::Change(2), 16, 12) };
+        let r = hold_positions(&World::new(&c).unwrap());
+        let mut want = vec![b[0]];
+        want.extend(b[1..].iter().rev());
+        assert_eq!(r.len(), want.len());
+        for (got, want) in r.iter().zip(&want) {
+            assert!(dist(*got, *want) < 1e-6, "{env}: {got:?} vs {want:?}");
+        }
+    }
+}
+
+#[test]
+fn change_runs_default_to_another_route_than_the_baseline() {
+    for env in Environment::ALL {
+        let base = World::new(&cfg(env, RunSpec::Baseline, 16, 12)).unwrap();
+        let b = hold_positions(&base);
+        let explicit = WorldConfig { route: Some(Route::Baseline), ..cfg(env, RunSpec::Change(1), 16, 12) };
+        assert_eq!(hold_positions(&World::new(&explicit).unwrap()), b, "{env}");
+        for n in 1..=3 {
+            let w = World::new(&cfg(env, RunSpec::Change(n), 16, 12)).unwrap();
+            assert_ne!(w.config().route(), Route::Baseline);
+            let h = hold_positions(&w);
+            assert_ne!(h, b, "{env} change{n} retraces its baseline");
+        }
+        // Brisk (change3) is faster: a shorter lap for the same loop.
+        let brisk = World::new(&cfg(env, RunSpec::Change(3), 16, 12)).unwrap();
+        assert!(brisk.lap_len() < base.lap_len(), "{env}");
     }
 }
 
@@ -269,6 +376,15 @@ fn a_person_moves_between_office_frames() {
             .filter(|o| o.class == ObjectClass::Person)
             .all(|o| o.change == ChangeKind::Transient)
     );
+    // Walkers move from frame to frame; people sitting at a desk barely do.
+    let walkers: Vec<u16> = w
+        .people
+        .iter()
+        .filter(|(p, _)| matches!(p.activity, people::Activity::Walking { .. }))
+        .map(|(_, id)| *id)
+        .collect();
+    assert!(!walkers.is_empty());
+    let people = walkers;
     let seen = |f: &Frame| f.ids.iter().filter(|id| people.contains(id)).count();
     let i = (0..w.lap_len()).step_by(15).find(|&i| seen(&frame(&w, i)) > 30).unwrap();
     // Same camera pose, a few frames later: only the people moved.
@@ -290,4 +406,67 @@ fn lighting_changes_between_runs_geometry_does_not() {
     let posters = base.objects().objects.iter().filter(|o| o.class == ObjectClass::Poster).count();
     let depicting = base.objects().objects.iter().filter(|o| o.depicts.is_some()).count();
     assert!(posters >= 8 && depicting >= 8, "{posters} posters, {depicting} depicting");
+}
+
+#[test]
+fn stereo_depth_has_a_left_band_flying_pixels_at_edges_only_and_holes_on_screens() {
+    let (w, h) = (160usize, 120usize);
+    let c =
+        WorldConfig { depth: DepthSensor::Stereo, ..cfg(Environment::Office, RunSpec::Baseline, 160, 120) };
+    let world = World::new(&c).unwrap();
+    assert_eq!(world.renderer_depth_range(), (0.3, 6.0));
+    let m = world.renderer.stereo_model();
+    let fx = world.intrinsics().fx_px as f32;
+    let band = m.invalid_band_px(fx);
+    assert_eq!(band, 22);
+    // Looking north at the middle desk's monitor from the corridor.
+    let pose = camera_pose([2.7, 1.0, 1.0], std::f64::consts::FRAC_PI_2, 0.1, 0.0);
+    let f = frame_from(&world, &pose, 4);
+    let truth: Vec<f32> =
+        (0..w * h).map(|i| world.cast_pixel(&pose, (i % w) as f64, (i / w) as f64, 4).t).collect();
+    let (mut flying, mut screen, mut screen_holes, mut wall, mut wall_holes) = (0, 0, 0, 0, 0);
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let d = f64::from(f.depth[i]) / 1000.0;
+            if u < band {
+                assert_eq!(d, 0.0, "({u}, {v}) in the invalid band");
+                continue;
+            }
+            let class = world.objects().get(f.ids[i]).map(|o| o.class);
+            if class == Some(ObjectClass::Monitor) {
+                screen += 1;
+                screen_holes += usize::from(d == 0.0);
+            }
+            if f.ids[i] == 4 {
+                wall += 1;
+                wall_holes += usize::from(d == 0.0);
+            }
+            let t = truth[i];
+            if d == 0.0 || !(m.min_m..=m.max_m).contains(&t) {
+                continue;
+            }
+            if (d - f64::from(t)).abs() > f64::from(4.5 * m.sigma_z_m(fx, t)) + 0.002 {
+                flying += 1;
+                // Only where the true disparity jumps within the matching window.
+                let disp = |z: f32| fx * m.baseline_m / z;
+                let (mut lo, mut hi) = (f32::MAX, f32::MIN);
+                for y in v.saturating_sub(1)..=(v + 1).min(h - 1) {
+                    for x in u.saturating_sub(2)..=(u + 2).min(w - 1) {
+                        lo = lo.min(disp(truth[y * w + x]));
+                        hi = hi.max(disp(truth[y * w + x]));
+                    }
+                }
+                assert!(hi - lo > m.edge_jump_px, "({u}, {v}): {d} m vs {t} m, window disparity {lo}..{hi}");
+            }
+        }
+    }
+    assert!(flying > 10, "flying pixels at the desk's and monitor's edges: {flying}");
+    assert!(screen > 50 && screen_holes * 2 > screen, "screen holes {screen_holes} of {screen}");
+    assert!(wall > 50 && wall_holes * 10 < wall, "wall holes {wall_holes} of {wall}");
+    // The Kinect-like model has no band and no holes on the wall.
+    let kinect = World::new(&cfg(Environment::Office, RunSpec::Baseline, 160, 120)).unwrap();
+    let k = frame_from(&kinect, &pose, 4);
+    assert!((0..h).all(|v| k.depth[v * w + 5] != 0 || k.ids[v * w + 5] != 4));
+    assert_eq!(k.ids, f.ids);
 }

@@ -89,9 +89,16 @@ fn xy(p: [f32; 2]) -> [f64; 2] {
 impl Trajectory {
     /// The lap along `stops` (a closed route of at least two stops).
     pub fn new(stops: &[Stop], kind: PathKind, seed: u64) -> Self {
+        Self::with_pace(stops, kind, seed, 1.0)
+    }
+
+    /// The lap along `stops`, driven and turned `pace` times the carrier's usual speed
+    /// (clamped to 0.25..=4).
+    pub fn with_pace(stops: &[Stop], kind: PathKind, seed: u64, pace: f64) -> Self {
+        let pace = if pace.is_finite() { pace.clamp(0.25, 4.0) } else { 1.0 };
         let (step, turn_step) = match kind {
-            PathKind::Robot => (0.015, 0.025),
-            PathKind::Handheld => (0.018, 0.03),
+            PathKind::Robot => (0.015 * pace, 0.025 * pace),
+            PathKind::Handheld => (0.018 * pace, 0.03 * pace),
         };
         let n = stops.len();
         let mut segments = Vec::new();
