@@ -15,7 +15,8 @@
 //! | `handheld`       | the baseline stops, the camera carried by a walking person            |
 //!
 //! **Offset.** Each stop moves `M` perpendicular to the direction of travel through it (the
-//! bisector of the legs in and out), to the left where that is free, else to the right. "Free"
+//! bisector of the legs in and out): all to the left, all to the right, or each to whichever
+//! side is free, whichever of the three keeps the route farthest from the baseline's. "Free"
 //! means at least [`WALL_CLEARANCE_M`] from every wall and [`BODY_CLEARANCE_M`] from the floor
 //! footprint of every piece of furniture and thing standing on the floor, at the stop and along
 //! both legs (sampled every 2 cm). Where the room has no lane `M` away — the office corridor is
@@ -47,8 +48,9 @@ pub const OFFSET_MAX_MM: u32 = 800;
 /// Closest a route comes to a wall (camera centre), metres.
 pub const WALL_CLEARANCE_M: f32 = 0.3;
 /// Closest a route comes to the floor footprint of furniture or things on the floor, metres:
-/// about the half-width of a small indoor robot (and the offsets the baselines keep).
-pub const BODY_CLEARANCE_M: f32 = 0.12;
+/// about the half-width of a small indoor robot or a walker, and just under the 0.22 m the
+/// baseline routes keep.
+pub const BODY_CLEARANCE_M: f32 = 0.2;
 /// Speed and turn-rate factor of `route=brisk`.
 pub const BRISK_PACE: f64 = 1.35;
 /// Fraction of each hold kept by `route=brisk`.
@@ -277,35 +279,48 @@ fn offset(patrol: &[Stop], floor: &Floor, d: f32) -> RouteStops {
         let (a, l) = (patrol[i].at, normals[i]);
         [a[0] + off * l[0], a[1] + off * l[1]]
     };
-    // Per stop: the largest free fraction of d, left preferred; 0 keeps the baseline stop.
-    let mut offs: Vec<f32> = (0..n)
-        .map(|i| {
-            (1..=STEPS)
-                .rev()
-                .flat_map(|k| {
-                    let m = d * k as f32 / STEPS as f32;
-                    [m, -m]
-                })
-                .find(|&m| floor.free(place(i, m)))
-                .unwrap_or(0.0)
-        })
-        .collect();
-    // Then the legs: while one is blocked, pull its ends back towards the baseline a step at a
-    // time. Bounded: every pass shrinks some offset, and zero offsets give the baseline legs.
-    let step = d / STEPS as f32;
-    for _ in 0..(STEPS as usize * n + 1) {
-        let blocked = (0..n).find(|&i| {
-            let j = (i + 1) % n;
-            (offs[i] != 0.0 || offs[j] != 0.0) && !floor.free_leg(place(i, offs[i]), place(j, offs[j]))
-        });
-        let Some(i) = blocked else { break };
-        for k in [i, (i + 1) % n] {
-            let m = offs[k].abs() - step;
-            offs[k] = if m <= 1e-6 { 0.0 } else { m.copysign(offs[k]) };
+    let fractions = |side: f32| (1..=STEPS).rev().map(move |k| side * d * k as f32 / STEPS as f32);
+    // Per stop: the largest free fraction of d on the preferred side (`None`: either side,
+    // left on a tie), else on the other; 0 keeps the baseline stop.
+    let plan = |prefer: Option<f32>| -> Vec<f32> {
+        let mut offs: Vec<f32> = (0..n)
+            .map(|i| {
+                let mut tries: Vec<f32> = match prefer {
+                    Some(side) => fractions(side).chain(fractions(-side)).collect(),
+                    None => fractions(1.0).zip(fractions(-1.0)).flat_map(|(l, r)| [l, r]).collect(),
+                };
+                tries.push(0.0);
+                tries.into_iter().find(|&m| m == 0.0 || floor.free(place(i, m))).unwrap_or(0.0)
+            })
+            .collect();
+        // Then the legs: while one is blocked, pull its ends back towards the baseline a step
+        // at a time. Bounded: every pass shrinks some offset, and zero offsets give the
+        // baseline's own legs.
+        let step = d / STEPS as f32;
+        for _ in 0..(STEPS as usize * n + 1) {
+            let blocked = (0..n).find(|&i| {
+                let j = (i + 1) % n;
+                (offs[i] != 0.0 || offs[j] != 0.0) && !floor.free_leg(place(i, offs[i]), place(j, offs[j]))
+            });
+            let Some(i) = blocked else { break };
+            for k in [i, (i + 1) % n] {
+                let m = offs[k].abs() - step;
+                offs[k] = if m <= 1e-6 { 0.0 } else { m.copysign(offs[k]) };
+            }
+        }
+        offs
+    };
+    // A lane on one side reads best (no zig-zag across the baseline); take whichever plan
+    // keeps the route farthest from the baseline's on average, left first on a tie.
+    let total = |o: &Vec<f32>| o.iter().map(|m| m.abs()).sum::<f32>();
+    let mut best = plan(Some(1.0));
+    for other in [plan(Some(-1.0)), plan(None)] {
+        if total(&other) > total(&best) + 1e-4 {
+            best = other;
         }
     }
-    let stops = (0..n).map(|i| Stop { at: place(i, offs[i]), ..patrol[i] }).collect();
-    RouteStops { stops, pace: 1.0, offsets_m: offs }
+    let stops = (0..n).map(|i| Stop { at: place(i, best[i]), ..patrol[i] }).collect();
+    RouteStops { stops, pace: 1.0, offsets_m: best }
 }
 
 #[cfg(test)]

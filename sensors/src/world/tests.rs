@@ -280,15 +280,22 @@ fn offset_route_holds_are_the_set_distance_from_the_baselines() {
                 assert!((got - f64::from(m.abs())).abs() < 1e-4, "{env} {mm}: {got} vs {m}");
                 assert!(got <= d + 1e-4, "{env} {mm}: {got}");
             }
-            // Furniture clamps some stops (the presentation table, the home's coffee table),
-            // but the route as a whole is well off the baseline's: on average at least half
-            // the set distance (0.2 m for the larger ones), and at the default 0.4 m at least
-            // half the stops get three quarters of it.
+            // Furniture clamps some stops (the presentation table and chairs, the home's
+            // coffee table: the routes already pass them at ~0.22 m), but the route as a whole
+            // is well off the baseline's: on average at least half the set distance, or 0.175 m
+            // for the larger ones; up to the default 0.4 m some stop gets all of it, and at the
+            // default a quarter of the stops at least three quarters of it.
             let mean = offsets.iter().map(|m| f64::from(m.abs())).sum::<f64>() / offsets.len() as f64;
-            assert!(mean >= (0.5 * d).min(0.2) - 1e-6, "{env} {mm}: mean {mean}, {offsets:?}");
+            assert!(mean >= 0.5 * d.min(0.35) - 1e-6, "{env} {mm}: mean {mean}, {offsets:?}");
+            if mm <= 400 {
+                assert!(
+                    offsets.iter().any(|m| (f64::from(m.abs()) - d).abs() < 1e-4),
+                    "{env} {mm}: {offsets:?}"
+                );
+            }
             if mm == 400 {
                 let most = offsets.iter().filter(|m| f64::from(m.abs()) >= 0.75 * d - 1e-6).count();
-                assert!(2 * most >= offsets.len(), "{env}: {offsets:?}");
+                assert!(4 * most >= offsets.len(), "{env}: {offsets:?}");
             }
             assert!(offsets.iter().any(|m| m.abs() >= 0.15), "{env} {mm}: {offsets:?}");
         }
