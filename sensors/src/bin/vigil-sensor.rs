@@ -101,6 +101,13 @@ struct SnapshotArgs {
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
+    /// The simulated detector's knobs for the masks (a TOML file of the `[masks]` keys, e.g.
+    /// `mask_edge_px = 4`); default: the built-in defaults.
+    #[arg(long)]
+    detector_config: Option<PathBuf>,
+    /// Also draw the run's route over the baseline's, seen from above.
+    #[arg(long)]
+    route_map: bool,
 }
 
 #[derive(Debug, Args)]
@@ -355,13 +362,23 @@ fn export_tum(args: ExportArgs) -> anyhow::Result<String> {
 }
 
 fn snapshot(args: SnapshotArgs) -> anyhow::Result<String> {
-    let files = sensors::simreport::write_snapshot_with_masks(
-        &args.world.config(),
-        args.frame,
-        &args.out,
-        &sensors::detector::DetectorConfig::default(),
-    )
-    .context("writing the snapshot")?;
+    let detector = match &args.detector_config {
+        None => sensors::detector::DetectorConfig::default(),
+        Some(path) => {
+            let text =
+                std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            sensors::detector::DetectorConfig::from_toml_str(&text)
+                .with_context(|| path.display().to_string())?
+        }
+    };
+    let cfg = args.world.config();
+    let mut files = sensors::simreport::write_snapshot_with_masks(&cfg, args.frame, &args.out, &detector)
+        .context("writing the snapshot")?;
+    if args.route_map {
+        files.push(
+            sensors::world::snapshot::write_route_map(&cfg, &args.out).context("writing the route map")?,
+        );
+    }
     let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
     Ok(serde_json::json!({ "files": names }).to_string())
 }

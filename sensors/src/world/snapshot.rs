@@ -3,12 +3,17 @@
 //!
 //! A reader of the README (or an engineer debugging the detector imitation) needs to *see*
 //! the rooms; these are also the quickest check that a change run put its backpack where
-//! the ground truth says.
+//! the ground truth says. [`write_route_map`] draws a run's route over the baseline's, seen
+//! from above; with `depth = stereo` the depth picture shows the stereo model's flying pixels,
+//! holes and left band.
 
 use std::path::{Path, PathBuf};
 
-use super::{World, WorldConfig, WorldError};
+use super::route::Route;
+use super::trajectory::camera_pose;
+use super::{RunSpec, World, WorldConfig, WorldError};
 use crate::rng;
+use crate::source::Intrinsics;
 
 /// Writes colour, depth (false colour) and id PNGs of frame `frame_index` of `cfg` into
 /// `out_dir` (created if missing), named `<env>-<run>-<frame>-{color,depth,ids}.png`.
@@ -39,6 +44,57 @@ pub fn write_snapshot(
         out.push(path);
     }
     Ok(out)
+}
+
+/// Writes `<env>-<run>-route-<route>.png` into `out_dir`: the room seen from under the ceiling,
+/// the baseline run's camera path in yellow, this run's in magenta, their holds (where the
+/// camera stops to look) as larger dots. Returns the path written.
+pub fn write_route_map(cfg: &WorldConfig, out_dir: &Path) -> Result<PathBuf, WorldError> {
+    let run = World::new(cfg)?;
+    let base = World::new(&WorldConfig { run: RunSpec::Baseline, route: Some(Route::Baseline), ..*cfg })?;
+    let room = run.room_m();
+    let (w, h) = (f64::from(cfg.width_px), f64::from(cfg.height_px));
+    let height = room[2] - 0.05;
+    // The whole floor in view, with a little margin.
+    let f = 0.95 * (w / room[0]).min(h / room[1]) * height;
+    let k = Intrinsics { fx_px: f, fy_px: f, cx_px: (w - 1.0) / 2.0, cy_px: (h - 1.0) / 2.0 };
+    let top = World::new(&WorldConfig { intrinsics: Some(k), ..*cfg })?;
+    let l = top.layout();
+    let (mut color, mut depth, mut ids) =
+        (vec![0u8; l.color_len()], vec![0u8; l.depth_len()], vec![0u16; cfg.pixels()]);
+    let o = [room[0] / 2.0, room[1] / 2.0, height];
+    let pose = camera_pose(o, std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2, 0.0);
+    top.render_from(&pose, 0, &mut color, &mut depth, &mut ids)?;
+    // Image right is east (+x), image up is north (+y); paths drawn where they meet the floor.
+    let mut dot = |x: f64, y: f64, r: i64, rgb: [u8; 3]| {
+        let u = (k.cx_px + f * (x - o[0]) / height).round() as i64;
+        let v = (k.cy_px - f * (y - o[1]) / height).round() as i64;
+        for dv in -r..=r {
+            for du in -r..=r {
+                let (uu, vv) = (u + du, v + dv);
+                if uu >= 0 && vv >= 0 && (uu as f64) < w && (vv as f64) < h {
+                    let i = 3 * (vv as usize * cfg.width_px as usize + uu as usize);
+                    color[i..i + 3].copy_from_slice(&rgb);
+                }
+            }
+        }
+    };
+    for (world, rgb) in [(&base, [255, 220, 0]), (&run, [255, 0, 255])] {
+        for i in (0..world.lap_len()).step_by(2) {
+            let p = world.true_pose(i).translation_m;
+            dot(p[0], p[1], 0, rgb);
+        }
+        for s in &world.route_stops().stops {
+            if s.look.is_some() {
+                dot(f64::from(s.at[0]), f64::from(s.at[1]), 2, rgb);
+            }
+        }
+    }
+    std::fs::create_dir_all(out_dir).map_err(|source| WorldError::Io { path: out_dir.to_owned(), source })?;
+    let route = cfg.route().to_string().replace(':', "-");
+    let path = out_dir.join(format!("{}-{}-route-{route}.png", cfg.env, cfg.run));
+    write_png(&path, cfg.width_px, cfg.height_px, &color)?;
+    Ok(path)
 }
 
 /// Writes an RGB8 image as PNG.
@@ -128,5 +184,27 @@ mod tests {
         assert_eq!(depth_colour(0, (0.4, 6.0)), [0, 0, 0]);
         assert_ne!(depth_colour(500, (0.4, 6.0)), depth_colour(5000, (0.4, 6.0)));
         assert_ne!(id_colour(7), id_colour(8));
+    }
+
+    #[test]
+    fn route_map_draws_both_paths() {
+        let dir = std::env::temp_dir().join(format!("vigil-route-map-{}", std::process::id()));
+        let cfg = WorldConfig {
+            env: Environment::Home,
+            run: RunSpec::Change(1),
+            route: Some(Route::Offset { mm: 600 }),
+            width_px: 80,
+            height_px: 64,
+            ..WorldConfig::default()
+        };
+        let p = write_route_map(&cfg, &dir).unwrap();
+        assert!(p.to_string_lossy().ends_with("home-change1-route-offset-0.6.png"), "{p:?}");
+        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&p).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0u8; reader.output_buffer_size().unwrap()];
+        reader.next_frame(&mut buf).unwrap();
+        let count = |rgb: [u8; 3]| buf.chunks_exact(3).filter(|c| *c == rgb).count();
+        assert!(count([255, 220, 0]) > 20 && count([255, 0, 255]) > 20);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
