@@ -36,6 +36,22 @@ struct Args {
     /// Largest bleed of a detection, frame pixels (overrides `masks.bleed_px`).
     #[arg(long)]
     bleed_px: Option<u32>,
+    /// Largest edge error of a detection's mask, frame pixels: grown or shrunk by 0..=N per
+    /// frame (overrides `masks.mask_edge_px`).
+    #[arg(long)]
+    mask_edge_px: Option<u32>,
+    /// Probability that an edge error shrinks rather than grows (overrides
+    /// `masks.mask_edge_shrink_prob`).
+    #[arg(long)]
+    mask_edge_shrink_prob: Option<f64>,
+    /// Probability that a detection spills onto an adjacent object (overrides
+    /// `masks.merge_prob`).
+    #[arg(long)]
+    merge_prob: Option<f64>,
+    /// Masks made at 1/N of the mask resolution and upsampled (overrides
+    /// `masks.segment_downscale`).
+    #[arg(long)]
+    segment_downscale: Option<u32>,
     /// Mean number of noise blobs per mask (overrides `masks.noise_blobs`).
     #[arg(long)]
     noise_blobs: Option<f64>,
@@ -73,6 +89,10 @@ fn load(args: &Args) -> anyhow::Result<ProcessConfig> {
     m.downscale = args.downscale.unwrap_or(m.downscale);
     m.bleed_px = args.bleed_px.unwrap_or(m.bleed_px);
     m.noise_blobs = args.noise_blobs.unwrap_or(m.noise_blobs);
+    m.mask_edge_px = args.mask_edge_px.unwrap_or(m.mask_edge_px);
+    m.mask_edge_shrink_prob = args.mask_edge_shrink_prob.unwrap_or(m.mask_edge_shrink_prob);
+    m.merge_prob = args.merge_prob.unwrap_or(m.merge_prob);
+    m.segment_downscale = args.segment_downscale.unwrap_or(m.segment_downscale);
     m.poster_rate = args.poster_rate.unwrap_or(m.poster_rate);
     m.lookalike_rate = args.lookalike_rate.unwrap_or(m.lookalike_rate);
     cfg.truth_ring_frames = args.truth_ring_frames.unwrap_or(cfg.truth_ring_frames);
