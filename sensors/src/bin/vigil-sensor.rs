@@ -57,6 +57,13 @@ struct WorldArgs {
     /// Camera path: robot or handheld.
     #[arg(long, default_value = "robot")]
     path: sensors::world::PathKind,
+    /// Route: baseline, offset[:METRES], reversed, brisk or handheld (default: the run's,
+    /// i.e. baseline for the baseline run, another route for change runs).
+    #[arg(long)]
+    route: Option<sensors::world::Route>,
+    /// Depth sensor model: kinect or stereo.
+    #[arg(long, default_value = "kinect")]
+    depth: sensors::world::DepthSensor,
     /// Image width, pixels.
     #[arg(long, default_value_t = 640)]
     width: u32,
@@ -74,6 +81,8 @@ impl WorldArgs {
             env: self.env,
             run: self.run,
             path: self.path,
+            route: self.route,
+            depth: self.depth,
             width_px: self.width,
             height_px: self.height,
             seed: self.seed,
@@ -92,6 +101,13 @@ struct SnapshotArgs {
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
+    /// The simulated detector's knobs for the masks (a TOML file of the `[masks]` keys, e.g.
+    /// `mask_edge_px = 4`); default: the built-in defaults.
+    #[arg(long)]
+    detector_config: Option<PathBuf>,
+    /// Also draw the run's route over the baseline's, seen from above.
+    #[arg(long)]
+    route_map: bool,
 }
 
 #[derive(Debug, Args)]
@@ -133,8 +149,11 @@ struct TruthArgs {
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// Frame source: `simple` (synthetic room), `world:ENV:RUN[:robot|:handheld][:pose-noise]`
-    /// (the synthetic world, e.g. `world:office:change2`), `tum:DIR` (a TUM RGB-D sequence),
+    /// Frame source: `simple` (synthetic room),
+    /// `world:ENV:RUN[:robot|:handheld][:route=ROUTE][:depth=kinect|stereo][:pose-noise]`
+    /// (the synthetic world, e.g. `world:office:change2:route=offset:0.6`; ROUTE is baseline,
+    /// offset[:METRES], reversed, brisk or handheld, by default another than the baseline's
+    /// for change runs), `tum:DIR` (a TUM RGB-D sequence),
     /// `ros2:BAG.mcap` (a ROS 2 bag; see the --ros2-* options) or `mcap:FILE` (replay of a run
     /// the agent recorded, its detections included).
     #[arg(long, default_value = "simple")]
@@ -348,13 +367,23 @@ fn export_tum(args: ExportArgs) -> anyhow::Result<String> {
 }
 
 fn snapshot(args: SnapshotArgs) -> anyhow::Result<String> {
-    let files = sensors::simreport::write_snapshot_with_masks(
-        &args.world.config(),
-        args.frame,
-        &args.out,
-        &sensors::detector::DetectorConfig::default(),
-    )
-    .context("writing the snapshot")?;
+    let detector = match &args.detector_config {
+        None => sensors::detector::DetectorConfig::default(),
+        Some(path) => {
+            let text =
+                std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            sensors::detector::DetectorConfig::from_toml_str(&text)
+                .with_context(|| path.display().to_string())?
+        }
+    };
+    let cfg = args.world.config();
+    let mut files = sensors::simreport::write_snapshot_with_masks(&cfg, args.frame, &args.out, &detector)
+        .context("writing the snapshot")?;
+    if args.route_map {
+        files.push(
+            sensors::world::snapshot::write_route_map(&cfg, &args.out).context("writing the route map")?,
+        );
+    }
     let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
     Ok(serde_json::json!({ "files": names }).to_string())
 }
