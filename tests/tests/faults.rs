@@ -364,7 +364,9 @@ fn a_damaged_baseline_archive_is_used_where_it_is_intact() {
         "the operator is not told of the damaged index: {:?}",
         s.warnings
     );
-    publish(&prefix, &client, "world:office:change1");
+    // On the baseline's route, so the patrol's views meet the damaged keyframes (on its
+    // default, offset route they may never be the closest baseline views).
+    publish(&prefix, &client, "world:office:change1:route=baseline");
     let judged = stop_run(&client, true);
     all_decided(&judged);
     let s = client.status(Duration::from_secs(2)).unwrap();

@@ -66,7 +66,10 @@ fn offset_run_is_relocalised_and_aligned_back() {
 
     // The change run's odometry: rotated 100° about z and shifted by metres.
     let offset = Rigid { r: math::exp_so3([0.05, -0.03, 100f64.to_radians()]), t: [3.0, -7.5, 0.4] };
-    let qcfg = WorldConfig { run: RunSpec::Change(2), ..base_cfg };
+    // On the baseline's route: this test is about an offset *frame*; relocalising from other
+    // routes is measured by the evaluation matrix (issue 17), not asserted here.
+    let qcfg =
+        WorldConfig { run: RunSpec::Change(2), route: Some(sensors::world::Route::Baseline), ..base_cfg };
     let q = World::new(&qcfg).unwrap();
     let mut aligner = RunAligner::new(RunAlignerConfig::default());
     let frames: Vec<u64> = (0..q.frames()).step_by(40).collect();

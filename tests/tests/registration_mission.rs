@@ -109,14 +109,21 @@ fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
 
     // The patrol with its true poses.
     start(&client, RunKind::Patrol, false);
-    let s = publish(&prefix, &client, "world:office:change1", &[]);
+    // Both patrols on the baseline's route: the test compares an unregistered run with the
+    // same run on true poses; other routes are measured by the evaluation matrix (issue 17).
+    let s = publish(&prefix, &client, "world:office:change1:route=baseline", &[]);
     assert!(s.registration.is_none());
     let truth = client.clusters(None, Duration::from_secs(2)).unwrap();
     let truth_verdicts = stop_and_judge(&client);
 
     // The same patrol, its odometry rotated 70° and shifted by metres, declared unregistered.
     start(&client, RunKind::Patrol, true);
-    let s = publish(&prefix, &client, "world:office:change1", &["--pose-offset", "3.0,-2.0,0.1,70"]);
+    let s = publish(
+        &prefix,
+        &client,
+        "world:office:change1:route=baseline",
+        &["--pose-offset", "3.0,-2.0,0.1,70"],
+    );
     let s = if s.registration.as_ref().is_some_and(|r| r.state == "aligned") {
         s
     } else {

@@ -5,6 +5,10 @@
 //! verdict and the ground truth, plus counts and timings. Evidence images, the run archive,
 //! logs and a JSON table go to the output folder.
 //!
+//! In field conditions, not our bench's: a stereo depth camera (flying pixels, holes), masks
+//! whose edges are off by up to 3 px, and a patrol that does not retrace its baseline (change
+//! run 1's default route, 0.4 m to the side).
+//!
 //! Ground truth comes from `vigil-sensor truth` (the world's object table), labelled by the one
 //! rule the bench and the report use too ([`agent::report::truth`]): a cluster is a real change
 //! when its centroid lies inside an object added since the baseline (box grown by 5 cm); the
@@ -100,6 +104,11 @@ fn truth_of<'a>(objects: &'a [TruthObject], c: &ClusterStatus) -> Option<(&'a Tr
     changed_object(objects, &c.centroid_m).map(|o| (o, box_iou((c.min_m, c.max_m), o.aabb())))
 }
 
+/// The depth model of the demo's camera, both runs (`vigil-sensor` `depth=`).
+const DEPTH_MODEL: &str = "stereo";
+/// Edge error of the demo detector's masks, pixels (`vigil-sim-detector --mask-edge-px`).
+const MASK_EDGE_PX: u32 = 3;
+
 /// Publishes one run of the office and waits for the sensor to finish.
 fn drive_run(
     dir: &Path,
@@ -109,7 +118,9 @@ fn drive_run(
     client: &ControlClient,
     log: &Path,
 ) -> anyhow::Result<u64> {
-    let source = format!("world:office:{run}");
+    // Field conditions (issue 17): a stereo camera (flying pixels at depth edges, holes), and
+    // the patrol on its default route, which is not the baseline's (change1: offset 0.4 m).
+    let source = format!("world:office:{run}:depth={DEPTH_MODEL}");
     let frames = args.frames.to_string();
     let fps = args.fps.to_string();
     let mut sensor = spawn(
@@ -229,7 +240,14 @@ pub fn run(args: DemoArgs, json: bool) -> anyhow::Result<()> {
             Err(e) => return Err(e).context("the agent did not come up"),
         }
     }
-    let mut detector = spawn(&dir, "vigil-sim-detector", &["--prefix", &prefix], &logs.join("detector.log"))?;
+    // A segmenter's masks overlap object edges: grown or shrunk by up to MASK_EDGE_PX pixels.
+    let edge = MASK_EDGE_PX.to_string();
+    let mut detector = spawn(
+        &dir,
+        "vigil-sim-detector",
+        &["--prefix", &prefix, "--mask-edge-px", &edge],
+        &logs.join("detector.log"),
+    )?;
     say!("  {}", command(&client, ControlRequest::SetQueries { texts: QUERIES.map(String::from).to_vec() })?);
 
     let mut timings = Vec::new();
