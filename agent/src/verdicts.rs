@@ -142,28 +142,7 @@ impl VerdictTable {
                 assessment: None,
             },
             Ok(a) => {
-                let mut reason = String::new();
-                let (state, likelihood, by) = if a.prefilter_confident && cfg.prefilter_skips_vlm {
-                    // A confident prefilter decides ("present" only with the photometric check
-                    // agreeing that nothing changed).
-                    let new = a.decision == Prefilter::New;
-                    let l =
-                        if a.prefilter.score.is_finite() { a.prefilter.score } else { a.local_likelihood };
-                    (if new { ChangeState::Changed } else { ChangeState::Unchanged }, l, "prefilter")
-                } else if vlm_asked {
-                    reason = AWAITING_VLM.to_owned();
-                    (ChangeState::Unverified, f32::NAN, "none")
-                } else if a.local_likelihood.is_finite() {
-                    let changed = a.local_likelihood >= cfg.threshold;
-                    (
-                        if changed { ChangeState::Changed } else { ChangeState::Unchanged },
-                        a.local_likelihood,
-                        "local",
-                    )
-                } else {
-                    reason = NOTHING_COMPARABLE.to_owned();
-                    (ChangeState::Unverified, f32::NAN, "none")
-                };
+                let Decision { state, likelihood, decided_by: by, reason } = decide(a, cfg, vlm_asked);
                 Verdict {
                     state,
                     likelihood,
@@ -241,6 +220,43 @@ impl VerdictTable {
             c.reason.clone_from(&v.reason);
         }
     }
+}
+
+/// What the agent decides of one assessment before any VLM answer (see [`decide`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    /// The cluster's state.
+    pub state: ChangeState,
+    /// The likelihood behind it (NaN when undecided).
+    pub likelihood: f32,
+    /// `prefilter`, `local` or `none`.
+    pub decided_by: &'static str,
+    /// Why it is unverified (empty otherwise).
+    pub reason: String,
+}
+
+/// **The agent's operating point**: a confident prefilter decides (with
+/// `change.prefilter_skips_vlm`); else a cluster whose views went to the VLM waits for it;
+/// else the local likelihood against `change.threshold`; else it is unverified, nothing
+/// comparable. The mission's verdicts and `vigil-bench change`'s decision figures both come
+/// from here.
+pub fn decide(a: &crate::change::Assessment, cfg: &ChangeConfig, vlm_asked: bool) -> Decision {
+    let (state, likelihood, decided_by, reason) = if a.prefilter_confident && cfg.prefilter_skips_vlm {
+        // A confident prefilter decides ("present" only with the photometric check agreeing
+        // that nothing changed).
+        let new = a.decision == Prefilter::New;
+        let l = if a.prefilter.score.is_finite() { a.prefilter.score } else { a.local_likelihood };
+        (if new { ChangeState::Changed } else { ChangeState::Unchanged }, l, "prefilter", String::new())
+    } else if vlm_asked {
+        (ChangeState::Unverified, f32::NAN, "none", AWAITING_VLM.to_owned())
+    } else if a.local_likelihood.is_finite() {
+        let changed = a.local_likelihood >= cfg.threshold;
+        let state = if changed { ChangeState::Changed } else { ChangeState::Unchanged };
+        (state, a.local_likelihood, "local", String::new())
+    } else {
+        (ChangeState::Unverified, f32::NAN, "none", NOTHING_COMPARABLE.to_owned())
+    };
+    Decision { state, likelihood, decided_by, reason }
 }
 
 /// A decision from a VLM job's answers alone, for a cluster the table does not hold (decided

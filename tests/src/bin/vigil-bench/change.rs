@@ -10,7 +10,9 @@
 //! its object's (`median_changed_box_iou`).
 //!
 //! Figures: Table 1 (unchanged/changed clusters per query per environment), and per
-//! environment the ROC of the local change likelihood (prefilter + photometric; clusters with
+//! environment **the agent's decisions at its operating point** (`agent::verdicts::decide`, the
+//! function the mission uses, without a VLM: sensitivity, specificity, their HM, false flags),
+//! then the ROC of the local change likelihood (prefilter + photometric; clusters with
 //! no baseline view score 0.5 and are counted as unverified), its AUC, the best harmonic mean
 //! of specificity and sensitivity, specificity at sensitivity 0.9 and 1.0, VLM calls needed
 //! without and with the prefilter (views of every cluster, versus views of the clusters the
@@ -112,7 +114,37 @@ fn r4(x: f64) -> f64 {
     (x * 1e4).round() / 1e4
 }
 
-fn env_json(env: Environment, r: &EnvResult, out: &std::path::Path) -> Result<Value> {
+/// The agent's decisions at its operating point ([`agent::verdicts::decide`], no VLM): a
+/// cluster is *flagged* when it ends `changed`. Sensitivity: true changes flagged; specificity:
+/// other clusters not flagged (an `unverified` cluster is not flagged; counted apart).
+fn decisions(r: &EnvResult, cfg: &ChangeConfig) -> Value {
+    let (mut tp, mut fp, mut tn, mut fn_, mut unv_pos, mut unv_neg) = (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+    for c in &r.cases {
+        let d = agent::verdicts::decide(&c.assessment, cfg, false);
+        match (d.state, c.changed) {
+            (ipc_types::ChangeState::Changed, true) => tp += 1,
+            (ipc_types::ChangeState::Changed, false) => fp += 1,
+            (ipc_types::ChangeState::Unverified, true) => unv_pos += 1,
+            (ipc_types::ChangeState::Unverified, false) => unv_neg += 1,
+            (_, true) => fn_ += 1,
+            (_, false) => tn += 1,
+        }
+    }
+    let pos = tp + fn_ + unv_pos;
+    let neg = tn + fp + unv_neg;
+    let sens = if pos > 0 { tp as f64 / pos as f64 } else { f64::NAN };
+    let spec = if neg > 0 { (tn + unv_neg) as f64 / neg as f64 } else { f64::NAN };
+    let hm = if sens + spec > 0.0 { 2.0 * sens * spec / (sens + spec) } else { 0.0 };
+    let num = |x: f64| if x.is_finite() { json!(r4(x)) } else { Value::Null };
+    json!({
+        "sensitivity": num(sens), "specificity": num(spec), "hm": num(hm),
+        "flagged": tp + fp, "true_flags": tp, "false_flags": fp, "missed": fn_,
+        "unverified_changed": unv_pos, "unverified_unchanged": unv_neg,
+        "precision": num(if tp + fp > 0 { tp as f64 / (tp + fp) as f64 } else { f64::NAN }),
+    })
+}
+
+fn env_json(env: Environment, r: &EnvResult, cfg: &ChangeConfig, out: &std::path::Path) -> Result<Value> {
     let scored: Vec<(f32, bool)> = r.cases.iter().map(|c| (score(c), c.changed)).collect();
     let (pts, auc) = roc(&scored);
     let (hm, s09, s10) = operating_points(&pts);
@@ -157,6 +189,7 @@ fn env_json(env: Environment, r: &EnvResult, out: &std::path::Path) -> Result<Va
         "changed_clusters": changed,
         "unchanged_clusters": r.cases.len() - changed,
         "table1": table,
+        "decisions": decisions(r, cfg),
         "median_changed_box_iou": median_iou.map(r4),
         "auc": r4(auc),
         "hm_best": r4(hm),
@@ -221,7 +254,7 @@ pub fn run(args: &ChangeArgs) -> Result<()> {
     for env in envs {
         eprintln!("change: {env} (seed {}, {} change runs)…", args.seed, args.change_runs);
         let r = evaluate_env(env, args.seed, args.change_runs, &cfg, &work)?;
-        let j = env_json(env, &r, &args.out)?;
+        let j = env_json(env, &r, &cfg, &args.out)?;
         let hm = j["hm_best"].as_f64().unwrap_or(0.0);
         let saved = j["vlm_calls_saved_pct"].as_f64().unwrap_or(0.0);
         let loss = j["sensitivity_loss_from_prefilter"].as_f64().unwrap_or(1.0);
@@ -282,9 +315,20 @@ fn print_env(env: Environment, j: &Value) {
             println!("  {:<16} {:>9} {:>7}", q, v["unchanged"], v["changed"]);
         }
     }
+    let d = &j["decisions"];
     println!(
-        "  AUC {}  HM best {}  spec@sens0.9 {}  spec@sens1.0 {}",
-        j["auc"], j["hm_best"], j["spec_at_sens_0_9"], j["spec_at_sens_1_0"]
+        "  the agent's decisions (operating point): sensitivity {}  specificity {}  HM {}  flagged {} ({} false)  unverified {}+{}",
+        d["sensitivity"],
+        d["specificity"],
+        d["hm"],
+        d["flagged"],
+        d["false_flags"],
+        d["unverified_changed"],
+        d["unverified_unchanged"]
+    );
+    println!(
+        "  likelihood: AUC {}  HM best {}  spec@sens0.9 {}  spec@sens1.0 {}  median changed-box IoU {}",
+        j["auc"], j["hm_best"], j["spec_at_sens_0_9"], j["spec_at_sens_1_0"], j["median_changed_box_iou"]
     );
     println!(
         "  VLM calls {} → {} with the prefilter ({}% saved), sensitivity lost {}, wall {} s",
