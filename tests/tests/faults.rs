@@ -264,13 +264,16 @@ fn a_restarted_agent_keeps_its_queries_and_a_deaf_run_is_loud() {
 }
 
 #[test]
-fn a_detector_started_mid_stream_gets_the_object_table() {
+fn a_detector_killed_and_started_mid_stream_gets_the_object_table() {
     // The sensor publishes the simulation's object table once, at its start; a detector that
     // (re)starts while the sensor runs must still get it and answer the keyframes after that.
+    // The first detector is SIGKILLed mid-baseline (the OOM killer): its iceoryx2 node is left
+    // dead, and the next one must start and answer regardless.
     let prefix = unique_prefix("faults-detector");
     let (agent, client) = start_agent(&prefix, &[]);
     set_queries(&client);
     start(&client, RunKind::Baseline);
+    let mut killed = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
     let frames = "240";
     let mut sensor = Proc::spawn(
         "vigil-sensor",
@@ -291,6 +294,8 @@ fn a_detector_started_mid_stream_gets_the_object_table() {
         let s = client.status(Duration::from_secs(1)).ok()?;
         (s.frames_received >= 60).then_some(s)
     });
+    killed.signal(libc::SIGKILL);
+    assert!(killed.wait_exit(Duration::from_secs(5)).is_some());
     let before = started.expect("the sensor publishes").counter("run_detections_fused");
     let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
     assert!(sensor.wait_exit(Duration::from_secs(40)).is_some_and(|e| e.success()));

@@ -34,7 +34,8 @@ use sensors::world::Environment;
 use serde_json::{Map, Value, json};
 
 use crate::host::Host;
-use pipeline::{Case, EnvResult, evaluate_env, paper_queries};
+use pipeline::{Case, Conditions, EnvResult, evaluate_env, paper_queries};
+use sensors::world::{DepthSensor, Route};
 
 /// Arguments of `vigil-bench change`.
 #[derive(Debug, Args)]
@@ -57,7 +58,40 @@ pub struct ChangeArgs {
     /// Keep the run archives written under `<out>/archive`.
     #[arg(long)]
     keep_archive: bool,
+    /// Run the evaluation matrix (cells × environments × `--seeds`) instead of today's
+    /// conditions alone; writes `matrix.json`, `matrix.csv` and `matrix-hm.png` to `--out`.
+    #[arg(long)]
+    matrix: bool,
+    /// Matrix cells to run (default: all; see `CELLS`).
+    #[arg(long, value_delimiter = ',')]
+    cells: Vec<String>,
+    /// Matrix seeds (reported; the parameters were tuned on seed 1, of seeds 1–3).
+    #[arg(long, value_delimiter = ',', default_values_t = [11u64, 12, 13])]
+    seeds: Vec<u64>,
 }
+
+/// The evaluation matrix's cells: today's conditions, each factor alone, and the field with
+/// all of them at once. The cell "poses relocalised through the registration pipeline" of
+/// issue 17 is not built yet (odometry noise stands in: `pose_noise`), nor the lighting cell
+/// (no shadows or exposure changes in the world yet).
+pub const CELLS: [(&str, Conditions); 8] = [
+    ("today", Conditions::TODAY),
+    ("route_offset", Conditions { route: Some(Route::Offset { mm: 400 }), ..Conditions::TODAY }),
+    ("route_reversed", Conditions { route: Some(Route::Reversed), ..Conditions::TODAY }),
+    ("route_handheld", Conditions { route: Some(Route::Handheld), ..Conditions::TODAY }),
+    ("mask_edge_3px", Conditions { mask_edge_px: 3, ..Conditions::TODAY }),
+    ("stereo_depth", Conditions { depth: DepthSensor::Stereo, ..Conditions::TODAY }),
+    ("pose_noise", Conditions { pose_noise: true, ..Conditions::TODAY }),
+    (
+        "field",
+        Conditions {
+            route: Some(Route::Offset { mm: 400 }),
+            depth: DepthSensor::Stereo,
+            mask_edge_px: 3,
+            pose_noise: true,
+        },
+    ),
+];
 
 /// ROC points `(false positive rate, true positive rate)` of scores against labels, from the
 /// highest threshold down, and the AUC (trapezoids; ties handled as one step).
@@ -144,7 +178,13 @@ fn decisions(r: &EnvResult, cfg: &ChangeConfig) -> Value {
     })
 }
 
-fn env_json(env: Environment, r: &EnvResult, cfg: &ChangeConfig, out: &std::path::Path) -> Result<Value> {
+fn env_json(
+    env: Environment,
+    r: &EnvResult,
+    cfg: &ChangeConfig,
+    out: &std::path::Path,
+    png_prefix: &str,
+) -> Result<Value> {
     let scored: Vec<(f32, bool)> = r.cases.iter().map(|c| (score(c), c.changed)).collect();
     let (pts, auc) = roc(&scored);
     let (hm, s09, s10) = operating_points(&pts);
@@ -174,7 +214,7 @@ fn env_json(env: Environment, r: &EnvResult, cfg: &ChangeConfig, out: &std::path
             json!({"unchanged": of_q.iter().filter(|c| !c.changed).count(), "changed": of_q.iter().filter(|c| c.changed).count()}),
         );
     }
-    let png = out.join(format!("roc-{}.png", env.name()));
+    let png = out.join(format!("roc-{png_prefix}{}.png", env.name()));
     write_roc_png(&png, &pts).with_context(|| format!("writing {}", png.display()))?;
     let runs: Vec<Value> = r
         .runs
@@ -242,6 +282,9 @@ fn write_roc_png(path: &std::path::Path, pts: &[(f64, f64)]) -> Result<()> {
 
 /// Runs the benchmark.
 pub fn run(args: &ChangeArgs) -> Result<()> {
+    if args.matrix {
+        return run_matrix(args);
+    }
     let started = Instant::now();
     let envs = if args.env.is_empty() { Environment::ALL.to_vec() } else { args.env.clone() };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
@@ -253,8 +296,8 @@ pub fn run(args: &ChangeArgs) -> Result<()> {
     let mut meets = true;
     for env in envs {
         eprintln!("change: {env} (seed {}, {} change runs)…", args.seed, args.change_runs);
-        let r = evaluate_env(env, args.seed, args.change_runs, &cfg, &work)?;
-        let j = env_json(env, &r, &cfg, &args.out)?;
+        let r = evaluate_env(env, args.seed, args.change_runs, &Conditions::TODAY, &cfg, &work)?;
+        let j = env_json(env, &r, &cfg, &args.out, "")?;
         let hm = j["hm_best"].as_f64().unwrap_or(0.0);
         let saved = j["vlm_calls_saved_pct"].as_f64().unwrap_or(0.0);
         let loss = j["sensitivity_loss_from_prefilter"].as_f64().unwrap_or(1.0);
@@ -307,6 +350,192 @@ pub fn run(args: &ChangeArgs) -> Result<()> {
     Ok(())
 }
 
+/// One row of the matrix: a cell's figures for one environment (or `all`), seeds pooled.
+fn matrix_row(cell: &str, env: &str, j: &Value) -> Vec<String> {
+    let d = &j["decisions"];
+    let v = |x: &Value| if x.is_null() { String::new() } else { x.to_string() };
+    vec![
+        cell.to_owned(),
+        env.to_owned(),
+        v(&j["clusters"]),
+        v(&j["changed_clusters"]),
+        v(&d["sensitivity"]),
+        v(&d["specificity"]),
+        v(&d["hm"]),
+        v(&d["false_flags"]),
+        v(&j["auc"]),
+        v(&j["hm_best"]),
+        v(&j["vlm_calls_saved_pct"]),
+        v(&j["sensitivity_loss_from_prefilter"]),
+        v(&j["median_changed_box_iou"]),
+    ]
+}
+
+const MATRIX_COLUMNS: [&str; 13] = [
+    "cell",
+    "env",
+    "clusters",
+    "changed_clusters",
+    "sensitivity",
+    "specificity",
+    "hm",
+    "false_flags",
+    "auc",
+    "hm_best",
+    "vlm_calls_saved_pct",
+    "sensitivity_loss_from_prefilter",
+    "median_changed_box_iou",
+];
+
+/// The evaluation matrix (issue 17): every cell × environment × seed; seeds pooled per cell
+/// and environment, and over all environments (`all`).
+fn run_matrix(args: &ChangeArgs) -> Result<()> {
+    let started = Instant::now();
+    let envs = if args.env.is_empty() { Environment::ALL.to_vec() } else { args.env.clone() };
+    let cells: Vec<(&str, Conditions)> = if args.cells.is_empty() {
+        CELLS.to_vec()
+    } else {
+        let mut v = Vec::new();
+        for name in &args.cells {
+            let Some(c) = CELLS.iter().find(|c| c.0 == name) else {
+                let known: Vec<&str> = CELLS.iter().map(|c| c.0).collect();
+                anyhow::bail!("unknown cell {name:?}; cells: {}", known.join(", "));
+            };
+            v.push(*c);
+        }
+        v
+    };
+    if args.seeds.is_empty() || args.seeds.iter().any(|s| *s <= 3) {
+        anyhow::bail!(
+            "--seeds: report on seeds other than 1–3 (the parameters were tuned on seed 1 of them)"
+        );
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let work = args.out.join("archive");
+    let cfg = ChangeConfig::default();
+    let mut out_cells = Map::new();
+    let mut rows = Vec::new();
+    // HM at the operating point per (cell, env column) for the heat map; the last column: all.
+    let mut heat: Vec<Vec<Option<f64>>> = Vec::new();
+    for (name, cond) in &cells {
+        let t = Instant::now();
+        let mut all = EnvResult { cases: Vec::new(), runs: Vec::new(), wall_s: 0.0 };
+        let mut per_env = Map::new();
+        let mut heat_row = Vec::new();
+        for env in &envs {
+            let mut pooled = EnvResult { cases: Vec::new(), runs: Vec::new(), wall_s: 0.0 };
+            for seed in &args.seeds {
+                eprintln!("matrix: {name} / {env} / seed {seed}…");
+                let _ = std::fs::remove_dir_all(&work);
+                let r = evaluate_env(*env, *seed, args.change_runs, cond, &cfg, &work)?;
+                pooled.wall_s += r.wall_s;
+                pooled.cases.extend(r.cases);
+                pooled.runs.extend(r.runs);
+            }
+            let j = env_json(*env, &pooled, &cfg, &args.out, &format!("{name}-"))?;
+            heat_row.push(j["decisions"]["hm"].as_f64());
+            rows.push(matrix_row(name, env.name(), &j));
+            all.cases.extend(pooled.cases);
+            all.wall_s += pooled.wall_s;
+            per_env.insert(env.name().to_owned(), j);
+        }
+        let mut j_all = decisions(&all, &cfg);
+        let mut ious: Vec<f64> = all.cases.iter().filter_map(|c| c.box_iou).collect();
+        ious.sort_by(f64::total_cmp);
+        j_all["median_changed_box_iou"] = ious.get(ious.len() / 2).map_or(Value::Null, |m| json!(r4(*m)));
+        j_all["clusters"] = json!(all.cases.len());
+        j_all["changed_clusters"] = json!(all.cases.iter().filter(|c| c.changed).count());
+        heat_row.push(j_all["hm"].as_f64());
+        rows.push(matrix_row(name, "all", &json!({"decisions": j_all.clone(), "clusters": j_all["clusters"],
+            "changed_clusters": j_all["changed_clusters"], "median_changed_box_iou": j_all["median_changed_box_iou"]})));
+        heat.push(heat_row);
+        out_cells.insert(
+            (*name).to_owned(),
+            json!({"conditions": format!("{cond:?}"), "environments": per_env, "all": j_all,
+                   "wall_s": r4(t.elapsed().as_secs_f64())}),
+        );
+    }
+    if !args.keep_archive {
+        let _ = std::fs::remove_dir_all(&work);
+    }
+    let csv_path = args.out.join("matrix.csv");
+    let mut csv = MATRIX_COLUMNS.join(",") + "\n";
+    for r in &rows {
+        csv += &(r.join(",") + "\n");
+    }
+    std::fs::write(&csv_path, csv)?;
+    let png_path = args.out.join("matrix-hm.png");
+    write_heat_png(&png_path, &heat).with_context(|| format!("writing {}", png_path.display()))?;
+    let report = json!({
+        "bench": "change-matrix",
+        "host": Host::detect(),
+        "config": {
+            "seeds": args.seeds,
+            "tuned_on_seeds": [1],
+            "tuning_note": "parameters were tuned on seed 1 (of seeds 1-3); the matrix reports other seeds only",
+            "change_runs": args.change_runs,
+            "scorer": "the agent's decisions at its operating point (agent::verdicts::decide, no VLM); likelihood AUC and best-threshold HM beside",
+            "change": serde_json::to_value(&cfg)?,
+            "labels": "changed = the cluster's centroid lies on an object added since the baseline (its box grown by 5 cm; agent::report::truth)",
+            "environments": envs.iter().map(|e| e.name()).collect::<Vec<_>>(),
+        },
+        "cells": out_cells,
+        "csv": csv_path.display().to_string(),
+        "heat_map_png": png_path.display().to_string(),
+        "wall_s": r4(started.elapsed().as_secs_f64()),
+    });
+    let json_path = args.out.join("matrix.json");
+    std::fs::write(&json_path, serde_json::to_vec_pretty(&report)?)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{:<16} {:<13} {:>6} {:>6} {:>6} {:>6} {:>6}",
+            "cell", "env", "sens", "spec", "HM", "AUC", "IoU"
+        );
+        for r in &rows {
+            println!(
+                "{:<16} {:<13} {:>6} {:>6} {:>6} {:>6} {:>6}",
+                r[0], r[1], r[4], r[5], r[6], r[8], r[12]
+            );
+        }
+        println!("matrix: {} cells in {:.0} s", cells.len(), started.elapsed().as_secs_f64());
+    }
+    Ok(())
+}
+
+/// The heat map: one row per cell, one column per environment and a last for all; each
+/// square coloured by the HM of the agent's decisions (red 0 → green 1, grey: none).
+fn write_heat_png(path: &std::path::Path, heat: &[Vec<Option<f64>>]) -> Result<()> {
+    const CELL: usize = 32;
+    let rows = heat.len().max(1);
+    let cols = heat.iter().map(Vec::len).max().unwrap_or(1).max(1);
+    let (w, h) = (cols * CELL, rows * CELL);
+    let mut img = vec![255u8; w * h * 3];
+    for (r, row) in heat.iter().enumerate() {
+        for (c, v) in row.iter().enumerate() {
+            let rgb = match v {
+                Some(x) if x.is_finite() => {
+                    let x = x.clamp(0.0, 1.0);
+                    [((1.0 - x) * 220.0) as u8, (x * 200.0) as u8, 40]
+                }
+                _ => [160, 160, 160],
+            };
+            for y in r * CELL + 1..(r + 1) * CELL - 1 {
+                for x in c * CELL + 1..(c + 1) * CELL - 1 {
+                    img[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&rgb);
+                }
+            }
+        }
+    }
+    let f = std::fs::File::create(path)?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(f), w as u32, h as u32);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.write_header()?.write_image_data(&img)?;
+    Ok(())
+}
+
 fn print_env(env: Environment, j: &Value) {
     println!("\n{env}: {} clusters ({} changed)", j["clusters"], j["changed_clusters"]);
     println!("  {:<16} {:>9} {:>7}", "query", "unchanged", "changed");
@@ -343,6 +572,48 @@ fn print_env(env: Environment, j: &Value) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_matrix_has_today_each_factor_alone_and_the_field_with_all() {
+        let names: std::collections::BTreeSet<&str> = CELLS.iter().map(|c| c.0).collect();
+        assert_eq!(names.len(), CELLS.len(), "cell names are unique");
+        assert_eq!(CELLS[0], ("today", Conditions::TODAY));
+        let t = Conditions::TODAY;
+        let differs = |c: &Conditions| {
+            [
+                c.route != t.route,
+                c.depth != t.depth,
+                c.mask_edge_px != t.mask_edge_px,
+                c.pose_noise != t.pose_noise,
+            ]
+        };
+        for (name, c) in &CELLS[1..CELLS.len() - 1] {
+            assert_eq!(differs(c).iter().filter(|d| **d).count(), 1, "{name} changes one factor");
+        }
+        let (name, field) = CELLS[CELLS.len() - 1];
+        assert_eq!(name, "field");
+        assert!(differs(&field).iter().all(|d| *d), "the field cell changes every factor");
+    }
+
+    #[test]
+    fn the_heat_map_has_a_square_per_cell_and_environment() {
+        let dir = std::env::temp_dir().join(format!("vigil-heat-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("h.png");
+        write_heat_png(&p, &[vec![Some(1.0), Some(0.0), None], vec![Some(0.5), None, Some(0.9)]]).unwrap();
+        let mut reader =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&p).unwrap())).read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!((info.width, info.height), (96, 64));
+        let px = |x: usize, y: usize| {
+            [buf[(y * 96 + x) * 3], buf[(y * 96 + x) * 3 + 1], buf[(y * 96 + x) * 3 + 2]]
+        };
+        assert_eq!(px(16, 16), [0, 200, 40], "HM 1 is green");
+        assert_eq!(px(48, 16), [220, 0, 40], "HM 0 is red");
+        assert_eq!(px(80, 16), [160, 160, 160], "no figure is grey");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn roc_of_a_perfect_and_a_useless_score() {

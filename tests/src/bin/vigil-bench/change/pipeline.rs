@@ -21,7 +21,27 @@ use anyhow::{Context, Result, anyhow};
 use ipc_types::{DetectionHeader, QuerySet, RunKind};
 use sensors::classes::ObjectTable;
 use sensors::detector::{DetectorConfig, IdImage, MaskGenerator, QueryProfile};
-use sensors::world::{Environment, RunSpec, World, WorldConfig};
+use sensors::world::{DepthSensor, Environment, Route, RunSpec, World, WorldConfig};
+
+/// The conditions of one evaluation: how the patrols differ from our kindest world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Conditions {
+    /// The change runs' route (`None`: each run's default, which is not the baseline's).
+    pub route: Option<Route>,
+    /// The depth sensor of both runs (the same camera patrols and records the baseline).
+    pub depth: DepthSensor,
+    /// Edge error of the detector's masks, pixels (grown or shrunk by 0..=N per frame).
+    pub mask_edge_px: u32,
+    /// Odometry error on the change runs' header poses (fused as the agent would).
+    pub pose_noise: bool,
+}
+
+impl Conditions {
+    /// Today's conditions: every patrol retraces its baseline, Kinect-like depth, masks that
+    /// bleed only as the detector model chooses, true poses.
+    pub const TODAY: Self =
+        Self { route: Some(Route::Baseline), depth: DepthSensor::Kinect, mask_edge_px: 0, pose_noise: false };
+}
 
 /// One assessed cluster with what the ground truth says of it.
 #[derive(Debug, Clone)]
@@ -88,16 +108,27 @@ fn manifest(
 
 /// Renders one run's keyframes, archives them and (for change runs) fuses the detections.
 /// Returns the fusion stage, the run's object table and counts.
+#[allow(clippy::too_many_arguments)]
 fn run_once(
     env: Environment,
     run: RunSpec,
     seed: u64,
+    cond: &Conditions,
     queries: &QuerySet,
     archive: &ArchiveConfig,
     run_id: u64,
     baseline: Option<String>,
 ) -> Result<(FusionStage, ObjectTable, RunCounts, ArchivedRun)> {
-    let cfg = WorldConfig { env, run, seed, ..WorldConfig::default() };
+    let change = run != RunSpec::Baseline;
+    let cfg = WorldConfig {
+        env,
+        run,
+        seed,
+        route: if change { cond.route } else { None },
+        depth: cond.depth,
+        pose_noise: change && cond.pose_noise,
+        ..WorldConfig::default()
+    };
     let mut world = World::new(&cfg).map_err(|e| anyhow!("world {env}/{run}: {e}"))?;
     world.set_threads(2);
     let kind = if run == RunSpec::Baseline { RunKind::Baseline } else { RunKind::Patrol };
@@ -107,7 +138,8 @@ fn run_once(
     let mut selector = KeyframeSelector::new(KeyframeConfig::default());
     let mut fusion = FusionStage::new(FusionConfig::default());
     fusion.set_queries(queries);
-    let mut detector = MaskGenerator::new(DetectorConfig::default()).map_err(|e| anyhow!("detector: {e}"))?;
+    let dcfg = DetectorConfig { mask_edge_px: cond.mask_edge_px, ..DetectorConfig::default() };
+    let mut detector = MaskGenerator::new(dcfg).map_err(|e| anyhow!("detector: {e}"))?;
     let profiles: Vec<QueryProfile> = queries.to_vec().iter().map(|q| QueryProfile::for_text(q)).collect();
     let layout = world.layout();
     let (w, h) = (cfg.width_px, cfg.height_px);
@@ -243,13 +275,15 @@ pub fn evaluate_env(
     env: Environment,
     seed: u64,
     change_runs: u32,
+    cond: &Conditions,
     change_cfg: &ChangeConfig,
     work: &Path,
 ) -> Result<EnvResult> {
     let started = Instant::now();
     let queries = QuerySet::new(1, &paper_queries(env)).context("query set")?;
     let archive = ArchiveConfig { data_dir: work.join(env.name()), ..ArchiveConfig::default() };
-    let (_, _, counts, baseline) = run_once(env, RunSpec::Baseline, seed, &queries, &archive, 1_000, None)?;
+    let (_, _, counts, baseline) =
+        run_once(env, RunSpec::Baseline, seed, cond, &queries, &archive, 1_000, None)?;
     let mut runs = vec![("baseline".to_owned(), counts)];
     let index = BaselineIndex::new(&baseline.records);
     let mut cache = ImageCache::new(archive.cache_bytes);
@@ -260,6 +294,7 @@ pub fn evaluate_env(
             env,
             run,
             seed,
+            cond,
             &queries,
             &archive,
             1_000 + 10 * u64::from(n),
