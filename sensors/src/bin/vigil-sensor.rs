@@ -57,7 +57,7 @@ struct WorldArgs {
     /// Camera path: robot or handheld.
     #[arg(long, default_value = "robot")]
     path: sensors::world::PathKind,
-    /// Route: baseline, offset[:METRES], reversed, brisk or handheld (default: the run's,
+    /// Route: baseline, `offset[:METRES]`, reversed, brisk or handheld (default: the run's,
     /// i.e. baseline for the baseline run, another route for change runs).
     #[arg(long)]
     route: Option<sensors::world::Route>,
@@ -152,7 +152,7 @@ struct RunArgs {
     /// Frame source: `simple` (synthetic room),
     /// `world:ENV:RUN[:robot|:handheld][:route=ROUTE][:depth=kinect|stereo][:pose-noise]`
     /// (the synthetic world, e.g. `world:office:change2:route=offset:0.6`; ROUTE is baseline,
-    /// offset[:METRES], reversed, brisk or handheld, by default another than the baseline's
+    /// `offset[:METRES]`, reversed, brisk or handheld, by default another than the baseline's
     /// for change runs), `tum:DIR` (a TUM RGB-D sequence),
     /// `ros2:BAG.mcap` (a ROS 2 bag; see the --ros2-* options) or `mcap:FILE` (replay of a run
     /// the agent recorded, its detections included).
