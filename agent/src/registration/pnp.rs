@@ -561,7 +561,10 @@ mod tests {
                 let e = s.inverse().compose(&cfw);
                 math::rotation_angle(&e.r) + math::norm(e.t)
             }).fold(f64::INFINITY, f64::min);
-            prop_assert!(best < 1e-5, "{} solutions, best error {best}", sols.len());
+            // Exact in exact arithmetic; a random triangle near the danger cylinder amplifies
+            // round-off (seen: 4e-5 for seed 14812933113983401955, kept in proptest-regressions).
+            // 1e-4 is 0.1 mm / 0.006°, far below what the refinement after RANSAC corrects.
+            prop_assert!(best < 1e-4, "{} solutions, best error {best}", sols.len());
         }
     }
 
