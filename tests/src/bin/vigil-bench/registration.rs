@@ -385,7 +385,14 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
         let build_s = t_build.elapsed().as_secs_f64();
 
         // The change run, its header poses in another frame.
-        let qcfg = WorldConfig { run: RunSpec::Change(args.change_run), ..base_cfg };
+        // On the baseline's route, as this bench was built and its targets set: the change run
+        // differs by its odometry frame only. Other routes (change runs now default to one)
+        // accept wrong poses today; the evaluation matrix is where they are measured.
+        let qcfg = WorldConfig {
+            run: RunSpec::Change(args.change_run),
+            route: Some(sensors::world::Route::Baseline),
+            ..base_cfg
+        };
         let qworld = World::new(&qcfg).context("change-run world")?;
         let room = qworld.room_m();
         let centre = [room[0] / 2.0, room[1] / 2.0, 0.0];
