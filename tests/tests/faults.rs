@@ -44,6 +44,14 @@ fn publish(prefix: &str, client: &ControlClient, source: &str) -> AgentStatus {
     tests::publish_and_join(prefix, client, source, FRAMES, FPS, &[])
 }
 
+/// Sets the queries and records a stopped baseline of the office (`FRAMES` frames).
+fn record_baseline(prefix: &str, client: &ControlClient) {
+    set_queries(client);
+    start(client, RunKind::Baseline);
+    publish(prefix, client, "world:office:baseline");
+    stop_run(client, false);
+}
+
 /// What the operator sees of clusters: id, query, size, verdict.
 fn view(c: &[ClusterStatus]) -> Vec<(u64, String, u64, ChangeState, String)> {
     let mut v: Vec<_> =
@@ -341,10 +349,7 @@ fn a_damaged_baseline_archive_is_used_where_it_is_intact() {
     let data = scratch.join("data");
     let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
     let (agent, client) = start_agent(&prefix, &["--data-dir", data.to_str().unwrap()]);
-    set_queries(&client);
-    start(&client, RunKind::Baseline);
-    publish(&prefix, &client, "world:office:baseline");
-    stop_run(&client, false);
+    record_baseline(&prefix, &client);
 
     let base = run_folder(&data, "-baseline-");
     let index = base.join("keyframes.jsonl");
@@ -407,10 +412,7 @@ fn an_agent_killed_mid_run_restarts_clean_and_keeps_what_it_wrote() {
     let args = ["--data-dir", data.to_str().unwrap(), "--record-dir", logs.to_str().unwrap()];
     let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
     let (agent, client) = start_agent(&prefix, &args);
-    set_queries(&client);
-    start(&client, RunKind::Baseline);
-    publish(&prefix, &client, "world:office:baseline");
-    stop_run(&client, false);
+    record_baseline(&prefix, &client);
     let complete = client.status(Duration::from_secs(2)).unwrap().run.unwrap().name;
 
     // A second baseline, killed half-way.
@@ -486,10 +488,7 @@ fn frozen_peers_and_a_stepped_clock_cost_only_what_they_must() {
     let prefix = unique_prefix("faults-freeze");
     let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
     let (agent, client) = start_agent(&prefix, &[]);
-    set_queries(&client);
-    start(&client, RunKind::Baseline);
-    publish(&prefix, &client, "world:office:baseline");
-    stop_run(&client, false);
+    record_baseline(&prefix, &client);
     start(&client, RunKind::Patrol);
     let before = client.status(Duration::from_secs(2)).unwrap();
     let mut s = spawn_sensor(&prefix, "world:office:change1", 300, FPS, &["--stamp-step", "100:-3600"]);
@@ -676,10 +675,7 @@ fn a_disk_that_fills_mid_patrol_loses_no_verdict() {
     let args = ["--data-dir", data.to_str().unwrap(), "--record-dir", logs.to_str().unwrap()];
     let detector = Proc::spawn("vigil-sim-detector", &["--prefix", &prefix]);
     let (agent, client) = start_agent(&prefix, &args);
-    set_queries(&client);
-    start(&client, RunKind::Baseline);
-    publish(&prefix, &client, "world:office:baseline");
-    stop_run(&client, false);
+    record_baseline(&prefix, &client);
     start(&client, RunKind::Patrol);
     let run = client.status(Duration::from_secs(2)).unwrap().run.unwrap().name;
     let mut s = spawn_sensor(&prefix, "world:office:change1", 300, FPS, &[]);
