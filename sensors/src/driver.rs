@@ -26,7 +26,7 @@ use crate::simple::{SimpleConfig, SimpleSource};
 use crate::source::{FrameSource, SourceError};
 use crate::truth_channel::{TruthError, TruthPublisher};
 use crate::tum::TumSource;
-use crate::world::{DepthSensor, Environment, PathKind, Route, RunSpec, WorldConfig, WorldSource};
+use crate::world::{DepthSensor, Environment, LightModel, PathKind, Route, RunSpec, WorldConfig, WorldSource};
 
 /// Name of the iceoryx2 node, as listed by `iox2 node list`.
 pub const NODE_NAME: &str = "vigil-sensor";
@@ -61,6 +61,10 @@ pub enum SourceSpec {
         depth: DepthSensor,
         /// Simulated odometry error on the header poses (`:pose-noise`).
         pose_noise: bool,
+        /// Light and colour camera model (`:light=field`); flat by default.
+        light: LightModel,
+        /// A change run in which nothing moved (`:lighting-only`).
+        lighting_only: bool,
     },
     /// A run log recorded by the agent, replayed with its detections
     /// ([`crate::mcap_source`]).
@@ -73,12 +77,14 @@ pub enum SourceSpec {
 impl SourceSpec {
     fn parse_world(rest: &str) -> Result<Self, String> {
         let usage = "expected world:ENV:RUN[:robot|:handheld][:route=ROUTE][:depth=kinect|stereo]\
-                     [:pose-noise], e.g. world:office:change2:route=offset:0.6";
+                     [:light=flat|field][:pose-noise][:lighting-only], e.g. \
+                     world:office:change2:route=offset:0.6";
         let mut parts = rest.split(':').peekable();
         let env = parts.next().filter(|p| !p.is_empty()).ok_or_else(|| usage.to_owned())?.parse()?;
         let run = parts.next().map_or(Ok(RunSpec::Baseline), str::parse)?;
         let (mut path, mut pose_noise, mut route, mut depth) =
             (PathKind::Robot, false, None, DepthSensor::Kinect);
+        let (mut light, mut lighting_only) = (LightModel::Flat, false);
         while let Some(p) = parts.next() {
             if let Some(r) = p.strip_prefix("route=") {
                 // `route=offset:0.6`: the distance is the next field when it starts like a number.
@@ -88,13 +94,20 @@ impl SourceSpec {
                 route = Some(spelled.parse::<Route>().map_err(|e| format!("{e}; {usage}"))?);
             } else if let Some(d) = p.strip_prefix("depth=") {
                 depth = d.parse().map_err(|e| format!("{e}; {usage}"))?;
+            } else if let Some(l) = p.strip_prefix("light=") {
+                light = l.parse().map_err(|e| format!("{e}; {usage}"))?;
             } else if p == "pose-noise" {
                 pose_noise = true;
+            } else if p == "lighting-only" {
+                if run == RunSpec::Baseline {
+                    return Err(format!("lighting-only is a change run in which nothing moved; {usage}"));
+                }
+                lighting_only = true;
             } else {
                 path = p.parse().map_err(|e| format!("{e}; {usage}"))?;
             }
         }
-        Ok(SourceSpec::World { env, run, path, route, depth, pose_noise })
+        Ok(SourceSpec::World { env, run, path, route, depth, pose_noise, light, lighting_only })
     }
 }
 
@@ -105,7 +118,7 @@ impl fmt::Display for SourceSpec {
             SourceSpec::Tum(dir) => write!(f, "tum:{}", dir.display()),
             SourceSpec::Mcap(file) => write!(f, "mcap:{}", file.display()),
             SourceSpec::Ros2(file) => write!(f, "ros2:{}", file.display()),
-            SourceSpec::World { env, run, path, route, depth, pose_noise } => {
+            SourceSpec::World { env, run, path, route, depth, pose_noise, light, lighting_only } => {
                 write!(f, "world:{env}:{run}")?;
                 if *path != PathKind::Robot {
                     write!(f, ":{path}")?;
@@ -116,8 +129,14 @@ impl fmt::Display for SourceSpec {
                 if *depth != DepthSensor::Kinect {
                     write!(f, ":depth={depth}")?;
                 }
+                if *light != LightModel::Flat {
+                    write!(f, ":light={light}")?;
+                }
                 if *pose_noise {
                     f.write_str(":pose-noise")?;
+                }
+                if *lighting_only {
+                    f.write_str(":lighting-only")?;
                 }
                 Ok(())
             }
@@ -345,7 +364,7 @@ pub fn open_source_with_objects(
              detections), not opened as a plain frame source",
             file.display()
         ))),
-        SourceSpec::World { env, run, path, route, depth, pose_noise } => {
+        SourceSpec::World { env, run, path, route, depth, pose_noise, light, lighting_only } => {
             let cfg = WorldConfig {
                 env: *env,
                 run: *run,
@@ -358,6 +377,8 @@ pub fn open_source_with_objects(
                 frames,
                 fps: nominal,
                 pose_noise: *pose_noise,
+                light: *light,
+                lighting_only: *lighting_only,
                 intrinsics: None,
             };
             let source = WorldSource::new(cfg)?;
@@ -637,7 +658,9 @@ mod tests {
                 path: PathKind::Robot,
                 route: None,
                 depth: DepthSensor::Kinect,
-                pose_noise: false
+                pose_noise: false,
+                light: LightModel::Flat,
+                lighting_only: false,
             }
         );
         assert_eq!(w.to_string(), "world:office:change2");
@@ -648,6 +671,8 @@ mod tests {
             "world:presentation:change3:route=brisk",
             "world:presentation:change2:route=handheld",
             "world:office:change1:route=baseline:depth=stereo",
+            "world:office:change1:light=field",
+            "world:home:change2:route=offset:0.6:depth=stereo:light=field:pose-noise:lighting-only",
         ] {
             let spec = s.parse::<SourceSpec>().unwrap();
             assert_eq!(spec.to_string(), s);
@@ -665,6 +690,8 @@ mod tests {
             "world:office:change1:route=",
             "world:office:change1:depth=lidar",
             "world:office:change1:route=reversed:0.5",
+            "world:office:change1:light=studio",
+            "world:office:baseline:lighting-only",
         ] {
             let e = bad.parse::<SourceSpec>().unwrap_err();
             assert!(e.contains("expected world:"), "{bad}: {e}");

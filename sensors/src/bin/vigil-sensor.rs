@@ -64,6 +64,13 @@ struct WorldArgs {
     /// Depth sensor model: kinect or stereo.
     #[arg(long, default_value = "kinect")]
     depth: sensors::world::DepthSensor,
+    /// Light and colour camera model: flat, or field (cast shadows, exposure and white balance
+    /// per run, sensor noise, JPEG artefacts).
+    #[arg(long, default_value = "flat")]
+    light: sensors::world::LightModel,
+    /// A change run in which nothing moved: the baseline's objects under this run's light.
+    #[arg(long)]
+    lighting_only: bool,
     /// Image width, pixels.
     #[arg(long, default_value_t = 640)]
     width: u32,
@@ -83,6 +90,8 @@ impl WorldArgs {
             path: self.path,
             route: self.route,
             depth: self.depth,
+            light: self.light,
+            lighting_only: self.lighting_only,
             width_px: self.width,
             height_px: self.height,
             seed: self.seed,
@@ -150,10 +159,12 @@ struct TruthArgs {
 #[derive(Debug, Args)]
 struct RunArgs {
     /// Frame source: `simple` (synthetic room),
-    /// `world:ENV:RUN[:robot|:handheld][:route=ROUTE][:depth=kinect|stereo][:pose-noise]`
-    /// (the synthetic world, e.g. `world:office:change2:route=offset:0.6`; ROUTE is baseline,
-    /// `offset[:METRES]`, reversed, brisk or handheld, by default another than the baseline's
-    /// for change runs), `tum:DIR` (a TUM RGB-D sequence),
+    /// `world:ENV:RUN[:robot|:handheld][:route=ROUTE][:depth=kinect|stereo][:light=flat|field]`
+    /// `[:pose-noise][:lighting-only]` (the synthetic world, e.g.
+    /// `world:office:change2:route=offset:0.6`; ROUTE is baseline, `offset[:METRES]`, reversed,
+    /// brisk or handheld, by default another than the baseline's for change runs; `light=field`
+    /// casts shadows and varies exposure, with sensor noise and JPEG; `lighting-only` keeps the
+    /// baseline's objects), `tum:DIR` (a TUM RGB-D sequence),
     /// `ros2:BAG.mcap` (a ROS 2 bag; see the --ros2-* options) or `mcap:FILE` (replay of a run
     /// the agent recorded, its detections included).
     #[arg(long, default_value = "simple")]

@@ -212,6 +212,49 @@ impl FromStr for DepthSensor {
     }
 }
 
+/// How light and the colour camera behave (see [`super::lighting`], [`super::shadow`] and
+/// [`super::camera`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LightModel {
+    /// Lambert shading without shadows, exact colour: each change run still gets its own
+    /// lamps, tint and daylight. The default.
+    #[default]
+    Flat,
+    /// As the field sees it: lamps cast shadows (shadow maps of the static scene), the camera's
+    /// exposure and white balance differ between runs and drift within one, and every frame
+    /// carries shot and read noise and JPEG artefacts (quality 80).
+    Field,
+}
+
+impl LightModel {
+    /// Stable lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            LightModel::Flat => "flat",
+            LightModel::Field => "field",
+        }
+    }
+}
+
+impl fmt::Display for LightModel {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for LightModel {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "flat" => Ok(LightModel::Flat),
+            "field" => Ok(LightModel::Field),
+            _ => Err(format!("unknown light model {s:?}; available: flat, field")),
+        }
+    }
+}
+
 /// Settings of one synthetic-world run. Everything rendered is a pure function of these.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WorldConfig {
@@ -232,6 +275,11 @@ pub struct WorldConfig {
     pub route: Option<Route>,
     /// The depth sensor model.
     pub depth: DepthSensor,
+    /// How light and the colour camera behave.
+    pub light: LightModel,
+    /// A change run in which nothing moved: the baseline's objects under this run's light,
+    /// route and noise (a false-positive test; every cluster it reports is a false change).
+    pub lighting_only: bool,
     /// Frames before the end of the source; 0 = one patrol lap.
     pub frames: u64,
     /// Nominal frame rate, used for stamps and people's motion (pacing is the driver's job).
@@ -255,6 +303,8 @@ impl Default for WorldConfig {
             path: PathKind::Robot,
             route: None,
             depth: DepthSensor::Kinect,
+            light: LightModel::Flat,
+            lighting_only: false,
             frames: 0,
             fps: 30.0,
             pose_noise: false,
@@ -320,6 +370,11 @@ impl WorldConfig {
         {
             return Err(SourceError::InvalidConfig(format!("change run {n} outside 1..={MAX_CHANGE_RUN}")));
         }
+        if self.lighting_only && self.run == RunSpec::Baseline {
+            return Err(SourceError::InvalidConfig(
+                "a lighting-only run is a change run (change1 ..) in which nothing moved".into(),
+            ));
+        }
         self.route().validate().map_err(|e| SourceError::InvalidConfig(e.to_string()))?;
         let k = self.intrinsics();
         let finite = [k.fx_px, k.fy_px, k.cx_px, k.cy_px].iter().all(|v| v.is_finite());
@@ -355,6 +410,10 @@ mod tests {
             assert_eq!(d.to_string().parse::<DepthSensor>(), Ok(d));
         }
         assert!("lidar".parse::<DepthSensor>().is_err());
+        for l in [LightModel::Flat, LightModel::Field] {
+            assert_eq!(l.to_string().parse::<LightModel>(), Ok(l));
+        }
+        assert!("studio".parse::<LightModel>().is_err());
     }
 
     #[test]

@@ -3,12 +3,15 @@
 //! Change runs are recorded on other days at other times: lamps dimmed or off, a warmer or
 //! colder tint, sunlight from another angle. The change filter must not mistake a darker
 //! picture of the same mug for a new mug, so every change run gets its own lighting.
-//! No shadows: one primary ray per pixel keeps the renderer at frame rate.
+//! Shadows are optional ([`super::shadow`]): under the field light model each lamp's
+//! contribution is scaled by its shadow map's lit fraction; otherwise every surface facing a
+//! lamp is lit by it.
 
 use serde::{Deserialize, Serialize};
 
 use super::config::RunSpec;
 use super::geometry::{V3, dot, normalize, sub};
+use super::shadow::ShadowMaps;
 use crate::rng::{self, SplitMix64};
 
 /// One light source.
@@ -62,14 +65,42 @@ struct Flat {
 pub struct Shader {
     ambient: V3,
     lights: Vec<Flat>,
+    shadows: Option<ShadowMaps>,
 }
 
 impl Shader {
-    /// Irradiance at point `p` with unit normal `n`: ambient plus Lambert's cosine law.
+    /// The lamps (point lights that are on) as `(index, position)`; the index is the one
+    /// [`Shader::set_shadows`]' maps are read with.
+    pub fn point_lights(&self) -> Vec<(usize, V3)> {
+        self.lights.iter().enumerate().filter(|(_, l)| l.point).map(|(k, l)| (k, l.v)).collect()
+    }
+
+    /// Number of lights that are on.
+    pub fn light_count(&self) -> usize {
+        self.lights.len()
+    }
+
+    /// Shadow maps to consult, indexed like the lights (`None`: no shadows).
+    pub fn set_shadows(&mut self, shadows: Option<ShadowMaps>) {
+        self.shadows = shadows;
+    }
+
+    /// Whether shadows are cast.
+    pub fn has_shadows(&self) -> bool {
+        self.shadows.is_some()
+    }
+
+    /// Lit fraction of `p` (normal `n`) for light `k` (1 without shadows).
+    pub fn visibility(&self, k: usize, p: V3, n: V3) -> f32 {
+        self.shadows.as_ref().map_or(1.0, |m| m.visibility(k, p, n))
+    }
+
+    /// Irradiance at point `p` with unit normal `n`: ambient plus Lambert's cosine law, each
+    /// lamp scaled by its shadow map's lit fraction when shadows are set.
     #[inline]
     pub fn irradiance(&self, p: V3, n: V3) -> V3 {
         let mut e = self.ambient;
-        for l in &self.lights {
+        for (k, l) in self.lights.iter().enumerate() {
             let (cos, atten) = if l.point {
                 let d = sub(l.v, p);
                 let d2 = dot(d, d);
@@ -79,7 +110,14 @@ impl Shader {
                 (dot(n, l.v), 1.0)
             };
             if cos > 0.0 {
-                let k = cos * atten;
+                let lit = match &self.shadows {
+                    Some(maps) if l.point => maps.visibility(k, p, n),
+                    _ => 1.0,
+                };
+                if lit <= 0.0 {
+                    continue;
+                }
+                let k = cos * atten * lit;
                 e = [e[0] + k * l.colour[0], e[1] + k * l.colour[1], e[2] + k * l.colour[2]];
             }
         }
@@ -110,7 +148,7 @@ impl Lighting {
                 }),
             })
             .collect();
-        Shader { ambient: self.ambient, lights }
+        Shader { ambient: self.ambient, lights, shadows: None }
     }
 
     /// The lighting of `run` in a room lit by ceiling lamps at `lamps` and, when

@@ -7,17 +7,21 @@
 //! whose pictures fool the detector, look-alike furniture (monitors, bins, plants), lighting
 //! that differs between runs, things nudged and furniture shifted a little (not changes),
 //! people in the office, depth noise growing with range, optional odometry drift, change runs
-//! that take another route than their baseline, an optional stereo depth sensor.
+//! that take another route than their baseline, an optional stereo depth sensor, and an
+//! optional field light model (cast shadows, exposure and white balance that change between
+//! runs, sensor noise, JPEG artefacts) with lighting-only runs in which nothing moved.
 //!
 //! Everything is a pure function of the [`WorldConfig`]: `(environment, run, seed)` decide the
 //! scene, the frame index decides the camera, the people and the depth noise. Layout:
 //! [`config`] (what a run is), [`site`] and the sites [`home`], [`presentation`], [`office`]
 //! (what stands where), [`changes`] (what a change run does), [`models`], [`scene`],
-//! [`geometry`], [`texture`], [`poster`], [`lighting`], [`people`] (how things look and move),
+//! [`geometry`], [`texture`], [`poster`], [`lighting`], [`shadow`], [`camera`], [`people`]
+//! (how things look and move),
 //! [`route`] (which way round), [`trajectory`] (the camera), [`render`] (the caster and the
 //! Kinect-like depth model), [`stereo`] (the stereo depth model), [`source`] (the
 //! [`crate::FrameSource`]), [`truth`], [`snapshot`], [`stats`] (what comes out).
 
+pub mod camera;
 pub mod changes;
 pub mod config;
 pub mod geometry;
@@ -31,6 +35,7 @@ pub mod presentation;
 pub mod render;
 pub mod route;
 pub mod scene;
+pub mod shadow;
 pub mod site;
 pub mod snapshot;
 pub mod source;
@@ -45,7 +50,7 @@ use std::path::PathBuf;
 
 use ipc_types::FrameLayout;
 
-pub use config::{DepthSensor, Environment, PathKind, RunSpec, WorldConfig};
+pub use config::{DepthSensor, Environment, LightModel, PathKind, RunSpec, WorldConfig};
 pub use render::Hit;
 pub use route::Route;
 pub use source::WorldSource;
@@ -55,6 +60,7 @@ use crate::classes::{ChangeKind, ObjectClass, ObjectInfo, ObjectTable};
 use crate::rng;
 use crate::source::{FrameMeta, Intrinsics, Pose, SourceError, check_buffers};
 use geometry::{Part, V3};
+use camera::CameraResponse;
 use lighting::Lighting;
 use people::Person;
 use render::{Renderer, Targets};
@@ -152,6 +158,7 @@ pub struct World {
     trajectory: Trajectory,
     route: route::RouteStops,
     lighting: Lighting,
+    camera: Option<CameraResponse>,
     noise_seed: u64,
 }
 
@@ -171,7 +178,9 @@ impl World {
     pub fn new(cfg: &WorldConfig) -> Result<Self, SourceError> {
         cfg.validate()?;
         let site = site_for(cfg.env, cfg.seed);
-        let run = changes::apply(&site, cfg.run, cfg.seed);
+        // A lighting-only run keeps the baseline's objects; everything else is the change run's.
+        let objects_of = if cfg.lighting_only { RunSpec::Baseline } else { cfg.run };
+        let run = changes::apply(&site, objects_of, cfg.seed);
         let mut table = ObjectTable { objects: (0..6).map(|f| room_face_info(f, site.room)).collect() };
         let mut parts = Vec::new();
         let max_ids = usize::from(u16::MAX) - usize::from(ROOM_FACE_IDS);
@@ -218,6 +227,10 @@ impl World {
             parts,
         );
         renderer.set_depth_sensor(cfg.depth);
+        let camera = (cfg.light == LightModel::Field).then(|| {
+            renderer.set_shadows(true);
+            CameraResponse::for_run(env_seed, cfg.run)
+        });
         // The route avoids what stands on the floor in this run, as a robot's planner would.
         let obstacles = run
             .objects
@@ -245,6 +258,7 @@ impl World {
             trajectory,
             route: stops,
             lighting,
+            camera,
             noise_seed,
         })
     }
@@ -267,6 +281,28 @@ impl World {
     /// This run's lighting.
     pub fn lighting(&self) -> &Lighting {
         &self.lighting
+    }
+
+    /// The colour camera's response (field light model only).
+    pub fn camera(&self) -> Option<&CameraResponse> {
+        self.camera.as_ref()
+    }
+
+    /// Whether lamps cast shadows in this run.
+    pub fn has_shadows(&self) -> bool {
+        self.renderer.has_shadows()
+    }
+
+    /// Each lamp with the lit fraction of the point `p` (unit normal `n`) by its shadow map.
+    pub fn lamp_visibility(&self, p: [f64; 3], n: [f64; 3]) -> Vec<([f64; 3], f32)> {
+        let (p, n) = (p.map(|v| v as f32), n.map(|v| v as f32));
+        self.renderer.lamp_visibility(p, n).into_iter().map(|(o, v)| (o.map(f64::from), v)).collect()
+    }
+
+    /// What the ray `o + t d` (world, `t` in units of `d`) hits first among the static parts
+    /// and the room, by brute force.
+    pub fn cast_ray(&self, o: [f64; 3], d: [f64; 3]) -> Hit {
+        self.renderer.cast_brute(o.map(|v| v as f32), d.map(|v| v as f32), &[])
     }
 
     /// The stops this run's route visits (after any offset and its clamping) and its pace.
@@ -369,6 +405,11 @@ impl World {
         let dynamic = self.dynamic_parts(i, pose);
         let key = rng::hash(&[self.noise_seed, i]);
         self.renderer.render(pose, &dynamic, key, Targets { color, depth, ids });
+        if let Some(cam) = &self.camera {
+            let gain = cam.gain_at(i, self.cfg.fps);
+            cam.develop(color, self.cfg.width_px, self.cfg.height_px, gain, key ^ 0xc010)
+                .map_err(|e| SourceError::InvalidConfig(format!("colour camera: {e}")))?;
+        }
         Ok(())
     }
 

@@ -24,6 +24,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use super::config::DepthSensor;
 use super::geometry::{Part, Prepared, Shape, V3, add, dot, nudge, scale};
 use super::lighting::Shader;
+use super::shadow::{CubeMap, Face, SHADOW_MAP_PX, ShadowMaps};
 use super::stereo::{StereoModel, hole_probability};
 use super::texture::{FACE_FRONT, Material, Pattern, TextureBank};
 use crate::rng::mix64;
@@ -92,6 +93,15 @@ impl std::fmt::Debug for Renderer {
             .field("threads", &self.threads)
             .finish_non_exhaustive()
     }
+}
+
+/// An image to cast rays for: its size and pinhole model (the camera's, or a lamp's cube face).
+#[derive(Debug, Clone, Copy)]
+struct View {
+    width: usize,
+    height: usize,
+    /// fx, fy, cx, cy.
+    k: [f32; 4],
 }
 
 /// One frame's camera in `f32`: rotation (world_from_camera, row-major) and centre.
@@ -202,6 +212,112 @@ impl Renderer {
         }
     }
 
+    fn view(&self) -> View {
+        View { width: self.width, height: self.height, k: self.k }
+    }
+
+    /// The parts `view` from `cam` can see, prepared for its rays, and its tile grid.
+    fn prepare(&self, view: &View, cam: &Cam, dynamic: &[Part]) -> (Vec<Prepared>, Bins) {
+        let total = self.parts.len() + dynamic.len();
+        let mut prepared = Vec::with_capacity(total);
+        let mut rects = Vec::with_capacity(total);
+        for i in 0..total as u32 {
+            let part = part_at(&self.parts, dynamic, i);
+            if let Some((rect, zmin)) = Self::project(view, cam, part) {
+                rects.push((rect, zmin, prepared.len() as u32));
+                prepared.push(Prepared::new(i, part, cam.o));
+            }
+        }
+        (prepared, Self::bin(view, &rects))
+    }
+
+    /// Casts shadows from every lamp that is on ([`super::shadow`]): draws the static scene's
+    /// depth into a cube map around each, once (six faces of [`SHADOW_MAP_PX`]² rays per lamp,
+    /// faces shared between the worker threads). `false` turns shadows off again.
+    pub fn set_shadows(&mut self, on: bool) {
+        if !on {
+            self.shader.set_shadows(None);
+            return;
+        }
+        let n = SHADOW_MAP_PX;
+        let view = View { width: n, height: n, k: [n as f32 / 2.0, n as f32 / 2.0, (n as f32 - 1.0) / 2.0, (n as f32 - 1.0) / 2.0] };
+        let lamps = self.shader.point_lights();
+        let jobs: Vec<(usize, usize, V3)> =
+            lamps.iter().flat_map(|&(k, o)| (0..6).map(move |f| (k, f, o))).collect();
+        let results: Vec<Mutex<Vec<f32>>> = jobs.iter().map(|_| Mutex::new(Vec::new())).collect();
+        let next = AtomicUsize::new(0);
+        let work = || {
+            loop {
+                let j = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&(_, f, o)) = jobs.get(j) else { break };
+                let cam = Cam { r: Face::new(f).rotation(), o };
+                let depths = self.depth_view(&view, &cam);
+                if let Ok(mut slot) = results[j].lock() {
+                    *slot = depths;
+                }
+            }
+        };
+        let helpers = self.threads.min(jobs.len()).saturating_sub(1);
+        std::thread::scope(|s| {
+            for _ in 0..helpers {
+                // A thread that cannot start only leaves more faces for the others.
+                let _ = std::thread::Builder::new().name("vigil-shadow".into()).spawn_scoped(s, work);
+            }
+            work();
+        });
+        let mut maps = ShadowMaps { lights: vec![None; self.shader.light_count()] };
+        let mut results = results.into_iter().map(|m| m.into_inner().unwrap_or_default());
+        for &(k, o) in &lamps {
+            let faces: Vec<Vec<f32>> = results.by_ref().take(6).collect();
+            maps.lights[k] = Some(CubeMap { origin: o, faces });
+        }
+        self.shader.set_shadows(Some(maps));
+    }
+
+    /// Whether shadows are cast.
+    pub fn has_shadows(&self) -> bool {
+        self.shader.has_shadows()
+    }
+
+    /// Each lamp that is on with the lit fraction its shadow map gives the point `p` of unit
+    /// normal `n` (1 everywhere without shadows): how the shading sees the shadows, for checks
+    /// against rays cast by brute force.
+    pub fn lamp_visibility(&self, p: V3, n: V3) -> Vec<(V3, f32)> {
+        self.shader.point_lights().into_iter().map(|(k, o)| (o, self.shader.visibility(k, p, n))).collect()
+    }
+
+    /// The z-depth of the nearest static surface (parts or room) through every pixel of `view`
+    /// from `cam`, metres, row-major.
+    fn depth_view(&self, view: &View, cam: &Cam) -> Vec<f32> {
+        let (prepared, bins) = self.prepare(view, cam, &[]);
+        let [fx, fy, cx, cy] = view.k;
+        let r = &cam.r;
+        let mut out = vec![0f32; view.width * view.height];
+        for v in 0..view.height {
+            let yn = (v as f32 - cy) / fy;
+            let base = [r[0][1] * yn + r[0][2], r[1][1] * yn + r[1][2], r[2][1] * yn + r[2][2]];
+            for u in 0..view.width {
+                let xn = (u as f32 - cx) / fx;
+                let d = [
+                    nudge(r[0][0] * xn + base[0]),
+                    nudge(r[1][0] * xn + base[1]),
+                    nudge(r[2][0] * xn + base[2]),
+                ];
+                let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
+                let (mut best, _) = self.room_exit(cam.o, d);
+                let t = (v / TILE) * bins.tiles_x + u / TILE;
+                for &(zmin, k) in &bins.entries[bins.start[t] as usize..bins.start[t + 1] as usize] {
+                    if zmin >= best {
+                        break;
+                    }
+                    best = best.min(prepared[k as usize].hit(d, inv));
+                }
+                out[v * view.width + u] = best;
+            }
+        }
+        out
+    }
+
     fn cam(pose: &Pose) -> Cam {
         let m = pose.rotation_matrix();
         Cam { r: m.map(|row| row.map(|v| v as f32)), o: pose.translation_m.map(|v| v as f32) }
@@ -211,17 +327,7 @@ impl Renderer {
     /// `noise_key` seeds the depth noise of this frame. Buffers must match the image size.
     pub fn render(&self, pose: &Pose, dynamic: &[Part], noise_key: u64, out: Targets<'_>) {
         let cam = Self::cam(pose);
-        let total = self.parts.len() + dynamic.len();
-        let mut prepared = Vec::with_capacity(total);
-        let mut rects = Vec::with_capacity(total);
-        for i in 0..total as u32 {
-            let part = part_at(&self.parts, dynamic, i);
-            if let Some((rect, zmin)) = self.project(&cam, part) {
-                rects.push((rect, zmin, prepared.len() as u32));
-                prepared.push(Prepared::new(i, part, cam.o));
-            }
-        }
-        let bins = self.bin(&rects);
+        let (prepared, bins) = self.prepare(&self.view(), &cam, dynamic);
 
         let (w, h) = (self.width, self.height);
         let n = (w * h).min(out.color.len() / 3).min(out.depth.len() / 2).min(out.ids.len());
@@ -270,8 +376,8 @@ impl Renderer {
 
     /// Screen rectangle `[u0, v0, u1, v1]` (pixels, inclusive) and nearest camera depth of a
     /// part, or `None` when it lies behind the camera or outside the image.
-    fn project(&self, cam: &Cam, part: &Part) -> Option<([usize; 4], f32)> {
-        let [fx, fy, cx, cy] = self.k;
+    fn project(view: &View, cam: &Cam, part: &Part) -> Option<([usize; 4], f32)> {
+        let [fx, fy, cx, cy] = view.k;
         let r = &cam.r;
         let mut zmin = f32::INFINITY;
         let mut behind = 0;
@@ -316,7 +422,7 @@ impl Renderer {
             }
             zmin = zmin.max(0.0);
         }
-        let (wmax, hmax) = (self.width as f32 - 1.0, self.height as f32 - 1.0);
+        let (wmax, hmax) = (view.width as f32 - 1.0, view.height as f32 - 1.0);
         // One pixel of margin covers rounding between this projection and the rays.
         let b = [box2[0] - 1.0, box2[1] - 1.0, box2[2] + 1.0, box2[3] + 1.0];
         if !(b[2] >= 0.0 && b[3] >= 0.0 && b[0] <= wmax && b[1] <= hmax) {
@@ -334,9 +440,9 @@ impl Renderer {
         ))
     }
 
-    fn bin(&self, rects: &[([usize; 4], f32, u32)]) -> Bins {
-        let tiles_x = self.width.div_ceil(TILE);
-        let tiles_y = self.height.div_ceil(TILE);
+    fn bin(view: &View, rects: &[([usize; 4], f32, u32)]) -> Bins {
+        let tiles_x = view.width.div_ceil(TILE);
+        let tiles_y = view.height.div_ceil(TILE);
         let mut count = vec![0u32; tiles_x * tiles_y + 1];
         let tile_range = |r: &[usize; 4]| (r[0] / TILE, r[1] / TILE, r[2] / TILE, r[3] / TILE);
         for (r, _, _) in rects {

@@ -477,3 +477,109 @@ fn stereo_depth_has_a_left_band_flying_pixels_at_edges_only_and_holes_on_screens
     assert!((0..h).all(|v| k.depth[v * w + 5] != 0 || k.ids[v * w + 5] != 4));
     assert_eq!(k.ids, f.ids);
 }
+
+/// Floor points of a frame (id 5 = the floor face) with their world position.
+fn floor_points(w: &World, i: u64, step: usize) -> Vec<[f64; 3]> {
+    let f = frame(w, i);
+    let (wd, ht) = (w.config().width_px as usize, w.config().height_px as usize);
+    let k = w.intrinsics();
+    let pose = w.true_pose(i);
+    let mut out = Vec::new();
+    for v in (0..ht).step_by(step) {
+        for u in (0..wd).step_by(step) {
+            let hit = w.cast_pixel(&pose, u as f64, v as f64, i);
+            if f.ids[v * wd + u] == 5 && hit.id == 5 {
+                let z = f64::from(hit.t);
+                out.push(pose.transform_point([z * (u as f64 - k.cx_px) / k.fx_px, z * (v as f64 - k.cy_px) / k.fy_px, z]));
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn shadow_maps_agree_with_rays_cast_to_every_lamp() {
+    // Home: a sofa, a coffee table and clutter on the floor under two lamps.
+    let c = WorldConfig { light: LightModel::Field, ..cfg(Environment::Home, RunSpec::Baseline, 160, 120) };
+    let w = World::new(&c).unwrap();
+    assert!(w.has_shadows());
+    let (mut agree, mut total, mut shadowed) = (0usize, 0usize, 0usize);
+    for i in (0..w.lap_len()).step_by(97) {
+        for p in floor_points(&w, i, 4) {
+            for (lamp, lit) in w.lamp_visibility(p, [0.0, 0.0, 1.0]) {
+                if lit > 0.0 && lit < 1.0 {
+                    continue; // a shadow's soft edge
+                }
+                // Brute force: does anything lie between the lamp and the floor point?
+                let d = [p[0] - lamp[0], p[1] - lamp[1], p[2] - lamp[2]];
+                let hit = w.cast_ray(lamp, d);
+                let blocked = f64::from(hit.t) < 1.0 - 0.02 / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                total += 1;
+                shadowed += usize::from(blocked);
+                agree += usize::from(blocked == (lit == 0.0));
+            }
+        }
+    }
+    assert!(total > 1000, "{total} floor samples");
+    assert!(shadowed * 50 > total, "only {shadowed} of {total} floor samples in shadow: no test");
+    assert!(agree as f64 >= 0.97 * total as f64, "shadow maps agree with rays on {agree} of {total}");
+    // Flat light: every lamp reaches every floor point.
+    let flat = World::new(&cfg(Environment::Home, RunSpec::Baseline, 160, 120)).unwrap();
+    assert!(!flat.has_shadows());
+    assert!(flat.lamp_visibility([1.0, 1.0, 0.0], [0.0, 0.0, 1.0]).iter().all(|(_, v)| *v == 1.0));
+}
+
+#[test]
+fn field_light_darkens_shadows_varies_exposure_and_adds_noise_but_moves_nothing() {
+    let (wd, ht) = (160u32, 120u32);
+    let flat_cfg = cfg(Environment::Home, RunSpec::Change(1), wd, ht);
+    let field_cfg = WorldConfig { light: LightModel::Field, ..flat_cfg };
+    let (flat, field) = (World::new(&flat_cfg).unwrap(), World::new(&field_cfg).unwrap());
+    let i = 300;
+    let (a, b) = (frame(&flat, i), frame(&field, i));
+    assert_eq!(a.ids, b.ids, "light moves nothing");
+    assert_eq!(a.depth, b.depth, "nor the depth");
+    assert_ne!(a.color, b.color);
+    // The same frame twice: identical (noise is a function of frame and pixel).
+    assert_eq!(frame(&field, i).color, b.color);
+    // Exposure differs between runs of the field model; the baseline keeps gain 1.
+    let base = World::new(&WorldConfig { run: RunSpec::Baseline, ..field_cfg }).unwrap();
+    assert_eq!(base.camera().map(|c| c.gain), Some(1.0));
+    assert_ne!(field.camera().map(|c| c.gain), Some(1.0));
+    assert!(flat.camera().is_none());
+    // Noise: neighbouring pixels of one flat wall differ more under the field model.
+    let rough = |f: &Frame| {
+        let mut s = 0u64;
+        for (j, id) in f.ids.iter().enumerate().skip(1) {
+            if *id == f.ids[j - 1] {
+                s += u64::from(f.color[3 * j].abs_diff(f.color[3 * j - 3]));
+            }
+        }
+        s
+    };
+    assert!(rough(&b) > rough(&a) + rough(&a) / 2, "field {} vs flat {}", rough(&b), rough(&a));
+}
+
+#[test]
+fn a_lighting_only_run_keeps_the_baselines_objects_under_its_own_light() {
+    let c = cfg(Environment::Office, RunSpec::Change(2), 64, 48);
+    let still = World::new(&WorldConfig { lighting_only: true, light: LightModel::Field, ..c }).unwrap();
+    let changed = World::new(&c).unwrap();
+    let base = World::new(&cfg(Environment::Office, RunSpec::Baseline, 64, 48)).unwrap();
+    let movable = |w: &World| {
+        w.objects()
+            .objects
+            .iter()
+            .filter(|o| o.class != ObjectClass::Person)
+            .map(|o| (o.name.clone(), o.change))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(movable(&still), movable(&base), "nothing added, removed or moved");
+    assert!(movable(&still).iter().all(|(_, k)| *k == ChangeKind::Unchanged));
+    assert_ne!(movable(&changed), movable(&base));
+    assert_eq!(still.lighting(), changed.lighting(), "the change run's light");
+    assert_ne!(still.lighting(), base.lighting());
+    assert_eq!(still.route_stops().stops.len(), changed.route_stops().stops.len(), "and its route");
+    let bad = WorldConfig { lighting_only: true, ..cfg(Environment::Office, RunSpec::Baseline, 64, 48) };
+    assert!(matches!(World::new(&bad), Err(SourceError::InvalidConfig(_))));
+}
