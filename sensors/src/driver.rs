@@ -26,7 +26,9 @@ use crate::simple::{SimpleConfig, SimpleSource};
 use crate::source::{FrameSource, SourceError};
 use crate::truth_channel::{TruthError, TruthPublisher};
 use crate::tum::TumSource;
-use crate::world::{DepthSensor, Environment, LightModel, PathKind, Route, RunSpec, WorldConfig, WorldSource};
+use crate::world::{
+    DepthSensor, Environment, LightModel, PathKind, Route, RunSpec, WorldConfig, WorldSource,
+};
 
 /// Name of the iceoryx2 node, as listed by `iox2 node list`.
 pub const NODE_NAME: &str = "vigil-sensor";

@@ -155,7 +155,7 @@ pub fn train_and_save_vocabulary(
 
 /// Builds the relocalisation index of a baseline from its archive, with its saved vocabulary
 /// when there is one. Returns the index and whether the vocabulary was loaded (not trained).
-fn load_index(
+pub fn load_index(
     data_dir: &Path,
     site: &str,
     baseline: &str,

@@ -60,13 +60,21 @@ impl CameraResponse {
     pub fn gain_at(&self, i: u64, fps: f64) -> f32 {
         let t = i as f64 / fps.max(1e-3);
         let period_s = 20.0;
-        self.gain * (1.0 + self.drift * ((std::f64::consts::TAU * t / period_s) as f32 + self.drift_phase).sin())
+        self.gain
+            * (1.0 + self.drift * ((std::f64::consts::TAU * t / period_s) as f32 + self.drift_phase).sin())
     }
 
     /// Develops one rendered RGB8 frame in place: gains, noise (seeded by `key`), JPEG.
     /// A frame the JPEG codec refuses (it never should) keeps its noisy pixels and the
     /// error is returned.
-    pub fn develop(&self, rgb: &mut [u8], width: u32, height: u32, gain: f32, key: u64) -> Result<(), String> {
+    pub fn develop(
+        &self,
+        rgb: &mut [u8],
+        width: u32,
+        height: u32,
+        gain: f32,
+        key: u64,
+    ) -> Result<(), String> {
         let g = self.white_balance.map(|w| w * gain);
         let read2 = self.read_noise_dn * self.read_noise_dn;
         for (i, px) in rgb.chunks_exact_mut(3).enumerate() {

@@ -240,7 +240,11 @@ impl Renderer {
             return;
         }
         let n = SHADOW_MAP_PX;
-        let view = View { width: n, height: n, k: [n as f32 / 2.0, n as f32 / 2.0, (n as f32 - 1.0) / 2.0, (n as f32 - 1.0) / 2.0] };
+        let view = View {
+            width: n,
+            height: n,
+            k: [n as f32 / 2.0, n as f32 / 2.0, (n as f32 - 1.0) / 2.0, (n as f32 - 1.0) / 2.0],
+        };
         let lamps = self.shader.point_lights();
         let jobs: Vec<(usize, usize, V3)> =
             lamps.iter().flat_map(|&(k, o)| (0..6).map(move |f| (k, f, o))).collect();

@@ -31,7 +31,7 @@ impl Face {
     /// Face `f` (0..6): looking along +x, −x, +y, −y, +z, −z.
     pub fn new(f: usize) -> Self {
         let a = f / 2;
-        let s = if f % 2 == 0 { 1.0 } else { -1.0 };
+        let s = if f.is_multiple_of(2) { 1.0 } else { -1.0 };
         let mut z = [0.0; 3];
         z[a] = s;
         let mut x = [0.0; 3];
@@ -134,7 +134,7 @@ mod tests {
             let [x, y, z] = Face::new(f).axes;
             let cross = [x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]];
             assert_eq!(cross, z, "face {f}");
-            assert_eq!(z[f / 2], if f % 2 == 0 { 1.0 } else { -1.0 });
+            assert_eq!(z[f / 2], if f.is_multiple_of(2) { 1.0 } else { -1.0 });
         }
     }
 

@@ -490,7 +490,11 @@ fn floor_points(w: &World, i: u64, step: usize) -> Vec<[f64; 3]> {
             let hit = w.cast_pixel(&pose, u as f64, v as f64, i);
             if f.ids[v * wd + u] == 5 && hit.id == 5 {
                 let z = f64::from(hit.t);
-                out.push(pose.transform_point([z * (u as f64 - k.cx_px) / k.fx_px, z * (v as f64 - k.cy_px) / k.fy_px, z]));
+                out.push(pose.transform_point([
+                    z * (u as f64 - k.cx_px) / k.fx_px,
+                    z * (v as f64 - k.cy_px) / k.fy_px,
+                    z,
+                ]));
             }
         }
     }
@@ -513,7 +517,8 @@ fn shadow_maps_agree_with_rays_cast_to_every_lamp() {
                 // Brute force: does anything lie between the lamp and the floor point?
                 let d = [p[0] - lamp[0], p[1] - lamp[1], p[2] - lamp[2]];
                 let hit = w.cast_ray(lamp, d);
-                let blocked = f64::from(hit.t) < 1.0 - 0.02 / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                let blocked =
+                    f64::from(hit.t) < 1.0 - 0.02 / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
                 total += 1;
                 shadowed += usize::from(blocked);
                 agree += usize::from(blocked == (lit == 0.0));

@@ -20,7 +20,9 @@
 //! clusters it confidently called unchanged), and wall time. ROC curves are written as PNG.
 //!
 //! Seeds: parameters were tuned on world seed 1 (the world's default, used by the demo and
-//! tests); the figures are reported for `--seed` (default 7), never used while tuning.
+//! tests); the figures are reported for `--seed` (default 7), never used while tuning; the
+//! matrix (`--matrix`, [`CELLS`]) reports seeds 11–13 and refuses 1–3. Lighting-only runs
+//! (`--lighting-runs`, nothing moved) count the false changes the light alone causes.
 
 mod pipeline;
 
@@ -35,7 +37,7 @@ use serde_json::{Map, Value, json};
 
 use crate::host::Host;
 use pipeline::{Case, Conditions, EnvResult, evaluate_env, paper_queries};
-use sensors::world::{DepthSensor, Route};
+use sensors::world::{DepthSensor, LightModel, Route};
 
 /// Arguments of `vigil-bench change`.
 #[derive(Debug, Args)]
@@ -68,13 +70,16 @@ pub struct ChangeArgs {
     /// Matrix seeds (reported; the parameters were tuned on seed 1, of seeds 1–3).
     #[arg(long, value_delimiter = ',', default_values_t = [11u64, 12, 13])]
     seeds: Vec<u64>,
+    /// Lighting-only runs per environment and seed (nothing moved; the lighting of change1,
+    /// change2, …): every change they report is false.
+    #[arg(long, default_value_t = 1)]
+    lighting_runs: u32,
 }
 
 /// The evaluation matrix's cells: today's conditions, each factor alone, and the field with
-/// all of them at once. The cell "poses relocalised through the registration pipeline" of
-/// issue 17 is not built yet (odometry noise stands in: `pose_noise`), nor the lighting cell
-/// (no shadows or exposure changes in the world yet).
-pub const CELLS: [(&str, Conditions); 8] = [
+/// all of them at once. `pose_noise` (odometry error on the patrol's poses) is a tenth cell
+/// beside the nine of issue 17.
+pub const CELLS: [(&str, Conditions); 10] = [
     ("today", Conditions::TODAY),
     ("route_offset", Conditions { route: Some(Route::Offset { mm: 400 }), ..Conditions::TODAY }),
     ("route_reversed", Conditions { route: Some(Route::Reversed), ..Conditions::TODAY }),
@@ -82,6 +87,8 @@ pub const CELLS: [(&str, Conditions); 8] = [
     ("mask_edge_3px", Conditions { mask_edge_px: 3, ..Conditions::TODAY }),
     ("stereo_depth", Conditions { depth: DepthSensor::Stereo, ..Conditions::TODAY }),
     ("pose_noise", Conditions { pose_noise: true, ..Conditions::TODAY }),
+    ("relocalised", Conditions { relocalised: true, ..Conditions::TODAY }),
+    ("lighting", Conditions { light: LightModel::Field, ..Conditions::TODAY }),
     (
         "field",
         Conditions {
@@ -89,6 +96,8 @@ pub const CELLS: [(&str, Conditions); 8] = [
             depth: DepthSensor::Stereo,
             mask_edge_px: 3,
             pose_noise: true,
+            light: LightModel::Field,
+            relocalised: true,
         },
     ),
 ];
@@ -178,6 +187,23 @@ fn decisions(r: &EnvResult, cfg: &ChangeConfig) -> Value {
     })
 }
 
+/// False changes of the lighting-only runs: clusters the agent flags where nothing moved.
+fn lighting_only(r: &EnvResult, cfg: &ChangeConfig) -> Value {
+    let flagged = r
+        .lighting_cases
+        .iter()
+        .filter(|c| {
+            agent::verdicts::decide(&c.assessment, cfg, false).state == ipc_types::ChangeState::Changed
+        })
+        .count();
+    json!({
+        "runs": r.lighting_runs,
+        "clusters": r.lighting_cases.len(),
+        "false_changes": flagged,
+        "false_changes_per_run": if r.lighting_runs > 0 { json!(r4(flagged as f64 / f64::from(r.lighting_runs))) } else { Value::Null },
+    })
+}
+
 fn env_json(
     env: Environment,
     r: &EnvResult,
@@ -221,7 +247,9 @@ fn env_json(
         .iter()
         .map(|(name, c)| {
             json!({"run": name, "frames": c.frames, "keyframes": c.keyframes, "simulate_s": r4(c.simulate_s),
-                   "fusion_s": r4(c.fusion_s), "change_filter_s": r4(c.assess_s)})
+                   "fusion_s": r4(c.fusion_s), "change_filter_s": r4(c.assess_s),
+                   "relocalised": c.relocalised.map(|(ok, of)| json!({"ok": ok, "offered": of})),
+                   "alignment": c.alignment.map(|(state, worst)| json!({"state": state, "worst_centre_error_m": worst.map(r4)}))})
         })
         .collect();
     Ok(json!({
@@ -230,6 +258,7 @@ fn env_json(
         "unchanged_clusters": r.cases.len() - changed,
         "table1": table,
         "decisions": decisions(r, cfg),
+        "lighting_only": lighting_only(r, cfg),
         "median_changed_box_iou": median_iou.map(r4),
         "auc": r4(auc),
         "hm_best": r4(hm),
@@ -296,7 +325,15 @@ pub fn run(args: &ChangeArgs) -> Result<()> {
     let mut meets = true;
     for env in envs {
         eprintln!("change: {env} (seed {}, {} change runs)…", args.seed, args.change_runs);
-        let r = evaluate_env(env, args.seed, args.change_runs, &Conditions::TODAY, &cfg, &work)?;
+        let r = evaluate_env(
+            env,
+            args.seed,
+            args.change_runs,
+            args.lighting_runs,
+            &Conditions::TODAY,
+            &cfg,
+            &work,
+        )?;
         let j = env_json(env, &r, &cfg, &args.out, "")?;
         let hm = j["hm_best"].as_f64().unwrap_or(0.0);
         let saved = j["vlm_calls_saved_pct"].as_f64().unwrap_or(0.0);
@@ -332,6 +369,7 @@ pub fn run(args: &ChangeArgs) -> Result<()> {
             "seed": args.seed,
             "tuned_on_seed": 1,
             "change_runs": args.change_runs,
+            "lighting_only_runs": args.lighting_runs,
             "scorer": "local (geometric prefilter + photometric), no VLM",
             "change": serde_json::to_value(&cfg)?,
             "labels": "changed = the cluster's centroid lies on an object added since the baseline (its box grown by 5 cm; agent::report::truth)",
@@ -368,10 +406,11 @@ fn matrix_row(cell: &str, env: &str, j: &Value) -> Vec<String> {
         v(&j["vlm_calls_saved_pct"]),
         v(&j["sensitivity_loss_from_prefilter"]),
         v(&j["median_changed_box_iou"]),
+        v(&j["lighting_only"]["false_changes_per_run"]),
     ]
 }
 
-const MATRIX_COLUMNS: [&str; 13] = [
+const MATRIX_COLUMNS: [&str; 14] = [
     "cell",
     "env",
     "clusters",
@@ -385,6 +424,7 @@ const MATRIX_COLUMNS: [&str; 13] = [
     "vlm_calls_saved_pct",
     "sensitivity_loss_from_prefilter",
     "median_changed_box_iou",
+    "false_changes_per_lighting_only_run",
 ];
 
 /// The evaluation matrix (issue 17): every cell × environment × seed; seeds pooled per cell
@@ -419,24 +459,28 @@ fn run_matrix(args: &ChangeArgs) -> Result<()> {
     let mut heat: Vec<Vec<Option<f64>>> = Vec::new();
     for (name, cond) in &cells {
         let t = Instant::now();
-        let mut all = EnvResult { cases: Vec::new(), runs: Vec::new(), wall_s: 0.0 };
+        let mut all = EnvResult::empty();
         let mut per_env = Map::new();
         let mut heat_row = Vec::new();
         for env in &envs {
-            let mut pooled = EnvResult { cases: Vec::new(), runs: Vec::new(), wall_s: 0.0 };
+            let mut pooled = EnvResult::empty();
             for seed in &args.seeds {
                 eprintln!("matrix: {name} / {env} / seed {seed}…");
                 let _ = std::fs::remove_dir_all(&work);
-                let r = evaluate_env(*env, *seed, args.change_runs, cond, &cfg, &work)?;
-                pooled.wall_s += r.wall_s;
-                pooled.cases.extend(r.cases);
-                pooled.runs.extend(r.runs);
+                pooled.extend(evaluate_env(
+                    *env,
+                    *seed,
+                    args.change_runs,
+                    args.lighting_runs,
+                    cond,
+                    &cfg,
+                    &work,
+                )?);
             }
             let j = env_json(*env, &pooled, &cfg, &args.out, &format!("{name}-"))?;
             heat_row.push(j["decisions"]["hm"].as_f64());
             rows.push(matrix_row(name, env.name(), &j));
-            all.cases.extend(pooled.cases);
-            all.wall_s += pooled.wall_s;
+            all.extend(pooled);
             per_env.insert(env.name().to_owned(), j);
         }
         let mut j_all = decisions(&all, &cfg);
@@ -445,9 +489,11 @@ fn run_matrix(args: &ChangeArgs) -> Result<()> {
         j_all["median_changed_box_iou"] = ious.get(ious.len() / 2).map_or(Value::Null, |m| json!(r4(*m)));
         j_all["clusters"] = json!(all.cases.len());
         j_all["changed_clusters"] = json!(all.cases.iter().filter(|c| c.changed).count());
+        j_all["lighting_only"] = lighting_only(&all, &cfg);
         heat_row.push(j_all["hm"].as_f64());
         rows.push(matrix_row(name, "all", &json!({"decisions": j_all.clone(), "clusters": j_all["clusters"],
-            "changed_clusters": j_all["changed_clusters"], "median_changed_box_iou": j_all["median_changed_box_iou"]})));
+            "changed_clusters": j_all["changed_clusters"], "median_changed_box_iou": j_all["median_changed_box_iou"],
+            "lighting_only": j_all["lighting_only"]})));
         heat.push(heat_row);
         out_cells.insert(
             (*name).to_owned(),
@@ -474,6 +520,7 @@ fn run_matrix(args: &ChangeArgs) -> Result<()> {
             "tuned_on_seeds": [1],
             "tuning_note": "parameters were tuned on seed 1 (of seeds 1-3); the matrix reports other seeds only",
             "change_runs": args.change_runs,
+            "lighting_only_runs": args.lighting_runs,
             "scorer": "the agent's decisions at its operating point (agent::verdicts::decide, no VLM); likelihood AUC and best-threshold HM beside",
             "change": serde_json::to_value(&cfg)?,
             "labels": "changed = the cluster's centroid lies on an object added since the baseline (its box grown by 5 cm; agent::report::truth)",
@@ -490,13 +537,13 @@ fn run_matrix(args: &ChangeArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{:<16} {:<13} {:>6} {:>6} {:>6} {:>6} {:>6}",
-            "cell", "env", "sens", "spec", "HM", "AUC", "IoU"
+            "{:<16} {:<13} {:>6} {:>6} {:>6} {:>6} {:>6} {:>8}",
+            "cell", "env", "sens", "spec", "HM", "AUC", "IoU", "FP/light"
         );
         for r in &rows {
             println!(
-                "{:<16} {:<13} {:>6} {:>6} {:>6} {:>6} {:>6}",
-                r[0], r[1], r[4], r[5], r[6], r[8], r[12]
+                "{:<16} {:<13} {:>6} {:>6} {:>6} {:>6} {:>6} {:>8}",
+                r[0], r[1], r[4], r[5], r[6], r[8], r[12], r[13]
             );
         }
         println!("matrix: {} cells in {:.0} s", cells.len(), started.elapsed().as_secs_f64());
@@ -585,6 +632,8 @@ mod tests {
                 c.depth != t.depth,
                 c.mask_edge_px != t.mask_edge_px,
                 c.pose_noise != t.pose_noise,
+                c.light != t.light,
+                c.relocalised != t.relocalised,
             ]
         };
         for (name, c) in &CELLS[1..CELLS.len() - 1] {

@@ -16,12 +16,15 @@ use agent::fusion::{ClusterSummary, FusionStage, KeyframeGeometry};
 use agent::geometry::Pose;
 use agent::ingest::Intrinsics;
 use agent::keyframe::{Decision, KeyframeSelector};
+use agent::registration::math::{Rigid, exp_so3};
+use agent::registration::online::load_index;
+use agent::registration::{AlignmentStatus, FrameImage, RegistrationConfig, RegistrationIndex, RunAligner};
 use agent::report::truth::TruthObject;
 use anyhow::{Context, Result, anyhow};
 use ipc_types::{DetectionHeader, QuerySet, RunKind};
 use sensors::classes::ObjectTable;
 use sensors::detector::{DetectorConfig, IdImage, MaskGenerator, QueryProfile};
-use sensors::world::{DepthSensor, Environment, Route, RunSpec, World, WorldConfig};
+use sensors::world::{DepthSensor, Environment, LightModel, Route, RunSpec, World, WorldConfig};
 
 /// The conditions of one evaluation: how the patrols differ from our kindest world.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,13 +37,26 @@ pub struct Conditions {
     pub mask_edge_px: u32,
     /// Odometry error on the change runs' header poses (fused as the agent would).
     pub pose_noise: bool,
+    /// Light and colour camera of both runs (`Field`: shadows, exposure per run, noise, JPEG).
+    pub light: LightModel,
+    /// The change runs are unregistered: their header poses are in another frame (rotated
+    /// and shifted by a transform the agent is not told), and the poses fused are the ones the
+    /// agent's registration pipeline finds (relocalisation against the baseline's archive, then
+    /// the run alignment).
+    pub relocalised: bool,
 }
 
 impl Conditions {
     /// Today's conditions: every patrol retraces its baseline, Kinect-like depth, masks that
     /// bleed only as the detector model chooses, true poses.
-    pub const TODAY: Self =
-        Self { route: Some(Route::Baseline), depth: DepthSensor::Kinect, mask_edge_px: 0, pose_noise: false };
+    pub const TODAY: Self = Self {
+        route: Some(Route::Baseline),
+        depth: DepthSensor::Kinect,
+        mask_edge_px: 0,
+        pose_noise: false,
+        light: LightModel::Flat,
+        relocalised: false,
+    };
 }
 
 /// One assessed cluster with what the ground truth says of it.
@@ -75,6 +91,27 @@ pub struct RunCounts {
     pub fusion_s: f64,
     /// Seconds in the change filter.
     pub assess_s: f64,
+    /// Unregistered runs: keyframes relocalised / offered.
+    pub relocalised: Option<(u64, u64)>,
+    /// Unregistered runs: the alignment's state at the end, and its worst camera-centre
+    /// error over the run's keyframes against the truth, metres.
+    pub alignment: Option<(&'static str, Option<f64>)>,
+}
+
+/// The transform between an unregistered run's odometry frame and the baseline's: a turn of
+/// 40° about z and a 3 m shift, as a robot restarted elsewhere would have.
+fn unregistered_from_baseline() -> Rigid {
+    Rigid { r: exp_so3([0.0, 0.0, 40f64.to_radians()]), t: [3.0, -2.0, 0.1] }
+}
+
+/// A keyframe of an unregistered run waiting for the alignment.
+struct Held {
+    frame: u64,
+    header_pose: Pose,
+    true_pose: Pose,
+    geometry: KeyframeGeometry,
+    masks: Option<(sensors::detector::MaskSize, Vec<u8>)>,
+    stamp_ns: u64,
 }
 
 fn to_agent_pose(p: &sensors::Pose) -> Pose {
@@ -107,17 +144,23 @@ fn manifest(
 }
 
 /// Renders one run's keyframes, archives them and (for change runs) fuses the detections.
-/// Returns the fusion stage, the run's object table and counts.
+/// Returns the fusion stage, the run's object table and counts. With `registration` (an
+/// unregistered change run) the header poses are in another frame and every keyframe waits
+/// until the run's alignment is known: each is relocalised against the baseline's index, the
+/// pairs feed the agent's [`RunAligner`], and the keyframes are then fused and archived with
+/// their header poses carried into the baseline's frame (none when the run never aligns).
 #[allow(clippy::too_many_arguments)]
 fn run_once(
     env: Environment,
     run: RunSpec,
+    lighting_only: bool,
     seed: u64,
     cond: &Conditions,
     queries: &QuerySet,
     archive: &ArchiveConfig,
     run_id: u64,
     baseline: Option<String>,
+    registration: Option<&RegistrationIndex>,
 ) -> Result<(FusionStage, ObjectTable, RunCounts, ArchivedRun)> {
     let change = run != RunSpec::Baseline;
     let cfg = WorldConfig {
@@ -126,13 +169,18 @@ fn run_once(
         seed,
         route: if change { cond.route } else { None },
         depth: cond.depth,
+        light: cond.light,
+        lighting_only,
         pose_noise: change && cond.pose_noise,
         ..WorldConfig::default()
     };
     let mut world = World::new(&cfg).map_err(|e| anyhow!("world {env}/{run}: {e}"))?;
     world.set_threads(2);
     let kind = if run == RunSpec::Baseline { RunKind::Baseline } else { RunKind::Patrol };
-    let m = manifest(env, run, kind, run_id, baseline);
+    let mut m = manifest(env, run, kind, run_id, baseline);
+    if lighting_only {
+        m.name += "-lighting-only";
+    }
     let name = m.name.clone();
     let writer = ArchiveWriter::start(archive, m).context("archive")?;
     let mut selector = KeyframeSelector::new(KeyframeConfig::default());
@@ -148,8 +196,47 @@ fn run_once(
     let mut ids = vec![0u16; cfg.pixels()];
     let table = world.objects().clone();
     let mut counts = RunCounts { frames: world.lap_len(), ..RunCounts::default() };
+    let registration = if change { registration } else { None };
+    let offset = unregistered_from_baseline();
+    let mut aligner = registration.map(|r| RunAligner::new(r.config().align));
+    let mut held: Vec<Held> = Vec::new();
+    let (mut offered, mut relocalised) = (0u64, 0u64);
+    let fuse = |fusion: &mut FusionStage,
+                i: u64,
+                geometry: KeyframeGeometry,
+                masks: Option<(sensors::detector::MaskSize, Vec<u8>)>,
+                stamp_ns: u64,
+                fusion_s: &mut f64|
+     -> Result<()> {
+        if let Some((size, masks)) = masks {
+            let t = Instant::now();
+            let header = DetectionHeader {
+                frame_id: i + 1,
+                stream_id: 1,
+                query_set_version: queries.version,
+                mask_width_px: size.width_px,
+                mask_height_px: size.height_px,
+                mask_count: queries.len() as u32,
+                ..DetectionHeader::default()
+            };
+            fusion.on_keyframe(1, i + 1, geometry.clone(), t);
+            fusion
+                .on_detection(&header, &masks, queries, t)
+                .map_err(|e| anyhow!("detection refused: {}", e.name()))?;
+            *fusion_s += t.elapsed().as_secs_f64();
+        }
+        if !writer.write_blocking(Arc::new(geometry), 1, i + 1, stamp_ns) {
+            return Err(anyhow!("archive writer stopped"));
+        }
+        Ok(())
+    };
     for i in 0..world.lap_len() {
-        let header_pose = to_agent_pose(&world.header_pose(i));
+        let odometry = to_agent_pose(&world.header_pose(i));
+        let header_pose = if registration.is_some() {
+            offset.compose(&Rigid::from_pose(&odometry)).to_pose()
+        } else {
+            odometry
+        };
         let Decision::Keyframe(index) = selector.offer(&header_pose) else { continue };
         counts.keyframes += 1;
         let t = Instant::now();
@@ -166,31 +253,58 @@ fn run_once(
             width_px: w,
             height_px: h,
             intrinsics: to_agent_intrinsics(&meta.intrinsics),
-            world_from_camera: to_agent_pose(&meta.world_from_camera),
+            world_from_camera: header_pose,
             depth_m_per_unit: meta.depth_m_per_unit,
             depth: depth.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect(),
             color: color.clone(),
         };
-        if let Some((size, masks)) = masks {
-            let t = Instant::now();
-            let header = DetectionHeader {
-                frame_id: i + 1,
-                stream_id: 1,
-                query_set_version: queries.version,
-                mask_width_px: size.width_px,
-                mask_height_px: size.height_px,
-                mask_count: queries.len() as u32,
-                ..DetectionHeader::default()
-            };
-            fusion.on_keyframe(1, i + 1, geometry.clone(), t);
-            fusion
-                .on_detection(&header, &masks, queries, t)
-                .map_err(|e| anyhow!("detection refused: {}", e.name()))?;
-            counts.fusion_s += t.elapsed().as_secs_f64();
+        match (registration, aligner.as_mut()) {
+            (Some(index), Some(aligner)) => {
+                let query = FrameImage {
+                    width_px: w,
+                    height_px: h,
+                    color_rgb8: &color,
+                    depth_le: Some(&depth),
+                    depth_m_per_unit: meta.depth_m_per_unit,
+                    intrinsics: geometry.intrinsics,
+                };
+                offered += 1;
+                if let Ok(est) = index.relocalise(&query) {
+                    relocalised += 1;
+                    aligner.add(&header_pose, &est.world_from_camera);
+                }
+                let true_pose = to_agent_pose(&world.true_pose(i));
+                held.push(Held {
+                    frame: i,
+                    header_pose,
+                    true_pose,
+                    geometry,
+                    masks,
+                    stamp_ns: meta.stamp_ns,
+                });
+            }
+            _ => fuse(&mut fusion, i, geometry, masks, meta.stamp_ns, &mut counts.fusion_s)?,
         }
-        if !writer.write_blocking(Arc::new(geometry), 1, i + 1, meta.stamp_ns) {
-            return Err(anyhow!("archive writer stopped"));
+    }
+    if let Some(aligner) = &aligner {
+        counts.relocalised = Some((relocalised, offered));
+        let (state, alignment) = match aligner.status() {
+            AlignmentStatus::Aligned(a) => ("aligned", Some(a)),
+            AlignmentStatus::Stale { alignment, .. } => ("stale", Some(alignment)),
+            AlignmentStatus::Unaligned { .. } => ("unaligned", None),
+        };
+        let mut worst: Option<f64> = None;
+        for mut k in held.drain(..) {
+            // Never aligned: the agent fuses nothing of the run (its held keyframes age out).
+            let Some(a) = &alignment else { break };
+            let pose = a.apply(&k.header_pose);
+            let err =
+                (0..3).map(|j| (pose.translation_m[j] - k.true_pose.translation_m[j]).powi(2)).sum::<f64>();
+            worst = Some(worst.map_or(err.sqrt(), |w: f64| w.max(err.sqrt())));
+            k.geometry.world_from_camera = pose;
+            fuse(&mut fusion, k.frame, k.geometry, k.masks, k.stamp_ns, &mut counts.fusion_s)?;
         }
+        counts.alignment = Some((state, worst));
     }
     let m = writer.finish(run_id + 1).ok_or_else(|| anyhow!("archive writer failed"))?;
     if m.keyframes_lost > 0 {
@@ -264,17 +378,45 @@ pub fn paper_queries(env: Environment) -> [&'static str; 4] {
 pub struct EnvResult {
     /// Assessed clusters of all change runs.
     pub cases: Vec<Case>,
+    /// Assessed clusters of the lighting-only runs (nothing moved: none is a change).
+    pub lighting_cases: Vec<Case>,
+    /// Lighting-only runs made.
+    pub lighting_runs: u32,
     /// Per run (baseline first).
     pub runs: Vec<(String, RunCounts)>,
     /// Wall time, seconds.
     pub wall_s: f64,
 }
 
-/// Runs the baseline and `change_runs` change runs of `env` and assesses every cluster.
+impl EnvResult {
+    /// Nothing yet.
+    pub fn empty() -> Self {
+        Self {
+            cases: Vec::new(),
+            lighting_cases: Vec::new(),
+            lighting_runs: 0,
+            runs: Vec::new(),
+            wall_s: 0.0,
+        }
+    }
+
+    /// Adds `other`'s cases, runs and time.
+    pub fn extend(&mut self, other: EnvResult) {
+        self.cases.extend(other.cases);
+        self.lighting_cases.extend(other.lighting_cases);
+        self.lighting_runs += other.lighting_runs;
+        self.runs.extend(other.runs);
+        self.wall_s += other.wall_s;
+    }
+}
+
+/// Runs the baseline, `change_runs` change runs and `lighting_runs` lighting-only runs of
+/// `env` and assesses every cluster.
 pub fn evaluate_env(
     env: Environment,
     seed: u64,
     change_runs: u32,
+    lighting_runs: u32,
     cond: &Conditions,
     change_cfg: &ChangeConfig,
     work: &Path,
@@ -283,29 +425,40 @@ pub fn evaluate_env(
     let queries = QuerySet::new(1, &paper_queries(env)).context("query set")?;
     let archive = ArchiveConfig { data_dir: work.join(env.name()), ..ArchiveConfig::default() };
     let (_, _, counts, baseline) =
-        run_once(env, RunSpec::Baseline, seed, cond, &queries, &archive, 1_000, None)?;
+        run_once(env, RunSpec::Baseline, false, seed, cond, &queries, &archive, 1_000, None, None)?;
     let mut runs = vec![("baseline".to_owned(), counts)];
     let index = BaselineIndex::new(&baseline.records);
+    let registration = if cond.relocalised {
+        let cfg = RegistrationConfig::default();
+        let (index, _) = load_index(&archive.data_dir, env.name(), &baseline.manifest.name, &cfg)
+            .map_err(|e| anyhow!("registration index of {}: {e}", baseline.manifest.name))?;
+        Some(index)
+    } else {
+        None
+    };
     let mut cache = ImageCache::new(archive.cache_bytes);
-    let mut cases = Vec::new();
-    for n in 1..=change_runs {
+    let (mut cases, mut lighting_cases) = (Vec::new(), Vec::new());
+    let plan = (1..=change_runs).map(|n| (n, false)).chain((1..=lighting_runs).map(|n| (n, true)));
+    for (k, (n, lighting_only)) in plan.enumerate() {
         let run = RunSpec::Change(n);
         let (fusion, table, mut counts, current) = run_once(
             env,
             run,
+            lighting_only,
             seed,
             cond,
             &queries,
             &archive,
-            1_000 + 10 * u64::from(n),
+            1_000 + 10 * (k as u64 + 1),
             Some(baseline.manifest.name.clone()),
+            registration.as_ref(),
         )?;
         let t = Instant::now();
         let truth = truth_objects(&table);
         for (query, summary, _retired) in fusion.hypotheses() {
             let voxels = fusion.cluster_voxels(&query, summary.cluster_id);
             let views = fusion.views(&summary);
-            // True poses: the run is in the baseline's frame.
+            // The run is in the baseline's frame: true poses, or registered ones.
             let mut src = Sources {
                 current: &current,
                 current_frame: Default::default(),
@@ -319,10 +472,12 @@ pub fn evaluate_env(
                 change_cfg,
             );
             let (changed, box_iou, objects) = label(&voxels, &summary, &table, &truth);
-            cases.push(Case { query, run: n, summary, assessment, changed, box_iou, objects });
+            let case = Case { query, run: n, summary, assessment, changed, box_iou, objects };
+            if lighting_only { lighting_cases.push(case) } else { cases.push(case) }
         }
         counts.assess_s = t.elapsed().as_secs_f64();
-        runs.push((run.to_string(), counts));
+        let label = if lighting_only { format!("{run}-lighting-only") } else { run.to_string() };
+        runs.push((label, counts));
     }
-    Ok(EnvResult { cases, runs, wall_s: started.elapsed().as_secs_f64() })
+    Ok(EnvResult { cases, lighting_cases, lighting_runs, runs, wall_s: started.elapsed().as_secs_f64() })
 }
