@@ -667,7 +667,7 @@ fn a_disk_that_fills_mid_patrol_loses_no_verdict() {
     let prefix = unique_prefix("faults-fill");
     let scratch = Scratch::new("faults-fill");
     let disk = scratch.join("disk");
-    let Some(tmpfs) = Tmpfs::mount(&disk, 256) else {
+    let Some(tmpfs) = Tmpfs::mount(&disk, 512) else {
         eprintln!("SKIP: no tmpfs (not root)");
         return;
     };
@@ -678,7 +678,9 @@ fn a_disk_that_fills_mid_patrol_loses_no_verdict() {
     record_baseline(&prefix, &client);
     start(&client, RunKind::Patrol);
     let run = client.status(Duration::from_secs(2)).unwrap().run.unwrap().name;
-    let mut s = spawn_sensor(&prefix, "world:office:change1", 300, FPS, &[]);
+    // 450 frames (15 s): keyframes must keep coming after the disk fills, or no archive write
+    // fails and nothing is reported (300 left too few under load: a flaky test).
+    let mut s = spawn_sensor(&prefix, "world:office:change1", 450, FPS, &[]);
     status_when(&client, Duration::from_secs(30), |s| s.run.as_ref().is_some_and(|r| r.keyframes >= 8));
     let filler = fill(&tmpfs.0);
     let warned = |s: &AgentStatus, what: &str| s.warnings.iter().any(|w| w.contains(what));

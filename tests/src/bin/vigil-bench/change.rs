@@ -70,6 +70,10 @@ pub struct ChangeArgs {
     /// Matrix seeds (reported; the parameters were tuned on seed 1, of seeds 1–3).
     #[arg(long, value_delimiter = ',', default_values_t = [11u64, 12, 13])]
     seeds: Vec<u64>,
+    /// The patrols' header poses are their true poses (default: with the world's odometry
+    /// drift and noise, as a patrol's are; the matrix's cells say their own).
+    #[arg(long)]
+    true_poses: bool,
     /// Lighting-only runs per environment and seed (nothing moved; the lighting of change1,
     /// change2, …): every change they report is false.
     #[arg(long, default_value_t = 1)]
@@ -320,6 +324,7 @@ pub fn run(args: &ChangeArgs) -> Result<()> {
     let work = args.out.join("archive");
     let _ = std::fs::remove_dir_all(&work);
     let cfg = ChangeConfig::default();
+    let cond = Conditions { pose_noise: !args.true_poses, ..Conditions::TODAY };
     let mut per_env = Map::new();
     let mut all_cases = Vec::new();
     let mut meets = true;
@@ -370,6 +375,7 @@ pub fn run(args: &ChangeArgs) -> Result<()> {
             "tuned_on_seed": 1,
             "change_runs": args.change_runs,
             "lighting_only_runs": args.lighting_runs,
+            "conditions": format!("{cond:?}"),
             "scorer": "local (geometric prefilter + photometric), no VLM",
             "change": serde_json::to_value(&cfg)?,
             "labels": "changed = the cluster's centroid lies on an object added since the baseline (its box grown by 5 cm; agent::report::truth)",
