@@ -63,10 +63,11 @@ fn the_matrix_subset_writes_consistent_figures_of_the_agents_decisions() {
     let hm_col = rows[0].iter().position(|c| *c == "hm").unwrap();
     let today_row = rows.iter().find(|r| r[0] == "today" && r[1] == "office").unwrap();
     assert_eq!(today_row[hm_col].parse::<f64>().unwrap(), today["decisions"]["hm"].as_f64().unwrap());
-    // The heat map: 2 cells × (office + all), 32 px squares.
+    // The heat map: 2 cells × (office + all) squares of 104 × 24 px, names in 8 px glyphs.
     let png = std::fs::File::open(out_dir.join("matrix-hm.png")).unwrap();
     let info = png::Decoder::new(std::io::BufReader::new(png)).read_info().unwrap();
-    assert_eq!((info.info().width, info.info().height), (64, 64));
+    // The row names' margin: "lighting" (8 glyphs) and one glyph of space.
+    assert_eq!((info.info().width, info.info().height), (8 * 8 + 8 + 2 * 104, 16 + 2 * 24));
 
     // Seeds 1–3 are where the parameters were tuned: the matrix refuses to report on them.
     let refused = Command::new(bin("vigil-bench"))

@@ -517,7 +517,11 @@ fn run_matrix(args: &ChangeArgs) -> Result<()> {
     }
     std::fs::write(&csv_path, csv)?;
     let png_path = args.out.join("matrix-hm.png");
-    write_heat_png(&png_path, &heat).with_context(|| format!("writing {}", png_path.display()))?;
+    let row_names: Vec<&str> = cells.iter().map(|c| c.0).collect();
+    let mut col_names: Vec<&str> = envs.iter().map(|e| e.name()).collect();
+    col_names.push("all");
+    write_heat_png(&png_path, &row_names, &col_names, &heat)
+        .with_context(|| format!("writing {}", png_path.display()))?;
     let report = json!({
         "bench": "change-matrix",
         "host": Host::detect(),
@@ -557,16 +561,53 @@ fn run_matrix(args: &ChangeArgs) -> Result<()> {
     Ok(())
 }
 
-/// The heat map: one row per cell, one column per environment and a last for all; each
-/// square coloured by the HM of the agent's decisions (red 0 → green 1, grey: none).
-fn write_heat_png(path: &std::path::Path, heat: &[Vec<Option<f64>>]) -> Result<()> {
-    const CELL: usize = 32;
-    let rows = heat.len().max(1);
-    let cols = heat.iter().map(Vec::len).max().unwrap_or(1).max(1);
-    let (w, h) = (cols * CELL, rows * CELL);
+/// Width and height of a heat map square, pixels.
+const SQUARE: [usize; 2] = [104, 24];
+/// Side of a glyph of the bitmap font, pixels.
+const GLYPH: usize = 8;
+
+/// Writes `text` in black at `(x, y)` (top left) into an RGB image `w` pixels wide.
+fn draw_text(img: &mut [u8], w: usize, x: usize, y: usize, text: &str) {
+    for (k, ch) in text.chars().enumerate() {
+        let glyph = font8x8::legacy::BASIC_LEGACY.get(ch as usize).copied().unwrap_or([0; 8]);
+        for (row, bits) in glyph.iter().enumerate() {
+            for col in 0..GLYPH {
+                if bits & (1 << col) != 0 {
+                    let (px, py) = (x + k * GLYPH + col, y + row);
+                    if px < w && (py * w + px) * 3 + 3 <= img.len() {
+                        img[(py * w + px) * 3..(py * w + px) * 3 + 3].fill(0);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The heat map: one row per cell (named on the left), one column per environment and a last
+/// for all (named on top); each square coloured by the HM of the agent's decisions (red 0 →
+/// green 1, grey: none) with its value written in it.
+fn write_heat_png(
+    path: &std::path::Path,
+    rows: &[&str],
+    cols: &[&str],
+    heat: &[Vec<Option<f64>>],
+) -> Result<()> {
+    let [sw, sh] = SQUARE;
+    let left = GLYPH * rows.iter().map(|r| r.len()).max().unwrap_or(0) + GLYPH;
+    let top = 2 * GLYPH;
+    let n_cols = heat.iter().map(Vec::len).max().unwrap_or(0).max(cols.len()).max(1);
+    let (w, h) = (left + n_cols * sw, top + heat.len().max(1) * sh);
     let mut img = vec![255u8; w * h * 3];
+    for (c, name) in cols.iter().enumerate() {
+        draw_text(&mut img, w, left + c * sw + 4, GLYPH / 2, name);
+    }
     for (r, row) in heat.iter().enumerate() {
+        let y0 = top + r * sh;
+        if let Some(name) = rows.get(r) {
+            draw_text(&mut img, w, 2, y0 + (sh - GLYPH) / 2, name);
+        }
         for (c, v) in row.iter().enumerate() {
+            let x0 = left + c * sw;
             let rgb = match v {
                 Some(x) if x.is_finite() => {
                     let x = x.clamp(0.0, 1.0);
@@ -574,11 +615,16 @@ fn write_heat_png(path: &std::path::Path, heat: &[Vec<Option<f64>>]) -> Result<(
                 }
                 _ => [160, 160, 160],
             };
-            for y in r * CELL + 1..(r + 1) * CELL - 1 {
-                for x in c * CELL + 1..(c + 1) * CELL - 1 {
+            for y in y0 + 1..y0 + sh - 1 {
+                for x in x0 + 1..x0 + sw - 1 {
                     img[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&rgb);
                 }
             }
+            let label = match v {
+                Some(x) if x.is_finite() => format!("{x:.2}"),
+                _ => "-".to_owned(),
+            };
+            draw_text(&mut img, w, x0 + (sw - GLYPH * label.len()) / 2, y0 + (sh - GLYPH) / 2, &label);
         }
     }
     let f = std::fs::File::create(path)?;
@@ -651,22 +697,39 @@ mod tests {
     }
 
     #[test]
-    fn the_heat_map_has_a_square_per_cell_and_environment() {
+    fn the_heat_map_has_a_named_square_per_cell_and_environment() {
         let dir = std::env::temp_dir().join(format!("vigil-heat-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("h.png");
-        write_heat_png(&p, &[vec![Some(1.0), Some(0.0), None], vec![Some(0.5), None, Some(0.9)]]).unwrap();
+        let heat = [vec![Some(1.0), Some(0.0), None], vec![Some(0.5), None, Some(0.9)]];
+        write_heat_png(&p, &["today", "field"], &["home", "office", "all"], &heat).unwrap();
         let mut reader =
             png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&p).unwrap())).read_info().unwrap();
         let mut buf = vec![0; reader.output_buffer_size().unwrap()];
         let info = reader.next_frame(&mut buf).unwrap();
-        assert_eq!((info.width, info.height), (96, 64));
-        let px = |x: usize, y: usize| {
-            [buf[(y * 96 + x) * 3], buf[(y * 96 + x) * 3 + 1], buf[(y * 96 + x) * 3 + 2]]
+        let [sw, sh] = SQUARE;
+        let left = GLYPH * 6;
+        let top = 2 * GLYPH;
+        assert_eq!((info.width as usize, info.height as usize), (left + 3 * sw, top + 2 * sh));
+        let w = info.width as usize;
+        let px =
+            |x: usize, y: usize| [buf[(y * w + x) * 3], buf[(y * w + x) * 3 + 1], buf[(y * w + x) * 3 + 2]];
+        // Near each square's left edge, away from its text.
+        let at = |r: usize, c: usize| px(left + c * sw + 4, top + r * sh + sh / 2);
+        assert_eq!(at(0, 0), [0, 200, 40], "HM 1 is green");
+        assert_eq!(at(0, 1), [220, 0, 40], "HM 0 is red");
+        assert_eq!(at(0, 2), [160, 160, 160], "no figure is grey");
+        // Text: black pixels in the row names' margin, the column names' band and a square.
+        let black = |x0: usize, y0: usize, x1: usize, y1: usize| {
+            (y0..y1)
+                .flat_map(|y| (x0..x1).map(move |x| (x, y)))
+                .filter(|&(x, y)| px(x, y) == [0, 0, 0])
+                .count()
         };
-        assert_eq!(px(16, 16), [0, 200, 40], "HM 1 is green");
-        assert_eq!(px(48, 16), [220, 0, 40], "HM 0 is red");
-        assert_eq!(px(80, 16), [160, 160, 160], "no figure is grey");
+        assert!(black(0, top, left, top + sh) > 20, "the first row is named");
+        assert!(black(left, 0, left + sw, top) > 20, "the first column is named");
+        assert!(black(left + 1, top + 1, left + sw - 1, top + sh - 1) > 20, "the value is written");
+        assert_eq!(black(0, 0, left, top), 0, "the corner is blank");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
