@@ -298,25 +298,12 @@ impl Renderer {
         let r = &cam.r;
         let mut out = vec![0f32; view.width * view.height];
         for v in 0..view.height {
-            let yn = (v as f32 - cy) / fy;
-            let base = [r[0][1] * yn + r[0][2], r[1][1] * yn + r[1][2], r[2][1] * yn + r[2][2]];
+            let base = row_base(r, (v as f32 - cy) / fy);
             for u in 0..view.width {
-                let xn = (u as f32 - cx) / fx;
-                let d = [
-                    nudge(r[0][0] * xn + base[0]),
-                    nudge(r[1][0] * xn + base[1]),
-                    nudge(r[2][0] * xn + base[2]),
-                ];
-                let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
-                let (mut best, _) = self.room_exit(cam.o, d);
+                let (d, inv) = ray(r, base, (u as f32 - cx) / fx);
                 let t = (v / TILE) * bins.tiles_x + u / TILE;
-                for &(zmin, k) in &bins.entries[bins.start[t] as usize..bins.start[t + 1] as usize] {
-                    if zmin >= best {
-                        break;
-                    }
-                    best = best.min(prepared[k as usize].hit(d, inv));
-                }
-                out[v * view.width + u] = best;
+                let list = &bins.entries[bins.start[t] as usize..bins.start[t + 1] as usize];
+                out[v * view.width + u] = nearest(list, &prepared, d, inv, self.room_exit(cam.o, d).0).0;
             }
         }
         out
@@ -520,32 +507,14 @@ impl Renderer {
         let cos2_max = max_incidence.cos().powi(2);
         for row in 0..rows {
             let v = ty * TILE + row;
-            let yn = (v as f32 - cy) / fy;
-            // Direction = R · (xn, yn, 1): the part not depending on xn, once per row.
-            let base = [r[0][1] * yn + r[0][2], r[1][1] * yn + r[1][2], r[2][1] * yn + r[2][2]];
+            let base = row_base(r, (v as f32 - cy) / fy);
             for tx in 0..bins.tiles_x {
                 let t = ty * bins.tiles_x + tx;
                 let list = &bins.entries[bins.start[t] as usize..bins.start[t + 1] as usize];
                 for u in tx * TILE..((tx + 1) * TILE).min(w) {
-                    let xn = (u as f32 - cx) / fx;
-                    let d = [
-                        nudge(r[0][0] * xn + base[0]),
-                        nudge(r[1][0] * xn + base[1]),
-                        nudge(r[2][0] * xn + base[2]),
-                    ];
-                    let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
-                    let (mut best_t, face) = self.room_exit(cam.o, d);
-                    let mut best = u32::MAX;
-                    for &(zmin, k) in list {
-                        if zmin >= best_t {
-                            break;
-                        }
-                        let t = prepared[k as usize].hit(d, inv);
-                        if t < best_t {
-                            best_t = t;
-                            best = k;
-                        }
-                    }
+                    let (d, inv) = ray(r, base, (u as f32 - cx) / fx);
+                    let (room_t, face) = self.room_exit(cam.o, d);
+                    let (best_t, best) = nearest(list, prepared, d, inv, room_t);
                     let p = add(cam.o, scale(d, best_t));
                     let (n, albedo, id, shiny) = if best == u32::MAX {
                         let (n, albedo, id) = self.room_surface(face, p);
@@ -623,6 +592,37 @@ impl Renderer {
         }
         Hit { t, id }
     }
+}
+
+/// Direction = R · (xn, yn, 1): the part not depending on xn, once per image row.
+#[inline]
+fn row_base(r: &[[f32; 3]; 3], yn: f32) -> V3 {
+    [r[0][1] * yn + r[0][2], r[1][1] * yn + r[1][2], r[2][1] * yn + r[2][2]]
+}
+
+/// The ray through normalised column `xn` of a row with [`row_base`] `base`, and its inverse.
+#[inline]
+fn ray(r: &[[f32; 3]; 3], base: V3, xn: f32) -> (V3, V3) {
+    let d = [nudge(r[0][0] * xn + base[0]), nudge(r[1][0] * xn + base[1]), nudge(r[2][0] * xn + base[2])];
+    (d, [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]])
+}
+
+/// The nearest hit along `d` of a tile's parts (sorted by nearest depth), starting from the
+/// room's `t`: `(t, prepared index)`, `u32::MAX` when the room is nearest.
+#[inline]
+fn nearest(list: &[(f32, u32)], prepared: &[Prepared], d: V3, inv: V3, room_t: f32) -> (f32, u32) {
+    let (mut best_t, mut best) = (room_t, u32::MAX);
+    for &(zmin, k) in list {
+        if zmin >= best_t {
+            break;
+        }
+        let t = prepared[k as usize].hit(d, inv);
+        if t < best_t {
+            best_t = t;
+            best = k;
+        }
+    }
+    (best_t, best)
 }
 
 /// Part `i` of the frame: the static parts, then the dynamic ones.
