@@ -174,7 +174,8 @@ impl std::fmt::Debug for World {
 }
 
 impl World {
-    /// Builds the run described by `cfg` (a few milliseconds).
+    /// Builds the run described by `cfg`: a few milliseconds, plus the lamps' shadow maps under
+    /// the field light model (six 256² depth views per lamp, drawn once here).
     pub fn new(cfg: &WorldConfig) -> Result<Self, SourceError> {
         cfg.validate()?;
         let site = site_for(cfg.env, cfg.seed);
@@ -227,10 +228,9 @@ impl World {
             parts,
         );
         renderer.set_depth_sensor(cfg.depth);
-        let camera = (cfg.light == LightModel::Field).then(|| {
-            renderer.set_shadows(true);
-            CameraResponse::for_run(env_seed, cfg.run)
-        });
+        let field = cfg.light == LightModel::Field;
+        renderer.set_shadows(field);
+        let camera = field.then(|| CameraResponse::for_run(env_seed, cfg.run));
         // The route avoids what stands on the floor in this run, as a robot's planner would.
         let obstacles = run
             .objects
