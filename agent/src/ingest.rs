@@ -9,9 +9,76 @@ use std::collections::HashMap;
 use std::ops::Range;
 
 use ipc_types::{COLOR_FORMAT_RGB8, DEPTH_FORMAT_U16, FrameHeader, LAYOUT_VERSION};
+use serde::Deserialize;
 
-use crate::config::IngestConfig;
 use crate::geometry::{Pose, quat_norm, quat_normalized};
+
+/// Frame validation limits.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IngestConfig {
+    /// Largest accepted image width, pixels.
+    pub max_width_px: u32,
+    /// Largest accepted image height, pixels.
+    pub max_height_px: u32,
+    /// Accepted deviation of the pose quaternion's norm from 1.
+    pub quaternion_tolerance: f64,
+    /// Largest accepted |translation| component, metres (beyond: a corrupt pose).
+    pub max_abs_translation_m: f64,
+    /// Recompute the payload CRC-32 when the producer stamped one, and reject mismatches.
+    pub verify_checksum: bool,
+    /// At most one log line per rejection reason per this many seconds (the rest are counted).
+    pub reject_log_interval_s: f64,
+    /// Sensor streams whose frame-id sequence is tracked at once (oldest forgotten first).
+    pub max_tracked_streams: usize,
+    /// A run that received no frame for this many seconds says so in status (the sensor is
+    /// frozen, dead or unplugged); 0 = never. Set it above the slowest source's frame period.
+    pub sensor_silent_after_s: f64,
+}
+
+impl Default for IngestConfig {
+    fn default() -> Self {
+        Self {
+            max_width_px: 4096,
+            max_height_px: 4096,
+            quaternion_tolerance: 1e-3,
+            max_abs_translation_m: 100_000.0,
+            verify_checksum: true,
+            reject_log_interval_s: 5.0,
+            max_tracked_streams: 8,
+            sensor_silent_after_s: 5.0,
+        }
+    }
+}
+
+impl IngestConfig {
+    /// Checks value ranges that serde cannot; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.max_width_px == 0
+            || self.max_height_px == 0
+            || self.max_width_px > 16384
+            || self.max_height_px > 16384
+        {
+            return Err(String::from("ingest.max_width_px / max_height_px must be in 1..=16384"));
+        }
+        if !(self.quaternion_tolerance > 0.0 && self.quaternion_tolerance < 0.5) {
+            return Err(String::from("ingest.quaternion_tolerance must be in (0, 0.5)"));
+        }
+        if !(self.max_abs_translation_m > 0.0 && self.max_abs_translation_m.is_finite()) {
+            return Err(String::from("ingest.max_abs_translation_m must be positive and finite"));
+        }
+        if !(self.reject_log_interval_s >= 0.0 && self.reject_log_interval_s.is_finite()) {
+            return Err(String::from("ingest.reject_log_interval_s must be >= 0"));
+        }
+        if self.max_tracked_streams == 0 || self.max_tracked_streams > 1024 {
+            return Err(String::from("ingest.max_tracked_streams must be in 1..=1024"));
+        }
+        if !(self.sensor_silent_after_s >= 0.0 && self.sensor_silent_after_s.is_finite()) {
+            return Err(String::from("ingest.sensor_silent_after_s must be >= 0"));
+        }
+        Ok(())
+    }
+}
 
 /// Why a frame was rejected. Stable names (see [`RejectReason::name`]) appear in status.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, thiserror::Error)]

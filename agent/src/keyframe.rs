@@ -14,9 +14,43 @@
 use std::collections::HashMap;
 
 use kiddo::SquaredEuclidean;
+use serde::Deserialize;
 
-use crate::config::KeyframeConfig;
 use crate::geometry::{Pose, rotation_angle_between};
+
+/// Keyframe selection (paper §3.1: 5 cm and 0.05 rad).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KeyframeConfig {
+    /// A frame is redundant when a kept keyframe is within this distance…
+    pub min_translation_m: f64,
+    /// …and within this rotation angle.
+    pub min_rotation_rad: f64,
+    /// Most keyframes indexed per run; beyond it new keyframes are refused and counted.
+    pub max_per_run: usize,
+}
+
+impl Default for KeyframeConfig {
+    fn default() -> Self {
+        Self { min_translation_m: 0.05, min_rotation_rad: 0.05, max_per_run: 100_000 }
+    }
+}
+
+impl KeyframeConfig {
+    /// Checks value ranges that serde cannot; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.min_translation_m >= 0.0 && self.min_translation_m.is_finite()) {
+            return Err(String::from("keyframes.min_translation_m must be >= 0"));
+        }
+        if !(self.min_rotation_rad >= 0.0 && self.min_rotation_rad <= std::f64::consts::PI) {
+            return Err(String::from("keyframes.min_rotation_rad must be in [0, pi]"));
+        }
+        if self.max_per_run == 0 {
+            return Err(String::from("keyframes.max_per_run must be > 0"));
+        }
+        Ok(())
+    }
+}
 
 /// Outcome of offering a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -1165,7 +1165,7 @@ impl State {
     /// job reloaded from disk: decided from the job's context (the votes, else the local
     /// likelihood), published as a change event and appended to
     /// `<record.dir>/<run>.late-verdicts.jsonl` (the run's log is closed), at most
-    /// [`LATE_VERDICTS_MAX_BYTES`] per run (lines beyond are counted, not written).
+    /// [`crate::verdicts::LATE_VERDICTS_MAX_BYTES`] per run (lines beyond are counted, not written).
     fn late_verdict(
         &mut self,
         r: &crate::vlm::ClusterResult,
@@ -1200,7 +1200,11 @@ impl State {
         });
         let name = if ctx.run.is_empty() { format!("run-{}", r.run_id) } else { ctx.run.clone() };
         let path = std::path::Path::new(&self.cfg.record.dir).join(format!("{name}.late-verdicts.jsonl"));
-        let written = append_bounded(&path, &format!("{line}\n"), LATE_VERDICTS_MAX_BYTES);
+        let written = crate::verdicts::append_bounded(
+            &path,
+            &format!("{line}\n"),
+            crate::verdicts::LATE_VERDICTS_MAX_BYTES,
+        );
         if let Err(err) = &written {
             self.vlm_late_not_written += 1;
             warn!(file = %path.display(), "late verdict not written: {err}");
@@ -1801,25 +1805,4 @@ impl State {
             }
         }
     }
-}
-
-/// Most bytes of one run's `late-verdicts.jsonl`.
-pub const LATE_VERDICTS_MAX_BYTES: u64 = 1 << 20;
-
-/// Appends `line` to `path` unless the file would grow past `max_bytes`.
-fn append_bounded(path: &std::path::Path, line: &str, max_bytes: u64) -> std::io::Result<()> {
-    use std::io::Write as _;
-    let len = std::fs::metadata(path).map_or(0, |m| m.len());
-    if len + line.len() as u64 > max_bytes {
-        return Err(std::io::Error::other(format!(
-            "{} is at its bound of {max_bytes} bytes",
-            path.display()
-        )));
-    }
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
-    f.write_all(line.as_bytes())?;
-    f.sync_data()
 }

@@ -327,6 +327,27 @@ pub fn change_event(
     e
 }
 
+/// Most bytes of one run's `late-verdicts.jsonl`.
+pub const LATE_VERDICTS_MAX_BYTES: u64 = 1 << 20;
+
+/// Appends `line` to `path` unless the file would grow past `max_bytes`.
+pub fn append_bounded(path: &std::path::Path, line: &str, max_bytes: u64) -> std::io::Result<()> {
+    use std::io::Write as _;
+    let len = std::fs::metadata(path).map_or(0, |m| m.len());
+    if len + line.len() as u64 > max_bytes {
+        return Err(std::io::Error::other(format!(
+            "{} is at its bound of {max_bytes} bytes",
+            path.display()
+        )));
+    }
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+    f.write_all(line.as_bytes())?;
+    f.sync_data()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,12 +2,14 @@
 //! world points and accumulated per query in a bounded voxel map, clustered incrementally.
 
 pub mod backproject;
+pub mod config;
 pub mod join;
 pub mod stage;
 pub mod views;
 pub mod voxel;
 
 pub use backproject::{BackprojectConfig, KeyframeGeometry, backproject};
+pub use config::FusionConfig;
 pub use join::{Join, JoinConfig, JoinCounters, JoinReject, Joined};
 pub use stage::FusionStage;
 pub use views::{KeyframeStore, StoredKeyframe, View};

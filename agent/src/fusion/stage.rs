@@ -16,12 +16,12 @@ use std::time::Instant;
 use ipc_types::{ClusterStatus, CounterEntry, DetectionHeader, QueryFill, QuerySet};
 use tracing::debug;
 
+use super::FusionConfig;
 use super::backproject::{BackprojectConfig, KeyframeGeometry, backproject};
 use super::join::{Join, JoinConfig, JoinReject, Joined};
 use super::views::{KeyframeStore, View};
 use super::voxel::{ClusterSummary, VoxelConfig, VoxelMap};
 use crate::cluster::DbscanParams;
-use crate::config::FusionConfig;
 
 /// Most clusters listed in one status message (the control message is bounded); the rest are
 /// counted in `clusters_total`.

@@ -571,7 +571,7 @@ fn apply_late_verdicts(path: &Path, log: &mut RunLog) {
     let text = {
         let mut s = String::new();
         let _ = std::io::Read::read_to_string(
-            &mut std::io::Read::take(f, crate::mission::LATE_VERDICTS_MAX_BYTES),
+            &mut std::io::Read::take(f, crate::verdicts::LATE_VERDICTS_MAX_BYTES),
             &mut s,
         );
         s

@@ -32,7 +32,7 @@ mod scene;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use agent::config::FusionConfig;
+use agent::fusion::FusionConfig;
 use agent::fusion::{BackprojectConfig, FusionStage};
 use anyhow::{Context, Result, anyhow};
 use clap::Args;

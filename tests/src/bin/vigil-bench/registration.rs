@@ -176,7 +176,7 @@ fn unlocalisable(r: &Rendered, cfg: &RegistrationConfig, c: &WorldConfig) -> Opt
 
 /// Frames kept as keyframes by the agent's rule, judged on `pose(i)`.
 fn keyframes(world: &World, pose: impl Fn(u64) -> Pose) -> Vec<u64> {
-    let mut sel = KeyframeSelector::new(agent::config::KeyframeConfig::default());
+    let mut sel = KeyframeSelector::new(agent::keyframe::KeyframeConfig::default());
     (0..world.frames()).filter(|&i| matches!(sel.offer(&pose(i)), Decision::Keyframe(_))).collect()
 }
 

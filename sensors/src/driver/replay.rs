@@ -21,8 +21,8 @@ use ipc_types::services::{self, Ipc, KEYFRAMES_SUBSCRIBER_BUFFER};
 use ipc_types::{DetectionHeader, FrameLayout, KeyframeNotice, QuerySet, ServiceNames};
 use tracing::{debug, info, warn};
 
-use super::reader::{RecordedKeyframe, Recording, ReplayError, ReplayEvent};
-use crate::driver::{DriverConfig, DriverError, RunSummary, StopReason, new_stream_id, still_running};
+use super::{DriverConfig, DriverError, RunSummary, StopReason, new_stream_id, still_running};
+use crate::mcap_source::reader::{RecordedKeyframe, Recording, ReplayError, ReplayEvent};
 use crate::publish::FramePublisher;
 use crate::source::{FrameMeta, FrameSource, Intrinsics, Pose, SourceError, check_buffers};
 

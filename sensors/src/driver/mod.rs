@@ -7,9 +7,6 @@
 //! [`Node::wait`], which returns early on a termination request, so shutdown takes at most one
 //! frame's render time plus [`IDLE_WAKE`].
 
-use std::fmt;
-use std::path::PathBuf;
-use std::str::FromStr;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use iceoryx2::node::{NodeCreationFailure, NodeWaitFailure};
@@ -17,6 +14,11 @@ use iceoryx2::prelude::*;
 use ipc_types::services::{IDLE_WAKE, Ipc};
 use ipc_types::{ServiceNameError, ServiceNames};
 use tracing::{debug, info, trace, warn};
+
+pub mod replay;
+mod spec;
+
+pub use spec::SourceSpec;
 
 use crate::classes::ObjectTable;
 use crate::publish::{FramePublisher, PublishError};
@@ -26,9 +28,7 @@ use crate::simple::{SimpleConfig, SimpleSource};
 use crate::source::{FrameSource, SourceError};
 use crate::truth_channel::{TruthError, TruthPublisher};
 use crate::tum::TumSource;
-use crate::world::{
-    DepthSensor, Environment, LightModel, PathKind, Route, RunSpec, WorldConfig, WorldSource,
-};
+use crate::world::{WorldConfig, WorldSource};
 
 /// Name of the iceoryx2 node, as listed by `iox2 node list`.
 pub const NODE_NAME: &str = "vigil-sensor";
@@ -36,141 +36,6 @@ pub const NODE_NAME: &str = "vigil-sensor";
 pub const NOMINAL_FPS_UNPACED: f64 = 30.0;
 /// Lateness after which pacing re-anchors on the current time instead of catching up.
 pub const REANCHOR_AFTER: Duration = Duration::from_secs(1);
-
-/// Where frames come from. Parsed from `simple`, `tum:DIR`,
-/// `world:ENV:RUN[:robot|:handheld][:route=ROUTE][:depth=kinect|stereo][:pose-noise]`,
-/// `mcap:FILE` or `ros2:BAG.mcap`. `ROUTE` is one of `baseline`, `offset[:METRES]`,
-/// `reversed`, `brisk`, `handheld` ([`crate::world::route`]); left out, change runs take
-/// another route than their baseline.
-#[derive(Debug, Clone, PartialEq, Eq)]
-#[non_exhaustive]
-pub enum SourceSpec {
-    /// The ray-cast room of [`crate::simple`].
-    Simple,
-    /// A TUM RGB-D sequence directory, read by [`crate::tum::TumSource`].
-    Tum(PathBuf),
-    /// A run of the synthetic world ([`crate::world`]), e.g. `world:office:change2`.
-    World {
-        /// The site.
-        env: Environment,
-        /// The run of the site.
-        run: RunSpec,
-        /// Robot (default) or handheld camera.
-        path: PathKind,
-        /// Which way round (`:route=offset`); `None` = the run's default.
-        route: Option<Route>,
-        /// Depth sensor model (`:depth=stereo`); Kinect-like by default.
-        depth: DepthSensor,
-        /// Simulated odometry error on the header poses (`:pose-noise`).
-        pose_noise: bool,
-        /// Light and colour camera model (`:light=field`); flat by default.
-        light: LightModel,
-        /// A change run in which nothing moved (`:lighting-only`).
-        lighting_only: bool,
-    },
-    /// A run log recorded by the agent, replayed with its detections
-    /// ([`crate::mcap_source`]).
-    Mcap(PathBuf),
-    /// A ROS 2 bag (MCAP with CDR messages), read by [`crate::ros2::Ros2Source`] with
-    /// [`DriverConfig::ros2`].
-    Ros2(PathBuf),
-}
-
-impl SourceSpec {
-    fn parse_world(rest: &str) -> Result<Self, String> {
-        let usage = "expected world:ENV:RUN[:robot|:handheld][:route=ROUTE][:depth=kinect|stereo]\
-                     [:light=flat|field][:pose-noise][:lighting-only], e.g. \
-                     world:office:change2:route=offset:0.6";
-        let mut parts = rest.split(':').peekable();
-        let env = parts.next().filter(|p| !p.is_empty()).ok_or_else(|| usage.to_owned())?.parse()?;
-        let run = parts.next().map_or(Ok(RunSpec::Baseline), str::parse)?;
-        let (mut path, mut pose_noise, mut route, mut depth) =
-            (PathKind::Robot, false, None, DepthSensor::Kinect);
-        let (mut light, mut lighting_only) = (LightModel::Flat, false);
-        while let Some(p) = parts.next() {
-            if let Some(r) = p.strip_prefix("route=") {
-                // `route=offset:0.6`: the distance is the next field when it starts like a number.
-                let distance = parts
-                    .next_if(|v| r == "offset" && v.starts_with(|c: char| c.is_ascii_digit() || c == '.'));
-                let spelled = distance.map_or_else(|| r.to_owned(), |v| format!("{r}:{v}"));
-                route = Some(spelled.parse::<Route>().map_err(|e| format!("{e}; {usage}"))?);
-            } else if let Some(d) = p.strip_prefix("depth=") {
-                depth = d.parse().map_err(|e| format!("{e}; {usage}"))?;
-            } else if let Some(l) = p.strip_prefix("light=") {
-                light = l.parse().map_err(|e| format!("{e}; {usage}"))?;
-            } else if p == "pose-noise" {
-                pose_noise = true;
-            } else if p == "lighting-only" {
-                if run == RunSpec::Baseline {
-                    return Err(format!("lighting-only is a change run in which nothing moved; {usage}"));
-                }
-                lighting_only = true;
-            } else {
-                path = p.parse().map_err(|e| format!("{e}; {usage}"))?;
-            }
-        }
-        Ok(SourceSpec::World { env, run, path, route, depth, pose_noise, light, lighting_only })
-    }
-}
-
-impl fmt::Display for SourceSpec {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            SourceSpec::Simple => f.write_str("simple"),
-            SourceSpec::Tum(dir) => write!(f, "tum:{}", dir.display()),
-            SourceSpec::Mcap(file) => write!(f, "mcap:{}", file.display()),
-            SourceSpec::Ros2(file) => write!(f, "ros2:{}", file.display()),
-            SourceSpec::World { env, run, path, route, depth, pose_noise, light, lighting_only } => {
-                write!(f, "world:{env}:{run}")?;
-                if *path != PathKind::Robot {
-                    write!(f, ":{path}")?;
-                }
-                if let Some(route) = route {
-                    write!(f, ":route={route}")?;
-                }
-                if *depth != DepthSensor::Kinect {
-                    write!(f, ":depth={depth}")?;
-                }
-                if *light != LightModel::Flat {
-                    write!(f, ":light={light}")?;
-                }
-                if *pose_noise {
-                    f.write_str(":pose-noise")?;
-                }
-                if *lighting_only {
-                    f.write_str(":lighting-only")?;
-                }
-                Ok(())
-            }
-        }
-    }
-}
-
-impl FromStr for SourceSpec {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "simple" => Ok(SourceSpec::Simple),
-            _ if s.starts_with("tum:") => match &s["tum:".len()..] {
-                "" => Err("source \"tum:\" needs a directory: tum:DIR".into()),
-                dir => Ok(SourceSpec::Tum(PathBuf::from(dir))),
-            },
-            _ if s.starts_with("world:") => SourceSpec::parse_world(&s["world:".len()..]),
-            _ if s.starts_with("mcap:") => match &s["mcap:".len()..] {
-                "" => Err("source \"mcap:\" needs a file: mcap:FILE".into()),
-                file => Ok(SourceSpec::Mcap(PathBuf::from(file))),
-            },
-            _ if s.starts_with("ros2:") => match &s["ros2:".len()..] {
-                "" => Err("source \"ros2:\" needs a bag: ros2:BAG.mcap".into()),
-                file => Ok(SourceSpec::Ros2(PathBuf::from(file))),
-            },
-            _ => Err(format!(
-                "unknown source {s:?}; available: simple, tum:DIR, world:ENV:RUN, mcap:FILE, ros2:BAG.mcap"
-            )),
-        }
-    }
-}
 
 /// Everything `vigil-sensor` is told on its command line.
 #[derive(Debug, Clone, PartialEq)]
@@ -474,7 +339,7 @@ pub fn run(cfg: DriverConfig) -> Result<RunSummary, DriverError> {
                 stop: StopReason::Signal,
             });
         }
-        let (s, _) = crate::mcap_source::replay::run(&cfg, &node, &names, file)?;
+        let (s, _) = replay::run(&cfg, &node, &names, file)?;
         log_summary(&s);
         return Ok(s);
     }
@@ -627,201 +492,4 @@ fn log_summary(s: &RunSummary) {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn source_spec_parsing() {
-        assert_eq!("simple".parse::<SourceSpec>(), Ok(SourceSpec::Simple));
-        let tum = "tum:/data/fr1".parse::<SourceSpec>().unwrap();
-        assert_eq!(tum, SourceSpec::Tum(PathBuf::from("/data/fr1")));
-        assert_eq!(tum.to_string(), "tum:/data/fr1");
-        assert!("tum:".parse::<SourceSpec>().is_err());
-        let m = "mcap:/logs/run.mcap".parse::<SourceSpec>().unwrap();
-        assert_eq!(m, SourceSpec::Mcap(PathBuf::from("/logs/run.mcap")));
-        assert_eq!(m.to_string(), "mcap:/logs/run.mcap");
-        assert!("mcap:".parse::<SourceSpec>().is_err());
-        let r = "ros2:/bags/robot.mcap".parse::<SourceSpec>().unwrap();
-        assert_eq!(r, SourceSpec::Ros2(PathBuf::from("/bags/robot.mcap")));
-        assert_eq!(r.to_string(), "ros2:/bags/robot.mcap");
-        assert!("ros2:".parse::<SourceSpec>().is_err());
-        assert!("camera".parse::<SourceSpec>().is_err());
-        assert_eq!(SourceSpec::Simple.to_string(), "simple");
-    }
-
-    #[test]
-    fn world_spec_parsing() {
-        let w = "world:office:change2".parse::<SourceSpec>().unwrap();
-        assert_eq!(
-            w,
-            SourceSpec::World {
-                env: Environment::Office,
-                run: RunSpec::Change(2),
-                path: PathKind::Robot,
-                route: None,
-                depth: DepthSensor::Kinect,
-                pose_noise: false,
-                light: LightModel::Flat,
-                lighting_only: false,
-            }
-        );
-        assert_eq!(w.to_string(), "world:office:change2");
-        for s in [
-            "world:office:change1:route=offset",
-            "world:office:change1:route=offset:0.6",
-            "world:home:baseline:handheld:route=reversed:depth=stereo:pose-noise",
-            "world:presentation:change3:route=brisk",
-            "world:presentation:change2:route=handheld",
-            "world:office:change1:route=baseline:depth=stereo",
-            "world:office:change1:light=field",
-            "world:home:change2:route=offset:0.6:depth=stereo:light=field:pose-noise:lighting-only",
-        ] {
-            let spec = s.parse::<SourceSpec>().unwrap();
-            assert_eq!(spec.to_string(), s);
-            assert_eq!(spec.to_string().parse::<SourceSpec>(), Ok(spec));
-        }
-        let o = "world:office:change1:depth=stereo:route=offset:0.45".parse::<SourceSpec>().unwrap();
-        assert!(matches!(
-            o,
-            SourceSpec::World { route: Some(Route::Offset { mm: 450 }), depth: DepthSensor::Stereo, .. }
-        ));
-        for bad in [
-            "world:office:change1:route=offset:5",
-            "world:office:change1:route=offset:0.1",
-            "world:office:change1:route=sideways",
-            "world:office:change1:route=",
-            "world:office:change1:depth=lidar",
-            "world:office:change1:route=reversed:0.5",
-            "world:office:change1:light=studio",
-            "world:office:baseline:lighting-only",
-        ] {
-            let e = bad.parse::<SourceSpec>().unwrap_err();
-            assert!(e.contains("expected world:"), "{bad}: {e}");
-        }
-        let h = "world:home:baseline:handheld:pose-noise".parse::<SourceSpec>().unwrap();
-        assert_eq!(h.to_string(), "world:home:baseline:handheld:pose-noise");
-        assert_eq!(h.to_string().parse::<SourceSpec>(), Ok(h));
-        assert_eq!(
-            "world:presentation".parse::<SourceSpec>().map(|s| s.to_string()),
-            Ok("world:presentation:baseline".to_owned())
-        );
-        for bad in ["world:", "world:kitchen:baseline", "world:home:change0", "world:home:baseline:drone"] {
-            assert!(bad.parse::<SourceSpec>().is_err(), "{bad}");
-        }
-    }
-
-    #[test]
-    fn world_source_publishes_ground_truth_next_to_each_frame() {
-        use crate::truth_channel::TruthSubscriber;
-        let prefix = format!("vigil/test-sensors-driver-world-{}", std::process::id());
-        let node =
-            NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Ipc>().unwrap();
-        let names = ServiceNames::new(&prefix).unwrap();
-        let sub = TruthSubscriber::new(&node, &names).unwrap();
-        let cfg = DriverConfig {
-            source: "world:office:change1".parse().unwrap(),
-            fps: 20.0,
-            frames: 3,
-            width_px: 32,
-            height_px: 24,
-            prefix,
-            log_every: Duration::ZERO,
-            ..DriverConfig::default()
-        };
-        // Receive while the sensor runs: its ports (and their samples) go when it ends.
-        let sensor = std::thread::spawn(move || run(cfg));
-        let (mut table, mut truths) = (None, Vec::new());
-        let deadline = Instant::now() + Duration::from_secs(20);
-        while (table.is_none() || truths.len() < 3) && Instant::now() < deadline {
-            if let Some(t) = sub.receive_objects().unwrap() {
-                table = Some(t);
-            }
-            while let Some(t) = sub.receive().unwrap() {
-                truths.push(t);
-            }
-            std::thread::sleep(Duration::from_millis(2));
-        }
-        let s = sensor.join().unwrap().unwrap();
-        assert_eq!((s.frames_published, s.stop), (3, StopReason::EndOfSource));
-        let (version, table) = table.unwrap();
-        assert_eq!(version, 1);
-        assert!(table.objects.iter().any(|o| o.change == crate::classes::ChangeKind::Added));
-        assert_eq!(truths.len(), 3);
-        for (frame_id, t) in truths.iter().enumerate() {
-            assert_eq!((t.header.frame_id, t.header.stream_id), (frame_id as u64, s.stream_id));
-            assert_eq!(t.object_ids.len(), 32 * 24);
-            assert!(t.object_ids.iter().all(|&id| table.get(id).is_some()));
-        }
-    }
-
-    #[test]
-    fn summary_json() {
-        let s = RunSummary {
-            frames_published: 3,
-            last_frame_id: Some(2),
-            stream_id: 77,
-            elapsed_s: 0.5,
-            stop: StopReason::EndOfSource,
-        };
-        assert_eq!(
-            s.to_json(),
-            r#"{"frames_published":3,"last_frame_id":2,"stream_id":77,"rate_hz":6.000,"stop_reason":"end_of_source"}"#
-        );
-        let none = RunSummary { frames_published: 0, last_frame_id: None, elapsed_s: 0.0, ..s };
-        assert!(none.to_json().contains(r#""last_frame_id":null"#));
-        assert!(none.to_json().contains(r#""rate_hz":0.000"#));
-    }
-
-    #[test]
-    fn stream_ids_differ_and_are_nonzero() {
-        let a = new_stream_id();
-        std::thread::sleep(Duration::from_millis(1));
-        assert_ne!(a, new_stream_id());
-        assert_ne!(a, 0);
-    }
-
-    #[test]
-    fn runs_a_finite_unpaced_source() {
-        let prefix = format!("vigil/test-sensors-driver-{}", std::process::id());
-        let cfg = DriverConfig {
-            fps: 0.0,
-            frames: 5,
-            width_px: 32,
-            height_px: 24,
-            prefix,
-            ..DriverConfig::default()
-        };
-        let s = run(cfg).unwrap();
-        assert_eq!((s.frames_published, s.last_frame_id, s.stop), (5, Some(4), StopReason::EndOfSource));
-    }
-
-    #[test]
-    fn gives_up_waiting_for_a_subscriber() {
-        let prefix = format!("vigil/test-sensors-driver-wait-{}", std::process::id());
-        let cfg = DriverConfig {
-            frames: 1,
-            width_px: 32,
-            height_px: 24,
-            prefix,
-            wait_for_subscriber: Duration::from_millis(50),
-            ..DriverConfig::default()
-        };
-        assert!(matches!(run(cfg), Err(DriverError::NoSubscriber { .. })));
-    }
-
-    #[test]
-    fn rejects_bad_settings() {
-        assert!(matches!(
-            run(DriverConfig { fps: -1.0, ..DriverConfig::default() }),
-            Err(DriverError::InvalidConfig(_))
-        ));
-        assert!(matches!(
-            run(DriverConfig { prefix: "a b".into(), ..DriverConfig::default() }),
-            Err(DriverError::Names(_))
-        ));
-        assert!(matches!(
-            run(DriverConfig { width_px: 0, ..DriverConfig::default() }),
-            Err(DriverError::Source(SourceError::InvalidConfig(_)))
-        ));
-    }
-}
+mod tests;
