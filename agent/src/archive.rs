@@ -39,8 +39,8 @@ use tracing::{info, warn};
 
 use crate::codec::{CodecError, decode_jpeg, decode_png16, encode_jpeg, encode_png16};
 use crate::fusion::KeyframeGeometry;
-use crate::geometry::Pose;
 use crate::ingest::Intrinsics;
+use ipc_types::geometry::WorldFromCamera;
 
 /// Archive format version written into manifests.
 pub const ARCHIVE_VERSION: u32 = 1;
@@ -198,8 +198,8 @@ impl KeyframeRecord {
     }
 
     /// `world_from_camera`.
-    pub fn pose(&self) -> Pose {
-        Pose { translation_m: self.translation_m, quat_xyzw: self.quat_xyzw }
+    pub fn pose(&self) -> WorldFromCamera {
+        WorldFromCamera::from_parts(self.translation_m, self.quat_xyzw)
     }
 }
 
@@ -647,8 +647,8 @@ impl Worker {
             width_px: g.width_px,
             height_px: g.height_px,
             intrinsics: [g.intrinsics.fx_px, g.intrinsics.fy_px, g.intrinsics.cx_px, g.intrinsics.cy_px],
-            translation_m: g.world_from_camera.translation_m,
-            quat_xyzw: g.world_from_camera.quat_xyzw,
+            translation_m: g.world_from_camera.translation_m(),
+            quat_xyzw: g.world_from_camera.quat_xyzw(),
             depth_m_per_unit: g.depth_m_per_unit,
             bytes,
         };
@@ -834,10 +834,7 @@ mod tests {
             width_px: w,
             height_px: h,
             intrinsics: Intrinsics { fx_px: 30.0, fy_px: 30.0, cx_px: 15.5, cy_px: 11.5 },
-            world_from_camera: Pose {
-                translation_m: [index as f64, 0.0, 1.0],
-                quat_xyzw: [0.0, 0.0, 0.0, 1.0],
-            },
+            world_from_camera: WorldFromCamera::from_parts([index as f64, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0]),
             depth_m_per_unit: 0.001,
             depth: (0..w * h).map(|i| 1000 + i as u16).collect(),
             color: (0..w * h * 3).map(|i| (i % 251) as u8).collect(),

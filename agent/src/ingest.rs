@@ -11,7 +11,7 @@ use std::ops::Range;
 use ipc_types::{COLOR_FORMAT_RGB8, DEPTH_FORMAT_U16, FrameHeader, LAYOUT_VERSION};
 use serde::Deserialize;
 
-use crate::geometry::{Pose, quat_norm, quat_normalized};
+use ipc_types::geometry::WorldFromCamera;
 
 /// Frame validation limits.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -202,7 +202,7 @@ pub struct ValidFrame {
     /// Camera model.
     pub intrinsics: Intrinsics,
     /// `world_from_camera` with the quaternion renormalised.
-    pub world_from_camera: Pose,
+    pub world_from_camera: WorldFromCamera,
     /// Payload CRC-32 as stamped by the producer (0 = none).
     pub payload_crc32: u32,
 }
@@ -251,7 +251,7 @@ pub fn validate_header(
     {
         return Err(RejectReason::NonFinitePose);
     }
-    if (quat_norm(&q) - 1.0).abs() > cfg.quaternion_tolerance {
+    if (q.iter().map(|v| v * v).sum::<f64>().sqrt() - 1.0).abs() > cfg.quaternion_tolerance {
         return Err(RejectReason::NonUnitQuaternion);
     }
     let (w, hh) = (f64::from(h.width_px), f64::from(h.height_px));
@@ -273,7 +273,7 @@ pub fn validate_header(
         depth,
         depth_m_per_unit: h.depth_m_per_unit,
         intrinsics: Intrinsics { fx_px: h.fx_px, fy_px: h.fy_px, cx_px: h.cx_px, cy_px: h.cy_px },
-        world_from_camera: Pose { translation_m: t, quat_xyzw: quat_normalized(&q) },
+        world_from_camera: WorldFromCamera::from_parts_normalized(t, q),
         payload_crc32: h.payload_crc32,
     })
 }

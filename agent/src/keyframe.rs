@@ -16,7 +16,7 @@ use std::collections::HashMap;
 use kiddo::SquaredEuclidean;
 use serde::Deserialize;
 
-use crate::geometry::{Pose, rotation_angle_between};
+use ipc_types::geometry::{UnitQuaternion, WorldFromCamera};
 
 /// Keyframe selection (paper §3.1: 5 cm and 0.05 rad).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -65,7 +65,7 @@ pub enum Decision {
 
 struct Site {
     /// Orientations kept at this exact position.
-    quats: Vec<[f64; 4]>,
+    quats: Vec<UnitQuaternion<f64>>,
 }
 
 /// Incremental keyframe selector for one run.
@@ -110,21 +110,22 @@ impl KeyframeSelector {
         self.cfg.max_per_run
     }
 
-    fn is_redundant(&self, pose: &Pose) -> bool {
+    fn is_redundant(&self, pose: &WorldFromCamera) -> bool {
         let r = self.cfg.min_translation_m;
         let r2 = r * r;
         // kiddo's `within` is inclusive on the squared radius; the rule is "within 5 cm", also
         // inclusive, so the two agree.
-        self.tree.within_unsorted::<SquaredEuclidean>(&pose.translation_m, r2).iter().any(|nn| {
+        let rotation = pose.0.rotation;
+        self.tree.within_unsorted::<SquaredEuclidean>(&pose.translation_m(), r2).iter().any(|nn| {
             self.sites[nn.item as usize]
                 .quats
                 .iter()
-                .any(|q| rotation_angle_between(q, &pose.quat_xyzw) <= self.cfg.min_rotation_rad)
+                .any(|q| q.angle_to(&rotation) <= self.cfg.min_rotation_rad)
         })
     }
 
     /// Offers one frame's pose; keeps it if it is not redundant.
-    pub fn offer(&mut self, pose: &Pose) -> Decision {
+    pub fn offer(&mut self, pose: &WorldFromCamera) -> Decision {
         self.offered += 1;
         if self.is_redundant(pose) {
             return Decision::Redundant;
@@ -133,14 +134,14 @@ impl KeyframeSelector {
             self.refused_at_bound += 1;
             return Decision::RefusedAtBound;
         }
-        let key = pose.translation_m.map(f64::to_bits);
+        let key = pose.translation_m().map(f64::to_bits);
         match self.site_of_position.get(&key) {
-            Some(&i) => self.sites[i].quats.push(pose.quat_xyzw),
+            Some(&i) => self.sites[i].quats.push(pose.0.rotation),
             None => {
                 let i = self.sites.len();
-                self.sites.push(Site { quats: vec![pose.quat_xyzw] });
+                self.sites.push(Site { quats: vec![pose.0.rotation] });
                 self.site_of_position.insert(key, i);
-                self.tree.add(&pose.translation_m, i as u64);
+                self.tree.add(&pose.translation_m(), i as u64);
             }
         }
         let index = self.kept;
@@ -152,19 +153,18 @@ impl KeyframeSelector {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::dist2;
     use proptest::prelude::*;
 
     fn yaw(t: f64) -> [f64; 4] {
         [0.0, 0.0, (t / 2.0).sin(), (t / 2.0).cos()]
     }
 
-    fn naive(poses: &[Pose], cfg: &KeyframeConfig) -> Vec<usize> {
+    fn naive(poses: &[WorldFromCamera], cfg: &KeyframeConfig) -> Vec<usize> {
         let mut kept: Vec<usize> = Vec::new();
         for (i, p) in poses.iter().enumerate() {
             let redundant = kept.iter().any(|&k| {
-                dist2(&poses[k].translation_m, &p.translation_m) <= cfg.min_translation_m.powi(2)
-                    && rotation_angle_between(&poses[k].quat_xyzw, &p.quat_xyzw) <= cfg.min_rotation_rad
+                poses[k].distance2_to(p) <= cfg.min_translation_m.powi(2)
+                    && poses[k].angle_to(p) <= cfg.min_rotation_rad
             });
             if !redundant {
                 kept.push(i);
@@ -178,7 +178,7 @@ mod tests {
         // More identical positions than a kiddo bucket (32) holds; 100 × 0.06 rad stays below 2π.
         let mut s = KeyframeSelector::new(KeyframeConfig::default());
         let n = (0..100).filter(|i| {
-            let p = Pose { translation_m: [1.0, 2.0, 1.2], quat_xyzw: yaw(*i as f64 * 0.06) };
+            let p = WorldFromCamera::from_parts([1.0, 2.0, 1.2], yaw(*i as f64 * 0.06));
             matches!(s.offer(&p), Decision::Keyframe(_))
         });
         assert_eq!(n.count(), 100);
@@ -189,7 +189,7 @@ mod tests {
         let cfg = KeyframeConfig { max_per_run: 3, ..KeyframeConfig::default() };
         let mut s = KeyframeSelector::new(cfg);
         for i in 0..5 {
-            s.offer(&Pose { translation_m: [i as f64, 0.0, 0.0], quat_xyzw: yaw(0.0) });
+            s.offer(&WorldFromCamera::from_parts([i as f64, 0.0, 0.0], yaw(0.0)));
         }
         assert_eq!(s.len(), 3);
         assert_eq!(s.refused_at_bound, 2);
@@ -203,7 +203,7 @@ mod tests {
             let (mut x, mut y, mut th) = (0.0, 0.0, 0.0);
             for (dx, dy, dth) in steps {
                 x += dx; y += dy; th += dth;
-                poses.push(Pose { translation_m: [x, y, 1.2], quat_xyzw: yaw(th) });
+                poses.push(WorldFromCamera::from_parts([x, y, 1.2], yaw(th)));
             }
             let mut s = KeyframeSelector::new(cfg.clone());
             let ours: Vec<usize> = poses.iter().enumerate()

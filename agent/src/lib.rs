@@ -17,7 +17,6 @@ pub mod codec;
 pub mod config;
 pub mod control;
 pub mod fusion;
-pub mod geometry;
 pub mod ingest;
 pub mod keyframe;
 pub mod logging;

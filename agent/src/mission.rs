@@ -24,6 +24,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use ipc_types::control::{decode, encode};
+use ipc_types::geometry::WorldFromCamera;
 use ipc_types::services::{self, FRAMES_SUBSCRIBER_BUFFER, Ipc, ServiceError};
 use ipc_types::{
     AgentStatus, ControlError, ControlRequest, ControlResponse, CounterEntry, DetectionHeader, FrameHeader,
@@ -173,7 +174,7 @@ struct State {
     /// Said while the active or last patrol's baseline is only partly archived.
     baseline_warning: Option<String>,
     /// The alignment last written to the run log (`world → odom`).
-    alignment_recorded: Option<crate::geometry::Pose>,
+    alignment_recorded: Option<WorldFromCamera>,
     /// When the active run started, and when it last received a frame (a silent sensor).
     run_started_at: Instant,
     last_frame_at: Option<Instant>,
@@ -440,8 +441,8 @@ impl State {
                     run_id,
                     stamp_ns: frame.stamp_ns,
                     keyframe_index: index,
-                    world_from_camera_translation_m: frame.world_from_camera.translation_m,
-                    world_from_camera_quat_xyzw: frame.world_from_camera.quat_xyzw,
+                    world_from_camera_translation_m: frame.world_from_camera.translation_m(),
+                    world_from_camera_quat_xyzw: frame.world_from_camera.quat_xyzw(),
                     ..KeyframeNotice::default()
                 })
             }
@@ -1335,8 +1336,8 @@ impl State {
                     stamp_ns: now_ns(),
                     parent_frame: "world",
                     child_frame: record::RUN_FRAME,
-                    translation_m: t.translation_m,
-                    quat_xyzw: t.quat_xyzw,
+                    translation_m: t.translation_m(),
+                    quat_xyzw: t.quat_xyzw(),
                 }));
             }
         }

@@ -19,7 +19,6 @@ use std::path::{Path, PathBuf};
 /// configs, so it sits above every stage and below only the mission that reads it.
 const AGENT_LAYERS: &[&str] = &[
     // Plain helpers every stage may use.
-    "geometry",
     "codec",
     "ratelog",
     "notify",

@@ -14,6 +14,7 @@ pub mod control;
 pub mod detection;
 pub mod events;
 pub mod frame;
+pub mod geometry;
 pub mod keyframe;
 pub mod names;
 pub mod queries;

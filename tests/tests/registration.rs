@@ -3,17 +3,17 @@
 //! brings its poses back onto the true ones; the vocabulary survives a save/load round trip.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use agent::geometry::Pose;
 use agent::ingest::Intrinsics;
 use agent::registration::math::{self, Rigid};
 use agent::registration::{
     AlignmentStatus, FrameImage, RegistrationConfig, RegistrationIndex, RunAligner, RunAlignerConfig,
     Vocabulary,
 };
+use ipc_types::geometry::WorldFromCamera;
 use sensors::world::{DEPTH_M_PER_UNIT, Environment, RunSpec, World, WorldConfig};
 
-fn pose(p: &sensors::Pose) -> Pose {
-    Pose { translation_m: p.translation_m, quat_xyzw: p.quat_xyzw }
+fn pose(p: &sensors::Pose) -> WorldFromCamera {
+    WorldFromCamera::from_parts(p.translation_m, p.quat_xyzw)
 }
 
 fn render(w: &World, i: u64) -> (Vec<u8>, Vec<u8>) {
@@ -34,10 +34,8 @@ fn frame<'a>(cfg: &WorldConfig, k: Intrinsics, img: &'a (Vec<u8>, Vec<u8>)) -> F
     }
 }
 
-fn error(a: &Pose, b: &Pose) -> (f64, f64) {
-    let (a, b) = (Rigid::from_pose(a), Rigid::from_pose(b));
-    let r = math::rotation_angle(&math::mul_mm(&math::transpose(&a.r), &b.r)).to_degrees();
-    (math::norm(math::sub(a.t, b.t)), r)
+fn error(a: &WorldFromCamera, b: &WorldFromCamera) -> (f64, f64) {
+    (a.distance2_to(b).sqrt(), a.angle_to(b).to_degrees())
 }
 
 #[test]
@@ -49,7 +47,7 @@ fn offset_run_is_relocalised_and_aligned_back() {
     let k = Intrinsics { fx_px: si.fx_px, fy_px: si.fy_px, cx_px: si.cx_px, cy_px: si.cy_px };
     let kf: Vec<u64> = (0..base.frames()).step_by(8).collect();
     let imgs: Vec<(Vec<u8>, Vec<u8>)> = kf.iter().map(|&i| render(&base, i)).collect();
-    let pairs: Vec<(FrameImage<'_>, Pose)> =
+    let pairs: Vec<(FrameImage<'_>, WorldFromCamera)> =
         kf.iter().zip(&imgs).map(|(&i, img)| (frame(&base_cfg, k, img), pose(&base.true_pose(i)))).collect();
     let cfg = RegistrationConfig::default();
     let index = RegistrationIndex::build(&pairs, &cfg).unwrap();

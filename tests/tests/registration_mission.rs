@@ -15,7 +15,7 @@ use std::time::Duration;
 use agent::archive::ArchivedRun;
 use agent::change::worker::EvidencePair;
 use agent::client::ControlClient;
-use agent::geometry::{Pose, rotation_angle_between};
+use ipc_types::geometry::WorldFromCamera;
 use ipc_types::{AgentStatus, ClusterStatus, ControlRequest, RunKind};
 use tests::{Proc, bin, command, free_port, start_agent, status_when, unique_prefix};
 
@@ -274,18 +274,15 @@ fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
         let a: Vec<f64> = v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
         [a[0], a[1], a[2]]
     };
-    let baseline_from_run = Pose {
-        translation_m: vec3(&saved["baseline_from_run_translation_m"]),
-        quat_xyzw: {
-            let a: Vec<f64> = saved["baseline_from_run_quat_xyzw"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap())
-                .collect();
-            [a[0], a[1], a[2], a[3]]
-        },
-    };
+    let baseline_from_run = WorldFromCamera::from_parts(vec3(&saved["baseline_from_run_translation_m"]), {
+        let a: Vec<f64> = saved["baseline_from_run_quat_xyzw"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        [a[0], a[1], a[2], a[3]]
+    });
     let patrol_run = ArchivedRun::open(&data_dir, "office", &patrol).unwrap();
     let baseline_run = ArchivedRun::open(&data_dir, "office", &baseline).unwrap();
     let evidence_dir = data_dir.join("sites/office").join(&patrol).join("evidence");
@@ -299,9 +296,8 @@ fn unregistered_patrol_is_aligned_and_gives_the_clusters_of_true_poses() {
         for p in listed {
             let cur = baseline_from_run.compose(&patrol_run.record(p.current_keyframe).unwrap().pose());
             let base = baseline_run.record(p.baseline_keyframe).unwrap().pose();
-            let d =
-                (0..3).map(|i| (cur.translation_m[i] - base.translation_m[i]).powi(2)).sum::<f64>().sqrt();
-            let a = rotation_angle_between(&cur.quat_xyzw, &base.quat_xyzw).to_degrees();
+            let d = cur.distance2_to(&base).sqrt();
+            let a = cur.angle_to(&base).to_degrees();
             assert!(
                 d <= 0.5 && a <= 20.0,
                 "{}: patrol keyframe {} paired with baseline keyframe {} {d:.2} m and {a:.1}° away",

@@ -1,9 +1,8 @@
 //! A pinhole camera with its pose, as the change filter uses it: world ↔ camera ↔ pixel.
 
 use crate::archive::KeyframeRecord;
-use crate::fusion::backproject::rotation_matrix;
-use crate::geometry::Pose;
 use crate::ingest::Intrinsics;
+use ipc_types::geometry::WorldFromCamera;
 
 /// Camera model and `world_from_camera` of one keyframe.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -22,11 +21,11 @@ pub struct Camera {
 
 impl Camera {
     /// From intrinsics, pose and image size.
-    pub fn new(intrinsics: Intrinsics, pose: &Pose, width_px: u32, height_px: u32) -> Self {
+    pub fn new(intrinsics: Intrinsics, pose: &WorldFromCamera, width_px: u32, height_px: u32) -> Self {
         Self {
             intrinsics,
-            rotation: rotation_matrix(&pose.quat_xyzw),
-            centre_m: pose.translation_m,
+            rotation: pose.rotation_rows(),
+            centre_m: pose.translation_m(),
             width_px,
             height_px,
         }
@@ -107,12 +106,12 @@ impl Camera {
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct RunFrame {
     /// `baseline_from_run`; `None` for a run registered to its baseline.
-    pub baseline_from_run: Option<Pose>,
+    pub baseline_from_run: Option<WorldFromCamera>,
 }
 
 impl RunFrame {
     /// The baseline-frame `world_from_camera` of one of the run's archived keyframes.
-    pub fn pose(&self, r: &KeyframeRecord) -> Pose {
+    pub fn pose(&self, r: &KeyframeRecord) -> WorldFromCamera {
         match &self.baseline_from_run {
             Some(t) => t.compose(&r.pose()),
             None => r.pose(),
@@ -160,10 +159,10 @@ mod tests {
         assert_eq!(RunFrame::default().camera(&record), Camera::of_record(&record));
         // baseline_from_run: 90° about z, then 2 m along y.
         let frame = RunFrame {
-            baseline_from_run: Some(Pose {
-                translation_m: [0.0, 2.0, 0.0],
-                quat_xyzw: [0.0, 0.0, h, (1.0 - h * h).sqrt()],
-            }),
+            baseline_from_run: Some(WorldFromCamera::from_parts(
+                [0.0, 2.0, 0.0],
+                [0.0, 0.0, h, (1.0 - h * h).sqrt()],
+            )),
         };
         let cam = frame.camera(&record);
         assert!(
@@ -180,7 +179,7 @@ mod tests {
         let k = Intrinsics { fx_px: 525.0, fy_px: 525.0, cx_px: 319.5, cy_px: 239.5 };
         // Rotated 30° about world z, moved.
         let h = (30f64.to_radians() / 2.0).sin();
-        let pose = Pose { translation_m: [1.0, 2.0, 0.9], quat_xyzw: [0.0, 0.0, h, (1.0 - h * h).sqrt()] };
+        let pose = WorldFromCamera::from_parts([1.0, 2.0, 0.9], [0.0, 0.0, h, (1.0 - h * h).sqrt()]);
         let cam = Camera::new(k, &pose, 640, 480);
         let p = cam.unproject(100.0, 300.0, 2.5);
         let (px, z) = cam.sees(&p, 0.1, 0.0).unwrap();

@@ -174,7 +174,7 @@ mod tests {
         // +x at yaw 0.
         let (s, c) = yaw.sin_cos();
         let r = [[s, 0.0, c], [-c, 0.0, s], [0.0, -1.0, 0.0]];
-        let pose = crate::geometry::Pose::from_rotation(t, &r);
+        let pose = ipc_types::geometry::WorldFromCamera::from_rotation_rows(t, &r);
         KeyframeRecord {
             index,
             stream_id: 1,
@@ -183,8 +183,8 @@ mod tests {
             width_px: 640,
             height_px: 480,
             intrinsics: [525.0, 525.0, 319.5, 239.5],
-            translation_m: pose.translation_m,
-            quat_xyzw: pose.quat_xyzw,
+            translation_m: pose.translation_m(),
+            quat_xyzw: pose.quat_xyzw(),
             depth_m_per_unit: 0.001,
             bytes: 0,
         }

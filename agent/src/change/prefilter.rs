@@ -200,13 +200,13 @@ pub fn prefilter(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Pose;
     use crate::ingest::Intrinsics;
+    use ipc_types::geometry::WorldFromCamera;
 
     fn camera() -> Camera {
         // Looking along world +z from the origin (identity rotation).
         let k = Intrinsics { fx_px: 100.0, fy_px: 100.0, cx_px: 49.5, cy_px: 39.5 };
-        Camera::new(k, &Pose { translation_m: [0.0; 3], quat_xyzw: [0.0, 0.0, 0.0, 1.0] }, 100, 80)
+        Camera::new(k, &WorldFromCamera::from_parts([0.0; 3], [0.0, 0.0, 0.0, 1.0]), 100, 80)
     }
 
     fn cube(centre: [f64; 3], size: f64) -> Vec<[f64; 3]> {

@@ -230,10 +230,10 @@ fn describe(pair: &super::Pair, src: &Sources<'_>, image: Option<&Path>) -> Evid
         baseline_keyframe: pair.baseline_keyframe,
         similarity: pair.similarity,
         box_px: pair.box_px,
-        current_translation_m: cur.map_or(nan3, |p| p.translation_m),
-        current_quat_xyzw: cur.map_or(nan4, |p| p.quat_xyzw),
-        baseline_translation_m: base.map_or(nan3, |p| p.translation_m),
-        baseline_quat_xyzw: base.map_or(nan4, |p| p.quat_xyzw),
+        current_translation_m: cur.map_or(nan3, |p| p.translation_m()),
+        current_quat_xyzw: cur.map_or(nan4, |p| p.quat_xyzw()),
+        baseline_translation_m: base.map_or(nan3, |p| p.translation_m()),
+        baseline_quat_xyzw: base.map_or(nan4, |p| p.quat_xyzw()),
         photometric: pair.photometric.score.is_finite().then_some(pair.photometric.score),
     }
 }

@@ -4,8 +4,8 @@
 //! Masks may be at a reduced resolution: each mask pixel is mapped to the frame pixel under
 //! its centre, so a half-resolution mask costs a quarter of the work.
 
-use crate::geometry::Pose;
 use crate::ingest::Intrinsics;
+use ipc_types::geometry::WorldFromCamera;
 
 /// What back-projection needs of a keyframe (its depth is owned: the frame's shared-memory
 /// sample is released long before the detections arrive).
@@ -20,7 +20,7 @@ pub struct KeyframeGeometry {
     /// Camera model.
     pub intrinsics: Intrinsics,
     /// `world_from_camera`.
-    pub world_from_camera: Pose,
+    pub world_from_camera: WorldFromCamera,
     /// Metres per depth unit.
     pub depth_m_per_unit: f64,
     /// Depth units, row-major (0 = none).
@@ -47,16 +47,6 @@ impl Default for BackprojectConfig {
     }
 }
 
-/// Rotation matrix of a unit quaternion `x, y, z, w`.
-pub fn rotation_matrix(q: &[f64; 4]) -> [[f64; 3]; 3] {
-    let [x, y, z, w] = *q;
-    [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
-        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
-        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
-    ]
-}
-
 /// World points (with their likelihood) of one mask of `mask_w × mask_h` bytes.
 /// Returns nothing when the mask is larger than the frame or its length is wrong.
 pub fn backproject(
@@ -74,8 +64,8 @@ pub fn backproject(
     }
     // Likelihood byte b means b / 255; "above the threshold" as bytes.
     let threshold = (cfg.likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8;
-    let r = rotation_matrix(&kf.world_from_camera.quat_xyzw);
-    let t = kf.world_from_camera.translation_m;
+    let r = kf.world_from_camera.rotation_rows();
+    let t = kf.world_from_camera.translation_m();
     let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.intrinsics;
     // Per mask column: the frame column under its centre and its normalised x (the same
     // division as per pixel, done once per column).
@@ -133,7 +123,7 @@ mod tests {
             height_px: 48,
             intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },
             // Camera at (1, 2, 1) looking along world +x: optical z → world x, x → -y, y → -z.
-            world_from_camera: Pose { translation_m: [1.0, 2.0, 1.0], quat_xyzw: [-0.5, 0.5, -0.5, 0.5] },
+            world_from_camera: WorldFromCamera::from_parts([1.0, 2.0, 1.0], [-0.5, 0.5, -0.5, 0.5]),
             depth_m_per_unit: 0.001,
             depth: vec![depth_mm; 64 * 48],
             color: Vec::new(),
@@ -150,8 +140,8 @@ mod tests {
     ) -> Vec<([f64; 3], f32)> {
         let (w, h, mw, mh) = (kf.width_px as usize, kf.height_px as usize, mw as usize, mh as usize);
         let threshold = (cfg.likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8;
-        let r = rotation_matrix(&kf.world_from_camera.quat_xyzw);
-        let t = kf.world_from_camera.translation_m;
+        let r = kf.world_from_camera.rotation_rows();
+        let t = kf.world_from_camera.translation_m();
         let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.intrinsics;
         let mut out = Vec::new();
         for mv in 0..mh {
@@ -189,7 +179,10 @@ mod tests {
             s >> 33
         };
         let mut k = kf(0);
-        k.world_from_camera.quat_xyzw = crate::geometry::quat_normalized(&[0.1, -0.3, 0.2, 0.9]);
+        k.world_from_camera = WorldFromCamera::from_parts_normalized(
+            k.world_from_camera.translation_m(),
+            [0.1, -0.3, 0.2, 0.9],
+        );
         k.depth = (0..64 * 48).map(|_| if next() % 7 == 0 { 0 } else { (next() % 6000) as u16 }).collect();
         let cfg = BackprojectConfig::default();
         for (mw, mh) in [(64u32, 48u32), (32, 24), (21, 13)] {

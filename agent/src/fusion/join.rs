@@ -212,8 +212,8 @@ impl Join {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Pose;
     use crate::ingest::Intrinsics;
+    use ipc_types::geometry::WorldFromCamera;
 
     fn geom() -> KeyframeGeometry {
         KeyframeGeometry {
@@ -221,7 +221,7 @@ mod tests {
             width_px: 64,
             height_px: 48,
             intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },
-            world_from_camera: Pose { translation_m: [0.0; 3], quat_xyzw: [0.0, 0.0, 0.0, 1.0] },
+            world_from_camera: WorldFromCamera::from_parts([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
             depth_m_per_unit: 0.001,
             depth: vec![1000; 64 * 48],
             color: Vec::new(),

@@ -345,8 +345,8 @@ impl FusionStage {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Pose;
     use crate::ingest::Intrinsics;
+    use ipc_types::geometry::WorldFromCamera;
 
     fn keyframe(index: u32) -> KeyframeGeometry {
         KeyframeGeometry {
@@ -354,7 +354,7 @@ mod tests {
             width_px: 160,
             height_px: 120,
             intrinsics: Intrinsics { fx_px: 131.25, fy_px: 131.25, cx_px: 79.5, cy_px: 59.5 },
-            world_from_camera: Pose { translation_m: [0.0, 0.0, 0.0], quat_xyzw: [0.0, 0.0, 0.0, 1.0] },
+            world_from_camera: WorldFromCamera::from_parts([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
             depth_m_per_unit: 0.001,
             depth: vec![1500; 160 * 120],
             color: Vec::new(),

@@ -10,7 +10,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use super::backproject::{KeyframeGeometry, rotation_matrix};
+use super::backproject::KeyframeGeometry;
 use super::voxel::ClusterSummary;
 
 /// One keyframe as the view search needs it.
@@ -71,8 +71,8 @@ impl StoredKeyframe {
             fy_px: g.intrinsics.fy_px,
             cx_px: g.intrinsics.cx_px,
             cy_px: g.intrinsics.cy_px,
-            rotation: rotation_matrix(&g.world_from_camera.quat_xyzw),
-            translation_m: g.world_from_camera.translation_m,
+            rotation: g.world_from_camera.rotation_rows(),
+            translation_m: g.world_from_camera.translation_m(),
             decimation: decimation.max(1),
             depth_m,
         }
@@ -237,8 +237,8 @@ impl KeyframeStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Pose;
     use crate::ingest::Intrinsics;
+    use ipc_types::geometry::WorldFromCamera;
 
     fn kf(index: u32, depth_mm: u16) -> KeyframeGeometry {
         KeyframeGeometry {
@@ -246,7 +246,7 @@ mod tests {
             width_px: 160,
             height_px: 120,
             intrinsics: Intrinsics { fx_px: 131.25, fy_px: 131.25, cx_px: 79.5, cy_px: 59.5 },
-            world_from_camera: Pose { translation_m: [0.0, 0.0, 0.0], quat_xyzw: [0.0, 0.0, 0.0, 1.0] },
+            world_from_camera: WorldFromCamera::from_parts([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
             depth_m_per_unit: 0.001,
             depth: vec![depth_mm; 160 * 120],
             color: Vec::new(),

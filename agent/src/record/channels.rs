@@ -313,8 +313,8 @@ impl ChannelEncoder {
             "depth_m_per_unit_bits": g.depth_m_per_unit.to_bits(),
             "intrinsics": {"fx_px": g.intrinsics.fx_px, "fy_px": g.intrinsics.fy_px,
                            "cx_px": g.intrinsics.cx_px, "cy_px": g.intrinsics.cy_px},
-            "world_from_camera": {"translation_m": g.world_from_camera.translation_m,
-                                  "quat_xyzw": g.world_from_camera.quat_xyzw},
+            "world_from_camera": {"translation_m": g.world_from_camera.translation_m(),
+                                  "quat_xyzw": g.world_from_camera.quat_xyzw()},
             "has_color": !g.color.is_empty(),
         });
         out.push(Encoded {
@@ -330,7 +330,7 @@ impl ChannelEncoder {
                 stamp_ns: k.stamp_ns,
                 parent_frame: k.parent_frame,
                 child_frame: "camera",
-                translation_m: g.world_from_camera.translation_m,
+                translation_m: g.world_from_camera.translation_m(),
                 quat_xyzw: k.received_quat_xyzw,
             },
             seq,

@@ -7,8 +7,8 @@ use ipc_types::{ChangeState, ClusterStatus, DetectionHeader, RunKind, RunStatus}
 
 use super::*;
 use crate::fusion::KeyframeGeometry;
-use crate::geometry::Pose;
 use crate::ingest::Intrinsics;
+use ipc_types::geometry::WorldFromCamera;
 
 fn tmp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("vigil-record-{tag}-{}", std::process::id()));
@@ -58,10 +58,10 @@ fn keyframe(frame_id: u64) -> RecordItem {
             width_px: w,
             height_px: h,
             intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },
-            world_from_camera: Pose {
-                translation_m: [0.1 * frame_id as f64, 0.0, 1.0],
-                quat_xyzw: [0.0, 0.0, 0.0, 1.0],
-            },
+            world_from_camera: WorldFromCamera::from_parts(
+                [0.1 * frame_id as f64, 0.0, 1.0],
+                [0.0, 0.0, 0.0, 1.0],
+            ),
             depth_m_per_unit: 0.001,
             depth,
             color,

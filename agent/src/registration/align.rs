@@ -13,7 +13,7 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::Pose;
+use ipc_types::geometry::WorldFromCamera;
 
 use super::math::{self, Rigid, V3};
 
@@ -58,7 +58,7 @@ impl Default for RunAlignerConfig {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Alignment {
     /// The transform taking run-frame poses into the baseline's frame.
-    pub baseline_from_run: Pose,
+    pub baseline_from_run: WorldFromCamera,
     /// Pairs that agreed with it.
     pub inliers: usize,
     /// Pairs considered.
@@ -71,7 +71,7 @@ pub struct Alignment {
 
 impl Alignment {
     /// `baseline_from_run · run_pose`: a run pose in the baseline's frame.
-    pub fn apply(&self, run_pose: &Pose) -> Pose {
+    pub fn apply(&self, run_pose: &WorldFromCamera) -> WorldFromCamera {
         Rigid::from_pose(&self.baseline_from_run).compose(&Rigid::from_pose(run_pose)).to_pose()
     }
 }
@@ -139,7 +139,7 @@ impl RunAligner {
 
     /// Adds one keyframe: its pose in the run's frame and its relocalised pose in the
     /// baseline's. Non-finite poses are ignored (returns false).
-    pub fn add(&mut self, run_pose: &Pose, baseline_pose: &Pose) -> bool {
+    pub fn add(&mut self, run_pose: &WorldFromCamera, baseline_pose: &WorldFromCamera) -> bool {
         let r = Rigid::from_pose(run_pose);
         let b = Rigid::from_pose(baseline_pose);
         if !r.is_finite() || !b.is_finite() {
@@ -314,7 +314,7 @@ mod tests {
         assert_eq!(al.len(), 100);
         assert_eq!(al.dropped, 50);
         assert!(matches!(al.status(), AlignmentStatus::Stale { .. }), "{:?}", al.status());
-        let nan = Pose { translation_m: [f64::NAN, 0.0, 0.0], quat_xyzw: [0.0, 0.0, 0.0, 1.0] };
+        let nan = WorldFromCamera::from_parts([f64::NAN, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]);
         assert!(!al.add(&nan, &nan));
     }
 }

@@ -10,8 +10,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::Pose;
 use crate::ingest::Intrinsics;
+use ipc_types::geometry::WorldFromCamera;
 
 use super::RegistrationConfig;
 use super::features::{self, Descriptor, FeatureError, Features, Keypoint, Match};
@@ -60,7 +60,7 @@ pub struct FrameImage<'a> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Estimate {
     /// The query camera's pose in the baseline's frame.
-    pub world_from_camera: Pose,
+    pub world_from_camera: WorldFromCamera,
     /// PnP inliers after refinement.
     pub inliers: usize,
     /// Correspondences given to PnP.
@@ -83,7 +83,7 @@ pub struct Estimate {
     pub disagreement_3d: Option<(f64, f64)>,
     /// The pose fitted to the inliers' query depth points alone (3D-3D, Horn); `None`
     /// without query depth.
-    pub fit_3d: Option<Pose>,
+    pub fit_3d: Option<WorldFromCamera>,
     /// Whether the pose came from the guided second pass.
     pub guided: bool,
 }
@@ -198,7 +198,7 @@ pub struct Failure {
     pub reason: FailureReason,
     /// The pose the sanity checks rejected, when one was computed (diagnostics: lets an
     /// evaluation tell a wrong pose caught from a right one refused).
-    pub candidate: Option<Pose>,
+    pub candidate: Option<WorldFromCamera>,
 }
 
 /// Errors building an index.
@@ -340,7 +340,7 @@ fn depth_ok<'a>(img: &FrameImage<'a>) -> Option<&'a [u8]> {
 pub struct PreparedKeyframe {
     features: Features,
     points: Vec<[f32; 3]>,
-    pose: Pose,
+    pose: WorldFromCamera,
 }
 
 impl PreparedKeyframe {
@@ -358,13 +358,16 @@ impl PreparedKeyframe {
 impl RegistrationIndex {
     /// Builds the index from the baseline's keyframes `(image, world_from_camera)`, training
     /// a new vocabulary on them.
-    pub fn build(keyframes: &[(FrameImage<'_>, Pose)], cfg: &RegistrationConfig) -> Result<Self, IndexError> {
+    pub fn build(
+        keyframes: &[(FrameImage<'_>, WorldFromCamera)],
+        cfg: &RegistrationConfig,
+    ) -> Result<Self, IndexError> {
         Self::from_prepared(Self::prepare(keyframes, cfg)?, None, cfg)
     }
 
     /// Builds the index with a vocabulary saved earlier (e.g. loaded beside the baseline).
     pub fn build_with_vocabulary(
-        keyframes: &[(FrameImage<'_>, Pose)],
+        keyframes: &[(FrameImage<'_>, WorldFromCamera)],
         vocabulary: Vocabulary,
         cfg: &RegistrationConfig,
     ) -> Result<Self, IndexError> {
@@ -401,7 +404,7 @@ impl RegistrationIndex {
     }
 
     fn prepare(
-        keyframes: &[(FrameImage<'_>, Pose)],
+        keyframes: &[(FrameImage<'_>, WorldFromCamera)],
         cfg: &RegistrationConfig,
     ) -> Result<Vec<PreparedKeyframe>, IndexError> {
         if keyframes.is_empty() {
@@ -422,7 +425,7 @@ impl RegistrationIndex {
     pub fn prepare_keyframe(
         index: usize,
         img: &FrameImage<'_>,
-        pose: &Pose,
+        pose: &WorldFromCamera,
         cfg: &RegistrationConfig,
     ) -> Result<PreparedKeyframe, IndexError> {
         let depth = depth_ok(img).ok_or(IndexError::NoDepth(index))?;
@@ -431,9 +434,7 @@ impl RegistrationIndex {
         if !finite || k.fx_px <= 0.0 || k.fy_px <= 0.0 || img.depth_m_per_unit <= 0.0 {
             return Err(IndexError::BadCamera(index));
         }
-        let pose_ok = pose.translation_m.iter().chain(&pose.quat_xyzw).all(|v| v.is_finite())
-            && (crate::geometry::quat_norm(&pose.quat_xyzw) - 1.0).abs() < 1e-3;
-        if !pose_ok {
+        if !pose.is_unit() {
             return Err(IndexError::BadPose(index));
         }
         let f = image_features(img, cfg).map_err(|source| IndexError::Image { index, source })?;
@@ -1012,7 +1013,7 @@ mod tests {
     }
 
     /// RGB + depth of the wall seen from `pose` (2×2 supersampled colour, z-depth in mm).
-    fn view(pose: &Pose, seed: u64) -> (Vec<u8>, Vec<u8>) {
+    fn view(pose: &WorldFromCamera, seed: u64) -> (Vec<u8>, Vec<u8>) {
         let wfc = Rigid::from_pose(pose);
         let k = k();
         let mut rgb = Vec::with_capacity((W * H * 3) as usize);
@@ -1044,7 +1045,7 @@ mod tests {
         (rgb, depth)
     }
 
-    fn pose_at(x: f64, y: f64, yaw: f64) -> Pose {
+    fn pose_at(x: f64, y: f64, yaw: f64) -> WorldFromCamera {
         Rigid { r: math::exp_so3([0.0, yaw, 0.0]), t: [x, y, 0.0] }.to_pose()
     }
 
@@ -1072,15 +1073,16 @@ mod tests {
     type Rgbd = (Vec<u8>, Vec<u8>);
 
     /// Six keyframes of the wall along x, 12 cm apart: images and poses.
-    fn wall_keyframes() -> (Vec<Rgbd>, Vec<Pose>) {
-        let poses: Vec<Pose> = (0..6).map(|i| pose_at(-0.3 + 0.12 * f64::from(i), 0.0, 0.0)).collect();
+    fn wall_keyframes() -> (Vec<Rgbd>, Vec<WorldFromCamera>) {
+        let poses: Vec<WorldFromCamera> =
+            (0..6).map(|i| pose_at(-0.3 + 0.12 * f64::from(i), 0.0, 0.0)).collect();
         (poses.iter().map(|p| view(p, 5)).collect(), poses)
     }
 
     #[test]
     fn relocalises_a_known_view_of_a_textured_wall() {
         let (imgs, poses) = wall_keyframes();
-        let kfs: Vec<(FrameImage<'_>, Pose)> =
+        let kfs: Vec<(FrameImage<'_>, WorldFromCamera)> =
             imgs.iter().zip(&poses).map(|(i, p)| (frame(i, true), *p)).collect();
         for mode in [Mode::Shortlist, Mode::Naive] {
             let index = RegistrationIndex::build(&kfs, &small_cfg(mode)).unwrap();
@@ -1109,7 +1111,7 @@ mod tests {
     #[test]
     fn an_uncertain_pose_is_rejected_with_its_candidate() {
         let (imgs, poses) = wall_keyframes();
-        let kfs: Vec<(FrameImage<'_>, Pose)> =
+        let kfs: Vec<(FrameImage<'_>, WorldFromCamera)> =
             imgs.iter().zip(&poses).map(|(i, p)| (frame(i, true), *p)).collect();
         let truth = pose_at(0.05, 0.04, 0.05);
         let q = view(&truth, 5);
@@ -1138,7 +1140,7 @@ mod tests {
             RegistrationIndex::build(&[(frame(&img, false), p)], &cfg),
             Err(IndexError::NoDepth(0))
         ));
-        let bad_pose = Pose { translation_m: [0.0; 3], quat_xyzw: [0.0, 0.0, 0.0, 2.0] };
+        let bad_pose = WorldFromCamera::from_parts([0.0; 3], [0.0, 0.0, 0.0, 2.0]);
         assert!(matches!(
             RegistrationIndex::build(&[(frame(&img, true), bad_pose)], &cfg),
             Err(IndexError::BadPose(0))

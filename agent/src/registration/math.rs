@@ -2,7 +2,7 @@
 //! conversion, the exponential map, a symmetric solver for the 6×6 normal equations and the
 //! closed-form absolute orientation (Horn) used by the 3D-3D check and the run aligner.
 
-use crate::geometry::Pose;
+use ipc_types::geometry::WorldFromCamera;
 
 /// A 3-vector.
 pub type V3 = [f64; 3];
@@ -84,7 +84,7 @@ pub fn quat_to_mat(q: &[f64; 4]) -> M3 {
 
 /// Unit quaternion `x, y, z, w` (w ≥ 0) of a rotation matrix.
 pub fn mat_to_quat(m: &M3) -> [f64; 4] {
-    crate::geometry::quat_from_rotation(m)
+    WorldFromCamera::from_rotation_rows([0.0; 3], m).quat_xyzw()
 }
 
 /// Rotation by the axis-angle vector `w` (Rodrigues).
@@ -121,13 +121,13 @@ impl Rigid {
     pub const IDENTITY: Rigid = Rigid { r: I3, t: [0.0; 3] };
 
     /// From a pose (`world_from_camera`).
-    pub fn from_pose(p: &Pose) -> Self {
-        Self { r: quat_to_mat(&p.quat_xyzw), t: p.translation_m }
+    pub fn from_pose(p: &WorldFromCamera) -> Self {
+        Self { r: quat_to_mat(&p.quat_xyzw()), t: p.translation_m() }
     }
 
     /// As a pose.
-    pub fn to_pose(&self) -> Pose {
-        Pose { translation_m: self.t, quat_xyzw: mat_to_quat(&self.r) }
+    pub fn to_pose(&self) -> WorldFromCamera {
+        WorldFromCamera::from_parts(self.t, mat_to_quat(&self.r))
     }
 
     /// Applies the transform to a point.

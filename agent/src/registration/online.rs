@@ -37,7 +37,7 @@ use super::vocab::Vocabulary;
 use super::{Estimate, Failure, RegistrationConfig};
 use crate::archive::{ArchivedRun, vocabulary_path};
 use crate::fusion::{Joined, KeyframeGeometry};
-use crate::geometry::Pose;
+use ipc_types::geometry::WorldFromCamera;
 
 /// Settings of online registration.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -181,7 +181,7 @@ pub fn load_index(
 
 /// A keyframe of the run for the worker.
 struct Job {
-    run_pose: Pose,
+    run_pose: WorldFromCamera,
     geometry: Arc<KeyframeGeometry>,
 }
 
@@ -189,7 +189,7 @@ struct Job {
 enum Event {
     Ready { keyframes: usize, vocabulary_loaded: bool, build_s: f64 },
     LoadFailed(String),
-    Result { run_pose: Pose, result: Box<Result<Estimate, Failure>>, ms: f64 },
+    Result { run_pose: WorldFromCamera, result: Box<Result<Estimate, Failure>>, ms: f64 },
 }
 
 /// A joined keyframe waiting for the alignment.
@@ -293,7 +293,7 @@ impl OnlineRegistration {
 
     /// Offers one keyframe of the run (its header pose in the run's frame) for
     /// relocalisation; never waits (full queue: skipped and counted).
-    pub fn offer(&mut self, run_pose: Pose, geometry: &KeyframeGeometry) {
+    pub fn offer(&mut self, run_pose: WorldFromCamera, geometry: &KeyframeGeometry) {
         self.offers += 1;
         if self.phase == Phase::LoadFailed
             || !(self.offers - 1).is_multiple_of(u64::from(self.cfg.relocalise_every.max(1)))
@@ -319,7 +319,7 @@ impl OnlineRegistration {
     }
 
     /// Applies the alignment to a run pose (`None` before it is found).
-    pub fn apply(&mut self, run_pose: &Pose) -> Option<Pose> {
+    pub fn apply(&mut self, run_pose: &WorldFromCamera) -> Option<WorldFromCamera> {
         let t = self.transform?;
         self.transformed += 1;
         Some(t.compose(&Rigid::from_pose(run_pose)).to_pose())
@@ -462,8 +462,8 @@ impl OnlineRegistration {
         let a = self.alignment.as_ref();
         ipc_types::RegistrationStatus {
             state: self.phase.name().to_owned(),
-            baseline_from_run_translation_m: a.map(|a| a.baseline_from_run.translation_m),
-            baseline_from_run_quat_xyzw: a.map(|a| a.baseline_from_run.quat_xyzw),
+            baseline_from_run_translation_m: a.map(|a| a.baseline_from_run.translation_m()),
+            baseline_from_run_quat_xyzw: a.map(|a| a.baseline_from_run.quat_xyzw()),
             inliers: a.map_or(0, |a| a.inliers as u64),
             pairs: self.aligner.len() as u64,
             rms_m: a.map_or(f64::NAN, |a| a.rms_m),

@@ -34,7 +34,6 @@ mod reference;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use agent::geometry::Pose;
 use agent::ingest::Intrinsics;
 use agent::keyframe::{Decision, KeyframeSelector};
 use agent::registration::math::{self, Rigid};
@@ -43,6 +42,7 @@ use agent::registration::{
 };
 use anyhow::{Context, Result};
 use clap::Args;
+use ipc_types::geometry::WorldFromCamera;
 use sensors::world::{DEPTH_M_PER_UNIT, Environment, RunSpec, World, WorldConfig};
 use serde_json::{Value, json};
 
@@ -127,8 +127,8 @@ pub struct RegistrationArgs {
     pub verbose: bool,
 }
 
-fn to_agent_pose(p: &sensors::Pose) -> Pose {
-    Pose { translation_m: p.translation_m, quat_xyzw: p.quat_xyzw }
+fn to_agent_pose(p: &sensors::Pose) -> WorldFromCamera {
+    WorldFromCamera::from_parts(p.translation_m, p.quat_xyzw)
 }
 
 fn to_agent_intrinsics(k: &sensors::Intrinsics) -> Intrinsics {
@@ -175,7 +175,7 @@ fn unlocalisable(r: &Rendered, cfg: &RegistrationConfig, c: &WorldConfig) -> Opt
 }
 
 /// Frames kept as keyframes by the agent's rule, judged on `pose(i)`.
-fn keyframes(world: &World, pose: impl Fn(u64) -> Pose) -> Vec<u64> {
+fn keyframes(world: &World, pose: impl Fn(u64) -> WorldFromCamera) -> Vec<u64> {
     let mut sel = KeyframeSelector::new(agent::keyframe::KeyframeConfig::default());
     (0..world.frames()).filter(|&i| matches!(sel.offer(&pose(i)), Decision::Keyframe(_))).collect()
 }
@@ -228,13 +228,13 @@ impl Offset {
     }
 
     /// The header pose of frame `i` with true pose `truth`.
-    fn header(&self, i: u64, truth: &Pose) -> Pose {
+    fn header(&self, i: u64, truth: &WorldFromCamera) -> WorldFromCamera {
         self.run_from_baseline(i).compose(&Rigid::from_pose(truth)).to_pose()
     }
 }
 
 /// Translation (m) and rotation (deg) error of `est` against `truth`.
-fn pose_error(est: &Pose, truth: &Pose) -> (f64, f64) {
+fn pose_error(est: &WorldFromCamera, truth: &WorldFromCamera) -> (f64, f64) {
     let a = Rigid::from_pose(est);
     let b = Rigid::from_pose(truth);
     let d = math::norm(math::sub(a.t, b.t));
@@ -253,7 +253,7 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
 /// Outcome of one query in one mode.
 #[derive(Debug, Clone)]
 struct Outcome {
-    est: Option<Pose>,
+    est: Option<WorldFromCamera>,
     reason: Option<&'static str>,
     err: Option<(f64, f64)>,
     /// Why the query cannot be localised from the image, if so (occluded, textureless).
@@ -366,7 +366,8 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
         let k = to_agent_intrinsics(&base.intrinsics());
         let kf_frames = keyframes(&base, |i| to_agent_pose(&base.true_pose(i)));
         let kf_imgs: Vec<Rendered> = kf_frames.iter().map(|&i| render(&base, i)).collect::<Result<_>>()?;
-        let kf_poses: Vec<Pose> = kf_frames.iter().map(|&i| to_agent_pose(&base.true_pose(i))).collect();
+        let kf_poses: Vec<WorldFromCamera> =
+            kf_frames.iter().map(|&i| to_agent_pose(&base.true_pose(i))).collect();
         fn frame_of<'a>(r: &'a Rendered, c: &WorldConfig, k: Intrinsics) -> FrameImage<'a> {
             FrameImage {
                 width_px: c.width_px,
@@ -378,7 +379,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
             }
         }
         let frame = |r| frame_of(r, &base_cfg, k);
-        let pairs: Vec<(FrameImage<'_>, Pose)> =
+        let pairs: Vec<(FrameImage<'_>, WorldFromCamera)> =
             kf_imgs.iter().zip(&kf_poses).map(|(r, p)| (frame(r), *p)).collect();
         let t_build = Instant::now();
         let index = RegistrationIndex::build(&pairs, &cfg).context("building the registration index")?;

@@ -13,7 +13,6 @@ use agent::change::matching::BaselineIndex;
 use agent::change::{Assessment, ChangeConfig, ClusterCase, Sources, assess};
 use agent::fusion::FusionConfig;
 use agent::fusion::{ClusterSummary, FusionStage, KeyframeGeometry};
-use agent::geometry::Pose;
 use agent::ingest::Intrinsics;
 use agent::keyframe::KeyframeConfig;
 use agent::keyframe::{Decision, KeyframeSelector};
@@ -22,6 +21,7 @@ use agent::registration::online::load_index;
 use agent::registration::{AlignmentStatus, FrameImage, RegistrationConfig, RegistrationIndex, RunAligner};
 use agent::report::truth::TruthObject;
 use anyhow::{Context, Result, anyhow};
+use ipc_types::geometry::WorldFromCamera;
 use ipc_types::{DetectionHeader, QuerySet, RunKind};
 use sensors::classes::ObjectTable;
 use sensors::detector::{DetectorConfig, IdImage, MaskGenerator, QueryProfile};
@@ -108,15 +108,15 @@ fn unregistered_from_baseline() -> Rigid {
 /// A keyframe of an unregistered run waiting for the alignment.
 struct Held {
     frame: u64,
-    header_pose: Pose,
-    true_pose: Pose,
+    header_pose: WorldFromCamera,
+    true_pose: WorldFromCamera,
     geometry: KeyframeGeometry,
     masks: Option<(sensors::detector::MaskSize, Vec<u8>)>,
     stamp_ns: u64,
 }
 
-fn to_agent_pose(p: &sensors::Pose) -> Pose {
-    Pose { translation_m: p.translation_m, quat_xyzw: p.quat_xyzw }
+fn to_agent_pose(p: &sensors::Pose) -> WorldFromCamera {
+    WorldFromCamera::from_parts(p.translation_m, p.quat_xyzw)
 }
 
 fn to_agent_intrinsics(k: &sensors::Intrinsics) -> Intrinsics {
@@ -299,8 +299,9 @@ fn run_once(
             // Never aligned: the agent fuses nothing of the run (its held keyframes age out).
             let Some(a) = &alignment else { break };
             let pose = a.apply(&k.header_pose);
-            let err =
-                (0..3).map(|j| (pose.translation_m[j] - k.true_pose.translation_m[j]).powi(2)).sum::<f64>();
+            let err = (0..3)
+                .map(|j| (pose.translation_m()[j] - k.true_pose.translation_m()[j]).powi(2))
+                .sum::<f64>();
             worst = Some(worst.map_or(err.sqrt(), |w: f64| w.max(err.sqrt())));
             k.geometry.world_from_camera = pose;
             fuse(&mut fusion, k.frame, k.geometry, k.masks, k.stamp_ns, &mut counts.fusion_s)?;

@@ -9,8 +9,8 @@
 use std::time::Instant;
 
 use agent::fusion::{BackprojectConfig, KeyframeGeometry, backproject};
-use agent::geometry::Pose;
 use anyhow::Result;
+use ipc_types::geometry::WorldFromCamera;
 
 use super::masks::Detector;
 use super::reference::RawWriters;
@@ -55,7 +55,7 @@ impl<'a> Feed<'a> {
     }
 
     /// Renders keyframe `k` at `pose` and detects in it.
-    pub fn simulate(&mut self, k: usize, pose: &Pose) -> Frame {
+    pub fn simulate(&mut self, k: usize, pose: &WorldFromCamera) -> Frame {
         let t = Instant::now();
         self.scene.render(pose, hash3(self.seed, k as u64, 0xF4), &mut self.render);
         let mut masks = Vec::new();

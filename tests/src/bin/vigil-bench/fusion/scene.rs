@@ -10,9 +10,8 @@
 //! (σ = 1.2 mm + 1.9 mm·(z − 0.4 m)², Nguyen et al. 2012), 1 % dropouts and no return beyond
 //! 8 m.
 
-use agent::fusion::backproject::rotation_matrix;
-use agent::geometry::Pose;
 use agent::ingest::Intrinsics;
+use ipc_types::geometry::WorldFromCamera;
 
 /// Image width, pixels.
 pub const WIDTH_PX: u32 = 640;
@@ -181,7 +180,7 @@ impl Scene {
     /// Camera poses down the aisle, one every `spacing_m` along x (the agent's keyframe
     /// selection keeps frames ≥ 5 cm or 0.05 rad apart): a lateral sway of ±0.3 m, head height
     /// 1.35 m ± 5 cm, yaw ±0.55 rad (looking at either wall), pitched down 0.3 ± 0.08 rad.
-    pub fn camera_path(&self, spacing_m: f64) -> Vec<Pose> {
+    pub fn camera_path(&self, spacing_m: f64) -> Vec<WorldFromCamera> {
         let tau = std::f64::consts::TAU;
         let (x0, x1) = (0.8, self.length_m - 0.8);
         let n = ((x1 - x0) / spacing_m).floor() as usize + 1;
@@ -198,10 +197,10 @@ impl Scene {
     }
 
     /// Renders depth (with noise seeded by `frame_seed`) and the object seen per pixel.
-    pub fn render(&self, pose: &Pose, frame_seed: u64, out: &mut Render) {
+    pub fn render(&self, pose: &WorldFromCamera, frame_seed: u64, out: &mut Render) {
         let (w, h) = (WIDTH_PX as usize, HEIGHT_PX as usize);
-        let r = rotation_matrix(&pose.quat_xyzw);
-        let o = pose.translation_m;
+        let r = pose.rotation_rows();
+        let o = pose.translation_m();
         let Intrinsics { fx_px, fy_px, cx_px, cy_px } = INTRINSICS;
         let dir = |u: usize, v: usize| {
             let (x, y) = ((u as f64 - cx_px) / fx_px, (v as f64 - cy_px) / fy_px);
@@ -313,34 +312,14 @@ impl Scene {
 
 /// `world_from_camera` of a camera at `p_world` with heading `yaw` (about z, 0 = along +x) and
 /// `pitch` (positive = looking down).
-pub fn camera_pose(p_world: [f64; 3], yaw: f64, pitch: f64) -> Pose {
+pub fn camera_pose(p_world: [f64; 3], yaw: f64, pitch: f64) -> WorldFromCamera {
     let f = [yaw.cos() * pitch.cos(), yaw.sin() * pitch.cos(), -pitch.sin()];
     let r = [yaw.sin(), -yaw.cos(), 0.0];
     // down = forward × right
     let d = [f[1] * r[2] - f[2] * r[1], f[2] * r[0] - f[0] * r[2], f[0] * r[1] - f[1] * r[0]];
     // Columns: camera x (right), y (down), z (forward) in world coordinates.
     let m = [[r[0], d[0], f[0]], [r[1], d[1], f[1]], [r[2], d[2], f[2]]];
-    Pose { translation_m: p_world, quat_xyzw: quat_from_matrix(&m) }
-}
-
-/// Unit quaternion `x, y, z, w` of a rotation matrix (Shepperd's method).
-fn quat_from_matrix(m: &[[f64; 3]; 3]) -> [f64; 4] {
-    let tr = m[0][0] + m[1][1] + m[2][2];
-    let q = if tr > 0.0 {
-        let s = (tr + 1.0).sqrt() * 2.0;
-        [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, s / 4.0]
-    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
-        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-        [s / 4.0, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s, (m[2][1] - m[1][2]) / s]
-    } else if m[1][1] > m[2][2] {
-        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-        [(m[0][1] + m[1][0]) / s, s / 4.0, (m[1][2] + m[2][1]) / s, (m[0][2] - m[2][0]) / s]
-    } else {
-        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-        [(m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, s / 4.0, (m[1][0] - m[0][1]) / s]
-    };
-    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    q.map(|v| v / n)
+    WorldFromCamera::from_rotation_rows(p_world, &m)
 }
 
 #[cfg(test)]
@@ -353,7 +332,7 @@ mod tests {
     fn pose_round_trips_through_the_agents_rotation_matrix() {
         for (yaw, pitch) in [(0.0, 0.0), (0.5, 0.3), (-0.55, 0.22), (3.0, -0.4), (-2.5, 1.2)] {
             let pose = camera_pose([1.0, 2.0, 3.0], yaw, pitch);
-            let r = rotation_matrix(&pose.quat_xyzw);
+            let r = pose.rotation_rows();
             // Optical axis (third column) is the heading.
             let f = [yaw.cos() * pitch.cos(), yaw.sin() * pitch.cos(), -f64::sin(pitch)];
             for a in 0..3 {
@@ -362,7 +341,7 @@ mod tests {
             // Image x (right) stays horizontal, image y points down when level.
             assert!(r[2][0].abs() < 1e-12);
         }
-        let level = rotation_matrix(&camera_pose([0.0; 3], 0.0, 0.0).quat_xyzw);
+        let level = camera_pose([0.0; 3], 0.0, 0.0).rotation_rows();
         assert!((level[2][1] + 1.0).abs() < 1e-12, "image down is world −z");
     }
 

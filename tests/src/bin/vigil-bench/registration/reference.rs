@@ -13,11 +13,11 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use agent::geometry::Pose;
 use agent::registration::RegistrationConfig;
 use agent::registration::features::rgb_to_gray;
 use agent::registration::math::{self, Rigid};
 use anyhow::{Context, Result, bail};
+use ipc_types::geometry::WorldFromCamera;
 use sensors::world::{DEPTH_M_PER_UNIT, WorldConfig};
 use serde::Deserialize;
 use serde_json::json;
@@ -47,7 +47,7 @@ pub struct QueryResult {
 
 impl QueryResult {
     /// The pose found, as `world_from_camera`.
-    pub fn pose(&self) -> Option<Pose> {
+    pub fn pose(&self) -> Option<WorldFromCamera> {
         let (r, t) = (self.rvec?, self.tvec?);
         if !self.ok {
             return None;
@@ -76,7 +76,7 @@ pub fn run_reference(
     name: &str,
     world: &WorldConfig,
     keyframes: &[(&[u8], &[u8])],
-    poses: &[Pose],
+    poses: &[WorldFromCamera],
     queries: &[&[u8]],
     cfg: &RegistrationConfig,
     timeout: Duration,
@@ -115,7 +115,7 @@ pub fn run_reference(
             "keyframes": keyframes.len(),
             "queries": queries.len(),
             "keyframe_poses_xyz_qxyzw": poses.iter().map(|p| {
-                let t = p.translation_m; let q = p.quat_xyzw;
+                let t = p.translation_m(); let q = p.quat_xyzw();
                 [t[0], t[1], t[2], q[0], q[1], q[2], q[3]]
             }).collect::<Vec<_>>(),
             "orb_features": cfg.orb.max_features,

@@ -1,0 +1,411 @@
+//! The one geometry of every Vigil process: camera poses as [`WorldFromCamera`] over
+//! nalgebra's `Isometry3<f64>`, and the [`PinholeCamera`] that maps between the camera frame and
+//! pixels.
+//!
+//! Frames carry their pose as plain numbers (translation + quaternion `x, y, z, w`, see
+//! [`crate::FrameHeader`]); [`WorldFromCamera::from_parts`] and [`WorldFromCamera::parts`] are
+//! the only crossings between that wire form and the maths. Conventions: the camera frame is
+//! the optical frame (x right, y down, z forward); pixel centres are at integer coordinates.
+
+pub use nalgebra::{
+    Isometry3, Matrix3, Point3, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
+
+/// A rigid `world_from_camera` transform: maps points of the camera's optical frame into the
+/// world frame. Also used for any `a_from_b` between two such frames (a run's alignment to its
+/// baseline), since the maths is the same.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorldFromCamera(pub Isometry3<f64>);
+
+impl Default for WorldFromCamera {
+    fn default() -> Self {
+        Self::identity()
+    }
+}
+
+impl WorldFromCamera {
+    /// The identity (camera frame = world frame).
+    pub fn identity() -> Self {
+        Self(Isometry3::identity())
+    }
+
+    /// From the wire form: translation in metres and a unit quaternion `x, y, z, w`, taken as it
+    /// is, so that [`Self::is_unit`] still refuses a corrupt one (a stored pose read back, a
+    /// zero or NaN quaternion) instead of it becoming a silent identity.
+    pub fn from_parts(translation_m: [f64; 3], quat_xyzw: [f64; 4]) -> Self {
+        let [x, y, z, w] = quat_xyzw;
+        let rotation = UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z));
+        Self(Isometry3::from_parts(Translation3::from(Vector3::from(translation_m)), rotation))
+    }
+
+    /// From the wire form with the quaternion renormalised (a frame's header after its norm was
+    /// checked to be near 1). A zero or non-finite quaternion is kept as it is.
+    pub fn from_parts_normalized(translation_m: [f64; 3], quat_xyzw: [f64; 4]) -> Self {
+        let n = quat_xyzw.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if n > 0.0 && n.is_finite() {
+            Self::from_parts(translation_m, quat_xyzw.map(|v| v / n))
+        } else {
+            Self::from_parts(translation_m, quat_xyzw)
+        }
+    }
+
+    /// From a rotation matrix given as rows (columns = the camera axes in the world) and a
+    /// translation. The quaternion's sign is chosen so that `w >= 0`: equal rotations give equal
+    /// bytes on the wire.
+    pub fn from_rotation_rows(translation_m: [f64; 3], rows: &[[f64; 3]; 3]) -> Self {
+        let m = Matrix3::from_row_slice(&[
+            rows[0][0], rows[0][1], rows[0][2], rows[1][0], rows[1][1], rows[1][2], rows[2][0], rows[2][1],
+            rows[2][2],
+        ]);
+        let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
+        let q = if q.w < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { q };
+        Self(Isometry3::from_parts(Translation3::from(Vector3::from(translation_m)), q))
+    }
+
+    /// The wire form: translation (metres) and quaternion `x, y, z, w`.
+    pub fn parts(&self) -> ([f64; 3], [f64; 4]) {
+        (self.translation_m(), self.quat_xyzw())
+    }
+
+    /// The camera centre in the world frame, metres.
+    pub fn translation_m(&self) -> [f64; 3] {
+        self.0.translation.vector.into()
+    }
+
+    /// The rotation as a unit quaternion `x, y, z, w`.
+    pub fn quat_xyzw(&self) -> [f64; 4] {
+        let q = self.0.rotation.quaternion();
+        [q.i, q.j, q.k, q.w]
+    }
+
+    /// The rotation as rows of a 3×3 matrix; its columns are the camera axes in the world.
+    pub fn rotation_rows(&self) -> [[f64; 3]; 3] {
+        let m = self.0.rotation.to_rotation_matrix().into_inner();
+        [
+            [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+            [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+            [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+        ]
+    }
+
+    /// The camera's optical (z) axis in the world frame.
+    pub fn z_axis(&self) -> [f64; 3] {
+        (self.0.rotation * Vector3::z()).into()
+    }
+
+    /// `self ∘ other`: with `self = a_from_b` and `other = b_from_c`, the transform `a_from_c`
+    /// (e.g. `baseline_from_run ∘ run_from_camera = baseline_from_camera`).
+    pub fn compose(&self, other: &WorldFromCamera) -> WorldFromCamera {
+        let mut iso = self.0 * other.0;
+        iso.rotation.renormalize_fast();
+        WorldFromCamera(iso)
+    }
+
+    /// The inverse transform (`camera_from_world`).
+    pub fn inverse(&self) -> WorldFromCamera {
+        WorldFromCamera(self.0.inverse())
+    }
+
+    /// A vector rotated by this transform's rotation (no translation).
+    pub fn rotate(&self, v: &[f64; 3]) -> [f64; 3] {
+        (self.0.rotation * Vector3::from(*v)).into()
+    }
+
+    /// A camera-frame point in the world frame.
+    pub fn to_world(&self, p_camera: &[f64; 3]) -> [f64; 3] {
+        (self.0 * Point3::from(*p_camera)).coords.into()
+    }
+
+    /// A world point in the camera frame.
+    pub fn to_camera(&self, p_world: &[f64; 3]) -> [f64; 3] {
+        self.0.inverse_transform_point(&Point3::from(*p_world)).coords.into()
+    }
+
+    /// Geodesic angle between the two orientations, radians in `[0, pi]`.
+    pub fn angle_to(&self, other: &WorldFromCamera) -> f64 {
+        self.0.rotation.angle_to(&other.0.rotation)
+    }
+
+    /// Squared distance between the two camera centres, square metres.
+    pub fn distance2_to(&self, other: &WorldFromCamera) -> f64 {
+        (self.0.translation.vector - other.0.translation.vector).norm_squared()
+    }
+
+    /// Every number finite.
+    pub fn is_finite(&self) -> bool {
+        let (t, q) = self.parts();
+        t.iter().chain(q.iter()).all(|v| v.is_finite())
+    }
+
+    /// Every number finite and the quaternion of unit norm (within `1e-3`): a usable pose.
+    pub fn is_unit(&self) -> bool {
+        self.is_finite() && (self.0.rotation.quaternion().norm() - 1.0).abs() < 1e-3
+    }
+}
+
+/// Why a camera model is unusable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CameraError {
+    /// A focal length is not positive and finite.
+    #[error("focal lengths must be positive and finite (fx {fx_px}, fy {fy_px})")]
+    Focal {
+        /// Focal length x, pixels.
+        fx_px: f64,
+        /// Focal length y, pixels.
+        fy_px: f64,
+    },
+    /// The principal point is not finite.
+    #[error("principal point must be finite ({cx_px}, {cy_px})")]
+    Principal {
+        /// Principal point x, pixels.
+        cx_px: f64,
+        /// Principal point y, pixels.
+        cy_px: f64,
+    },
+    /// The image has no pixels.
+    #[error("image size {width_px}×{height_px} has no pixels")]
+    Size {
+        /// Width, pixels.
+        width_px: u32,
+        /// Height, pixels.
+        height_px: u32,
+    },
+}
+
+/// A pinhole camera: intrinsics and image size (colour and depth are registered and share it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PinholeCamera {
+    /// Focal length along x, pixels.
+    pub fx_px: f64,
+    /// Focal length along y, pixels.
+    pub fy_px: f64,
+    /// Principal point x, pixels from the left edge.
+    pub cx_px: f64,
+    /// Principal point y, pixels from the top edge.
+    pub cy_px: f64,
+    /// Image width, pixels.
+    pub width_px: u32,
+    /// Image height, pixels.
+    pub height_px: u32,
+}
+
+impl PinholeCamera {
+    /// Checks that the model can project: positive finite focal lengths, a finite principal
+    /// point, a non-empty image.
+    pub fn validate(&self) -> Result<(), CameraError> {
+        let ok = |f: f64| f.is_finite() && f > 0.0;
+        if !ok(self.fx_px) || !ok(self.fy_px) {
+            return Err(CameraError::Focal { fx_px: self.fx_px, fy_px: self.fy_px });
+        }
+        if !self.cx_px.is_finite() || !self.cy_px.is_finite() {
+            return Err(CameraError::Principal { cx_px: self.cx_px, cy_px: self.cy_px });
+        }
+        if self.width_px == 0 || self.height_px == 0 {
+            return Err(CameraError::Size { width_px: self.width_px, height_px: self.height_px });
+        }
+        Ok(())
+    }
+
+    /// Pixel of a camera-frame point in front of the camera (`z > 0`; callers check).
+    #[inline]
+    pub fn project(&self, c: &[f64; 3]) -> [f64; 2] {
+        [self.fx_px * c[0] / c[2] + self.cx_px, self.fy_px * c[1] / c[2] + self.cy_px]
+    }
+
+    /// Camera-frame point of pixel `(u, v)` at depth `z` (metres along the optical axis).
+    #[inline]
+    pub fn unproject(&self, u: f64, v: f64, z: f64) -> [f64; 3] {
+        [(u - self.cx_px) / self.fx_px * z, (v - self.cy_px) / self.fy_px * z, z]
+    }
+
+    /// Whether pixel `(u, v)` lies inside the image with `margin_px` to spare on every side.
+    #[inline]
+    pub fn contains(&self, px: &[f64; 2], margin_px: f64) -> bool {
+        px[0] >= margin_px
+            && px[1] >= margin_px
+            && px[0] < f64::from(self.width_px) - margin_px
+            && px[1] < f64::from(self.height_px) - margin_px
+    }
+}
+
+/// A camera at a pose: world ↔ camera ↔ pixel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PosedCamera {
+    /// The camera model.
+    pub camera: PinholeCamera,
+    /// Its pose.
+    pub world_from_camera: WorldFromCamera,
+}
+
+impl PosedCamera {
+    /// Pixel of a world point at least `min_z` in front of the camera and inside the image with
+    /// `margin_px` to spare, with its depth.
+    #[inline]
+    pub fn sees(&self, p_world: &[f64; 3], min_z: f64, margin_px: f64) -> Option<([f64; 2], f64)> {
+        let c = self.world_from_camera.to_camera(p_world);
+        if c[2].is_nan() || c[2] <= min_z {
+            return None;
+        }
+        let px = self.camera.project(&c);
+        self.camera.contains(&px, margin_px).then_some((px, c[2]))
+    }
+
+    /// World point of pixel `(u, v)` at depth `z`.
+    #[inline]
+    pub fn unproject(&self, u: f64, v: f64, z: f64) -> [f64; 3] {
+        self.world_from_camera.to_world(&self.camera.unproject(u, v, z))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    /// The hand-written maths these types replace, kept here as the reference they must agree
+    /// with (agent `geometry.rs`, sensors `source.rs`, `fusion::backproject::rotation_matrix`).
+    mod old {
+        pub fn rotation_matrix(q: &[f64; 4]) -> [[f64; 3]; 3] {
+            let [x, y, z, w] = *q;
+            [
+                [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+                [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+                [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+            ]
+        }
+
+        pub fn quat_from_rotation(r: &[[f64; 3]; 3]) -> [f64; 4] {
+            let tr = r[0][0] + r[1][1] + r[2][2];
+            let q = if tr > 0.0 {
+                let s = (tr + 1.0).sqrt() * 2.0;
+                [(r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s, 0.25 * s]
+            } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
+                let s = (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt() * 2.0;
+                [0.25 * s, (r[0][1] + r[1][0]) / s, (r[0][2] + r[2][0]) / s, (r[2][1] - r[1][2]) / s]
+            } else if r[1][1] > r[2][2] {
+                let s = (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt() * 2.0;
+                [(r[0][1] + r[1][0]) / s, 0.25 * s, (r[1][2] + r[2][1]) / s, (r[0][2] - r[2][0]) / s]
+            } else {
+                let s = (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt() * 2.0;
+                [(r[0][2] + r[2][0]) / s, (r[1][2] + r[2][1]) / s, 0.25 * s, (r[1][0] - r[0][1]) / s]
+            };
+            let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+            let q = [q[0] / n, q[1] / n, q[2] / n, q[3] / n];
+            if q[3] < 0.0 { [-q[0], -q[1], -q[2], -q[3]] } else { q }
+        }
+
+        pub fn compose(a: ([f64; 3], [f64; 4]), b: ([f64; 3], [f64; 4])) -> ([f64; 3], [f64; 4]) {
+            let [x1, y1, z1, w1] = a.1;
+            let [x2, y2, z2, w2] = b.1;
+            let q = [
+                w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+                w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            ];
+            let r = rotation_matrix(&a.1);
+            let v = b.0;
+            let t = [
+                r[0][0] * v[0] + r[0][1] * v[1] + r[0][2] * v[2] + a.0[0],
+                r[1][0] * v[0] + r[1][1] * v[1] + r[1][2] * v[2] + a.0[1],
+                r[2][0] * v[0] + r[2][1] * v[1] + r[2][2] * v[2] + a.0[2],
+            ];
+            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            (t, [q[0] / n, q[1] / n, q[2] / n, q[3] / n])
+        }
+
+        pub fn angle_between(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+            let dot = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]).abs().min(1.0);
+            2.0 * dot.acos()
+        }
+    }
+
+    fn unit(q: [f64; 4]) -> [f64; 4] {
+        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+    }
+
+    fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() <= tol)
+    }
+
+    fn quat() -> impl Strategy<Value = [f64; 4]> {
+        prop::array::uniform4(-1.0f64..1.0)
+            .prop_filter("not near zero", |q| q.iter().map(|v| v * v).sum::<f64>() > 0.01)
+    }
+
+    fn point() -> impl Strategy<Value = [f64; 3]> {
+        prop::array::uniform3(-50.0f64..50.0)
+    }
+
+    proptest! {
+        #[test]
+        fn rotation_rows_agree_with_the_old_matrix(q in quat()) {
+            let new = WorldFromCamera::from_parts_normalized([0.0; 3], q).rotation_rows();
+            let old = old::rotation_matrix(&unit(q));
+            prop_assert!(close(new.as_flattened(), old.as_flattened(), 1e-12), "{new:?} vs {old:?}");
+        }
+
+        #[test]
+        fn from_rotation_rows_agrees_with_shepperd(q in quat(), t in point()) {
+            let rows = old::rotation_matrix(&unit(q));
+            let new = WorldFromCamera::from_rotation_rows(t, &rows);
+            let old = old::quat_from_rotation(&rows);
+            prop_assert!(close(&new.quat_xyzw(), &old, 1e-9), "{:?} vs {old:?}", new.quat_xyzw());
+            prop_assert!(new.quat_xyzw()[3] >= 0.0);
+            prop_assert_eq!(new.translation_m(), t);
+        }
+
+        #[test]
+        fn compose_and_points_agree_with_the_old_maths(qa in quat(), qb in quat(), ta in point(), tb in point(), p in point()) {
+            let (a, b) = (WorldFromCamera::from_parts_normalized(ta, qa), WorldFromCamera::from_parts_normalized(tb, qb));
+            let (t, q) = a.compose(&b).parts();
+            let (ot, oq) = old::compose((ta, unit(qa)), (tb, unit(qb)));
+            prop_assert!(close(&t, &ot, 1e-9));
+            prop_assert!(close(&q, &oq, 1e-9) || close(&q, &oq.map(|v| -v), 1e-9));
+            let r = old::rotation_matrix(&unit(qa));
+            let w = [
+                r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + ta[0],
+                r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + ta[1],
+                r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + ta[2],
+            ];
+            prop_assert!(close(&a.to_world(&p), &w, 1e-9));
+            prop_assert!(close(&a.to_camera(&w), &p, 1e-9));
+            prop_assert!(close(&a.rotate(&p), &[w[0] - ta[0], w[1] - ta[1], w[2] - ta[2]], 1e-9));
+            prop_assert!((a.angle_to(&b) - old::angle_between(&unit(qa), &unit(qb))).abs() < 1e-6);
+        }
+
+        #[test]
+        fn project_inverts_unproject(u in 0.0f64..640.0, v in 0.0f64..480.0, z in 0.3f64..10.0, q in quat(), t in point()) {
+            let cam = PosedCamera {
+                camera: PinholeCamera { fx_px: 525.0, fy_px: 520.0, cx_px: 319.5, cy_px: 239.5, width_px: 640, height_px: 480 },
+                world_from_camera: WorldFromCamera::from_parts_normalized(t, q),
+            };
+            let w = cam.unproject(u, v, z);
+            let (px, depth) = cam.sees(&w, 0.0, 0.0).ok_or_else(|| TestCaseError::fail("not seen"))?;
+            prop_assert!(close(&px, &[u, v], 1e-6) && (depth - z).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn bad_poses_and_bad_cameras_are_refused() {
+        assert!(!WorldFromCamera::from_parts_normalized([1.0, 2.0, 3.0], [0.0; 4]).is_unit());
+        assert!(
+            !WorldFromCamera::from_parts_normalized([1.0, 2.0, 3.0], [f64::NAN, 0.0, 0.0, 1.0]).is_unit()
+        );
+        assert!(
+            !WorldFromCamera::from_parts_normalized([f64::NAN, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0]).is_unit()
+        );
+        assert!(WorldFromCamera::from_parts_normalized([1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 2.0]).is_unit());
+        assert!(!WorldFromCamera::from_parts([1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 2.0]).is_unit());
+        let ok = PinholeCamera { fx_px: 1.0, fy_px: 1.0, cx_px: 0.0, cy_px: 0.0, width_px: 1, height_px: 1 };
+        assert_eq!(ok.validate(), Ok(()));
+        assert!(matches!(PinholeCamera { fx_px: f64::NAN, ..ok }.validate(), Err(CameraError::Focal { .. })));
+        assert!(matches!(
+            PinholeCamera { cy_px: f64::INFINITY, ..ok }.validate(),
+            Err(CameraError::Principal { .. })
+        ));
+        assert!(matches!(PinholeCamera { width_px: 0, ..ok }.validate(), Err(CameraError::Size { .. })));
+    }
+}
