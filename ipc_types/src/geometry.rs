@@ -78,9 +78,12 @@ impl WorldFromCamera {
         [q.i, q.j, q.k, q.w]
     }
 
-    /// The rotation as rows of a 3×3 matrix; its columns are the camera axes in the world.
+    /// The rotation as rows of a 3×3 matrix; its columns are the camera axes in the world. The
+    /// quaternion is normalised first, so a slightly denormalised one (a TUM file's four
+    /// decimals) still gives a proper rotation.
     pub fn rotation_rows(&self) -> [[f64; 3]; 3] {
-        let m = self.0.rotation.to_rotation_matrix().into_inner();
+        let m =
+            UnitQuaternion::new_normalize(*self.0.rotation.quaternion()).to_rotation_matrix().into_inner();
         [
             [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
             [m[(1, 0)], m[(1, 1)], m[(1, 2)]],

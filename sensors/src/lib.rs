@@ -26,5 +26,5 @@ pub mod world;
 
 pub use publish::{FramePublisher, PublishError, Published};
 pub use simple::{SimpleConfig, SimpleSource};
-pub use source::{FrameMeta, FrameSource, FrameTruth, Intrinsics, Pose, SourceError};
+pub use source::{FrameMeta, FrameSource, FrameTruth, Intrinsics, SourceError, WorldFromCamera};
 pub use tum::{TumError, TumSource};

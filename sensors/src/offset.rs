@@ -8,7 +8,7 @@ use std::str::FromStr;
 
 use ipc_types::FrameLayout;
 
-use crate::source::{FrameMeta, FrameSource, FrameTruth, Pose, SourceError};
+use crate::source::{FrameMeta, FrameSource, FrameTruth, SourceError, WorldFromCamera};
 
 /// `run_from_world(i)`: yaw about z, then a translation; drift grows both per frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -69,13 +69,13 @@ fn mul(a: &M3, b: &M3) -> M3 {
 
 impl PoseOffset {
     /// The header pose of frame `i` whose true pose is `pose`.
-    pub fn apply(&self, i: u64, pose: &Pose) -> Pose {
+    pub fn apply(&self, i: u64, pose: &WorldFromCamera) -> WorldFromCamera {
         let f = i as f64 / 1000.0;
         let r = rz(self.yaw_deg + self.drift_yaw_deg_per_1000 * f);
         let t: [f64; 3] = std::array::from_fn(|a| self.translation_m[a] + self.drift_m_per_1000[a] * f);
-        let c = pose.translation_m;
+        let c = pose.translation_m();
         let rc: [f64; 3] = std::array::from_fn(|a| r[a][0] * c[0] + r[a][1] * c[1] + r[a][2] * c[2] + t[a]);
-        Pose::from_rotation_matrix(rc, &mul(&r, &pose.rotation_matrix()))
+        WorldFromCamera::from_rotation_rows(rc, &mul(&r, &pose.rotation_rows()))
     }
 }
 
@@ -122,13 +122,13 @@ mod tests {
             drift_m_per_1000: [0.01, 0.0, 0.0],
             drift_yaw_deg_per_1000: 0.0,
         };
-        let p = Pose { translation_m: [1.0, 0.0, 0.0], quat_xyzw: [0.0, 0.0, 0.0, 1.0] };
+        let p = WorldFromCamera::from_parts([1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]);
         let h = o.apply(0, &p);
-        assert!((h.translation_m[0] - 1.0).abs() < 1e-12 && (h.translation_m[1] - 3.0).abs() < 1e-12);
+        assert!((h.translation_m()[0] - 1.0).abs() < 1e-12 && (h.translation_m()[1] - 3.0).abs() < 1e-12);
         let s = std::f64::consts::FRAC_1_SQRT_2;
-        assert!((h.quat_xyzw[2] - s).abs() < 1e-9 && (h.quat_xyzw[3] - s).abs() < 1e-9);
+        assert!((h.quat_xyzw()[2] - s).abs() < 1e-9 && (h.quat_xyzw()[3] - s).abs() < 1e-9);
         let h2 = o.apply(1000, &p);
-        assert!((h2.translation_m[0] - 1.01).abs() < 1e-12);
+        assert!((h2.translation_m()[0] - 1.01).abs() < 1e-12);
         assert_eq!("1,2,0.5,90".parse::<PoseOffset>().unwrap().yaw_deg, 90.0);
         assert!("1,2,3".parse::<PoseOffset>().is_err());
         assert!("1,2,3,nan".parse::<PoseOffset>().is_err());

@@ -18,7 +18,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use ipc_types::FrameLayout;
 
-use crate::source::{FrameMeta, FrameSource, Intrinsics, Pose, SourceError, check_buffers};
+use crate::source::{FrameMeta, FrameSource, Intrinsics, SourceError, WorldFromCamera, check_buffers};
 
 pub use trajectory::{Phase, lap_len as trajectory_len};
 
@@ -142,7 +142,7 @@ impl SimpleSource {
     }
 
     /// `world_from_camera` of frame `i` (a pure function of the config and `i`).
-    pub fn pose(&self, i: u64) -> Pose {
+    pub fn pose(&self, i: u64) -> WorldFromCamera {
         trajectory::pose(i)
     }
 
@@ -269,26 +269,23 @@ mod tests {
         let (color, depth, meta) = frame(&mut src);
         let pose = meta.world_from_camera;
         // Frame 0 starts on the south leg at (2.0, 1.0), heading east towards the x = 6 wall.
-        assert_eq!(pose.translation_m, [2.0, 1.0, trajectory::CAMERA_HEIGHT_M]);
+        assert_eq!(pose.translation_m(), [2.0, 1.0, trajectory::CAMERA_HEIGHT_M]);
         let k = meta.intrinsics;
         let ray = |u: u32, v: u32| {
-            let p = pose.transform_point([
-                (f64::from(u) - k.cx_px) / k.fx_px,
-                (f64::from(v) - k.cy_px) / k.fy_px,
-                1.0,
-            ]);
-            let o = pose.translation_m;
+            let p =
+                pose.to_world(&[(f64::from(u) - k.cx_px) / k.fx_px, (f64::from(v) - k.cy_px) / k.fy_px, 1.0]);
+            let o = pose.translation_m();
             [p[0] - o[0], p[1] - o[1], p[2] - o[2]]
         };
         // Centre pixel: the east wall. With the ray's z-component 1, t is the z-depth.
         let d = ray(320, 240);
-        let t_wall = (f64::from(scene::ROOM_X_M) - pose.translation_m[0]) / d[0];
+        let t_wall = (f64::from(scene::ROOM_X_M) - pose.translation_m()[0]) / d[0];
         let got = f64::from(depth_at(&depth, 640, 320, 240)) * DEPTH_M_PER_UNIT;
         assert!((got - t_wall).abs() <= 0.001, "centre: {got} vs {t_wall}");
         assert!((4.0..4.1).contains(&t_wall));
         // Bottom row: the floor.
         let d = ray(320, 479);
-        let t_floor = -pose.translation_m[2] / d[2];
+        let t_floor = -pose.translation_m()[2] / d[2];
         let got = f64::from(depth_at(&depth, 640, 320, 479)) * DEPTH_M_PER_UNIT;
         assert!((got - t_floor).abs() <= 0.001, "floor: {got} vs {t_floor}");
         // Every pixel sees something within range in this room, and the image is not flat.
@@ -306,12 +303,12 @@ mod tests {
         let (mut c, mut d) = (vec![0u8; l.color_len()], vec![0u8; l.depth_len()]);
         let meta = src.render(i, &mut c, &mut d).unwrap();
         let pose = meta.world_from_camera;
-        assert!((pose.translation_m[1] - 4.0).abs() < 1e-9);
+        assert!((pose.translation_m()[1] - 4.0).abs() < 1e-9);
         // A pixel below the centre looks down onto the table top (z = 0.75 m).
         let k = meta.intrinsics;
-        let p = pose.transform_point([(80.0 - k.cx_px) / k.fx_px, (90.0 - k.cy_px) / k.fy_px, 1.0]);
-        let t_top = (0.75 - pose.translation_m[2]) / (p[2] - pose.translation_m[2]);
-        let hit = [0, 1].map(|a| pose.translation_m[a] + t_top * (p[a] - pose.translation_m[a]));
+        let p = pose.to_world(&[(80.0 - k.cx_px) / k.fx_px, (90.0 - k.cy_px) / k.fy_px, 1.0]);
+        let t_top = (0.75 - pose.translation_m()[2]) / (p[2] - pose.translation_m()[2]);
+        let hit = [0, 1].map(|a| pose.translation_m()[a] + t_top * (p[a] - pose.translation_m()[a]));
         assert!((2.4..3.6).contains(&hit[0]) && (2.0..3.0).contains(&hit[1]), "{hit:?}");
         let got = f64::from(depth_at(&d, 160, 80, 90)) * DEPTH_M_PER_UNIT;
         assert!((got - t_top).abs() <= 0.001, "{got} vs {t_top}");

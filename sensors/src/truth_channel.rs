@@ -14,7 +14,7 @@ use ipc_types::services::{Ipc, ServiceError};
 use ipc_types::{FrameLayout, ServiceNameError, ServiceNames};
 
 use crate::classes::ObjectTable;
-use crate::source::{FrameTruth, Pose};
+use crate::source::{FrameTruth, WorldFromCamera};
 
 /// Version of [`SimTruthHeader`]'s layout.
 pub const SIM_TRUTH_LAYOUT_VERSION: u32 = 1;
@@ -216,8 +216,8 @@ impl TruthPublisher {
             object_table_version: self.table_version,
             width_px: self.layout.width_px,
             height_px: self.layout.height_px,
-            true_world_from_camera_translation_m: truth.world_from_camera.translation_m,
-            true_world_from_camera_quat_xyzw: truth.world_from_camera.quat_xyzw,
+            true_world_from_camera_translation_m: truth.world_from_camera.translation_m(),
+            true_world_from_camera_quat_xyzw: truth.world_from_camera.quat_xyzw(),
             ..SimTruthHeader::default()
         };
         sample.send().map_err(|e| TruthError::Iceoryx(format!("truth send: {e:?}")))?;
@@ -242,11 +242,11 @@ pub struct ReceivedTruth {
 
 impl ReceivedTruth {
     /// The true pose.
-    pub fn true_pose(&self) -> Pose {
-        Pose {
-            translation_m: self.header.true_world_from_camera_translation_m,
-            quat_xyzw: self.header.true_world_from_camera_quat_xyzw,
-        }
+    pub fn true_pose(&self) -> WorldFromCamera {
+        WorldFromCamera::from_parts(
+            self.header.true_world_from_camera_translation_m,
+            self.header.true_world_from_camera_quat_xyzw,
+        )
     }
 }
 
@@ -330,7 +330,7 @@ mod tests {
         };
         assert_eq!(publ.publish_objects(&table).unwrap(), 1);
         let ids: Vec<u16> = (0..32).map(|i| i as u16 * 1000).collect();
-        let pose = Pose { translation_m: [1.0, 2.0, 3.0], quat_xyzw: [0.0, 0.0, 0.0, 1.0] };
+        let pose = WorldFromCamera::from_parts([1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0]);
         publ.publish(5, 9, &FrameTruth { object_ids: &ids, world_from_camera: pose }).unwrap();
         let (v, t) = sub.receive_objects().unwrap().unwrap();
         assert_eq!((v, t), (1, table));

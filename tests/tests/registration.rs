@@ -12,10 +12,6 @@ use agent::registration::{
 use ipc_types::geometry::WorldFromCamera;
 use sensors::world::{DEPTH_M_PER_UNIT, Environment, RunSpec, World, WorldConfig};
 
-fn pose(p: &sensors::Pose) -> WorldFromCamera {
-    WorldFromCamera::from_parts(p.translation_m, p.quat_xyzw)
-}
-
 fn render(w: &World, i: u64) -> (Vec<u8>, Vec<u8>) {
     let n = w.config().pixels();
     let (mut c, mut d, mut ids) = (vec![0u8; 3 * n], vec![0u8; 2 * n], vec![0u16; n]);
@@ -48,7 +44,7 @@ fn offset_run_is_relocalised_and_aligned_back() {
     let kf: Vec<u64> = (0..base.frames()).step_by(8).collect();
     let imgs: Vec<(Vec<u8>, Vec<u8>)> = kf.iter().map(|&i| render(&base, i)).collect();
     let pairs: Vec<(FrameImage<'_>, WorldFromCamera)> =
-        kf.iter().zip(&imgs).map(|(&i, img)| (frame(&base_cfg, k, img), pose(&base.true_pose(i)))).collect();
+        kf.iter().zip(&imgs).map(|(&i, img)| (frame(&base_cfg, k, img), base.true_pose(i))).collect();
     let cfg = RegistrationConfig::default();
     let index = RegistrationIndex::build(&pairs, &cfg).unwrap();
 
@@ -74,7 +70,7 @@ fn offset_run_is_relocalised_and_aligned_back() {
     let mut accepted = 0;
     for &i in &frames {
         let img = render(&q, i);
-        let truth = pose(&q.true_pose(i));
+        let truth = q.true_pose(i);
         let header = offset.compose(&Rigid::from_pose(&truth)).to_pose();
         let r = index.relocalise(&frame(&qcfg, k, &img));
         assert_eq!(r, index2.relocalise(&frame(&qcfg, k, &img)), "frame {i}: same vocabulary, same answer");
@@ -90,7 +86,7 @@ fn offset_run_is_relocalised_and_aligned_back() {
         panic!("not aligned: {:?}", aligner.status())
     };
     for &i in &frames {
-        let truth = pose(&q.true_pose(i));
+        let truth = q.true_pose(i);
         let header = offset.compose(&Rigid::from_pose(&truth)).to_pose();
         let (d, a) = error(&al.apply(&header), &truth);
         assert!(d <= 0.03 && a <= 1.0, "frame {i}: aligned pose {d} m, {a} deg off");

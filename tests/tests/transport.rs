@@ -25,11 +25,11 @@ fn expected_keyframes(src: &SimpleSource, frames: u64) -> Vec<u64> {
     for i in 0..frames {
         let p = src.pose(i);
         let redundant = kept.iter().any(|(_, t, q)| {
-            let d2: f64 = t.iter().zip(&p.translation_m).map(|(a, b)| (a - b) * (a - b)).sum();
-            d2 <= 0.05 * 0.05 && angle(q, &p.quat_xyzw) <= 0.05
+            let d2: f64 = t.iter().zip(&p.translation_m()).map(|(a, b)| (a - b) * (a - b)).sum();
+            d2 <= 0.05 * 0.05 && angle(q, &p.quat_xyzw()) <= 0.05
         });
         if !redundant {
-            kept.push((i, p.translation_m, p.quat_xyzw));
+            kept.push((i, p.translation_m(), p.quat_xyzw()));
         }
     }
     kept.into_iter().map(|(i, _, _)| i).collect()

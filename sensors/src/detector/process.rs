@@ -346,7 +346,7 @@ mod tests {
     use super::*;
     use crate::detector::state::tests::{H, W, ids, is_laptop, sure_cfg, table};
     use crate::publish::FramePublisher;
-    use crate::source::{FrameTruth, Pose};
+    use crate::source::{FrameTruth, WorldFromCamera};
     use crate::truth_channel::TruthPublisher;
 
     fn unique_prefix() -> String {
@@ -391,7 +391,7 @@ mod tests {
 
         queries.send_copy(QuerySet::new(4, &["electronics"]).unwrap()).unwrap();
         assert_eq!(truths.publish_objects(&table()).unwrap(), 1);
-        let pose = Pose::IDENTITY;
+        let pose = WorldFromCamera::identity();
         let room = ids();
         let send_frame = |frames: &mut FramePublisher, truths: &mut TruthPublisher, frame_id: u64| {
             let mut header = FrameHeader { frame_id, stream_id: 77, run_id: 1, ..FrameHeader::default() };

@@ -24,7 +24,7 @@ use tracing::{debug, info, warn};
 use super::{DriverConfig, DriverError, RunSummary, StopReason, new_stream_id, still_running};
 use crate::mcap_source::reader::{RecordedKeyframe, Recording, ReplayError, ReplayEvent};
 use crate::publish::FramePublisher;
-use crate::source::{FrameMeta, FrameSource, Intrinsics, Pose, SourceError, check_buffers};
+use crate::source::{FrameMeta, FrameSource, Intrinsics, SourceError, WorldFromCamera, check_buffers};
 
 /// Longest wait for the agent to announce a replayed keyframe.
 pub const NOTICE_WAIT: Duration = Duration::from_secs(5);
@@ -82,7 +82,7 @@ impl FrameSource for OneFrame {
             stamp_ns: k.stamp_ns,
             intrinsics: Intrinsics { fx_px, fy_px, cx_px, cy_px },
             depth_m_per_unit: k.depth_m_per_unit,
-            world_from_camera: Pose { translation_m: k.translation_m, quat_xyzw: k.quat_xyzw },
+            world_from_camera: WorldFromCamera::from_parts(k.translation_m, k.quat_xyzw),
         }))
     }
 }

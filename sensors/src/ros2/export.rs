@@ -35,7 +35,7 @@ use super::msgs::{
 use super::tf::to_transform;
 use super::{Ros2Error, SIM_IDS_TOPIC, SIM_OBJECTS_TOPIC};
 use crate::classes::ObjectTable;
-use crate::source::{FrameSource, Intrinsics, Pose};
+use crate::source::{FrameSource, Intrinsics, WorldFromCamera};
 
 /// The raw colour topic.
 pub const COLOR_TOPIC: &str = "/camera/color/image_raw";
@@ -104,9 +104,9 @@ fn link_from_optical() -> Isometry3<f64> {
     )
 }
 
-fn pose_iso(p: &Pose) -> Isometry3<f64> {
-    let [x, y, z, w] = p.quat_xyzw;
-    let t = p.translation_m;
+fn pose_iso(p: &WorldFromCamera) -> Isometry3<f64> {
+    let [x, y, z, w] = p.quat_xyzw();
+    let t = p.translation_m();
     Isometry3::from_parts(
         Translation3::new(t[0], t[1], t[2]),
         UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),

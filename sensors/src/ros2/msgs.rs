@@ -187,7 +187,7 @@ pub struct Quaternion {
     pub w: f64,
 }
 
-/// `geometry_msgs/msg/Transform` and `geometry_msgs/msg/Pose` (same layout).
+/// `geometry_msgs/msg/Transform` and `geometry_msgs/msg/WorldFromCamera` (same layout).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Transform {
     /// Translation (`position` of a pose).

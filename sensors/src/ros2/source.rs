@@ -15,7 +15,7 @@ use super::msgs::{self, CompressedImage, Header, Image};
 use super::tf::{TfBuffer, TfLimits};
 use super::{Ros2Error, Ros2Options, SIM_IDS_TOPIC};
 use crate::classes::ObjectTable;
-use crate::source::{FrameMeta, FrameSource, FrameTruth, Pose, SourceError, check_buffers};
+use crate::source::{FrameMeta, FrameSource, FrameTruth, SourceError, WorldFromCamera, check_buffers};
 
 /// Images queued per stream at most (besides the byte cap).
 const MAX_QUEUED_PER_STREAM: usize = 64;
@@ -130,8 +130,8 @@ pub struct Ros2Source {
     depth_mm: Vec<u16>,
     zbuf: Vec<u16>,
     truth_ids: Vec<u16>,
-    truth: Option<Pose>,
-    primed: Option<(Pair, Pose)>,
+    truth: Option<WorldFromCamera>,
+    primed: Option<(Pair, WorldFromCamera)>,
 }
 
 impl std::fmt::Debug for Ros2Source {
@@ -144,11 +144,11 @@ impl std::fmt::Debug for Ros2Source {
     }
 }
 
-fn pose_of(iso: &nalgebra::Isometry3<f64>) -> Pose {
+fn pose_of(iso: &nalgebra::Isometry3<f64>) -> WorldFromCamera {
     let t = iso.translation.vector;
     let q = iso.rotation.into_inner();
     let s = if q.w < 0.0 { -1.0 } else { 1.0 };
-    Pose { translation_m: [t.x, t.y, t.z], quat_xyzw: [s * q.i, s * q.j, s * q.k, s * q.w] }
+    WorldFromCamera::from_parts([t.x, t.y, t.z], [s * q.i, s * q.j, s * q.k, s * q.w])
 }
 
 fn should_log(n: u64) -> bool {
@@ -451,7 +451,7 @@ impl Ros2Source {
 
     /// The oldest waiting pair with its pose, once its TF is decided; skips (and counts) the
     /// pairs without one.
-    fn resolve(&mut self) -> Option<(Pair, Pose)> {
+    fn resolve(&mut self) -> Option<(Pair, WorldFromCamera)> {
         let wait = (self.opts.tf_wait_s * 1e9).round() as u64;
         while let Some(p) = self.waiting.front() {
             let stamp = p.stamp_ns;
@@ -488,7 +488,7 @@ impl Ros2Source {
     }
 
     /// Reads on until the next frame is complete; `None` at the end of the bag.
-    fn next_pair(&mut self) -> Result<Option<(Pair, Pose)>, Ros2Error> {
+    fn next_pair(&mut self) -> Result<Option<(Pair, WorldFromCamera)>, Ros2Error> {
         if let Some(p) = self.primed.take() {
             return Ok(Some(p));
         }

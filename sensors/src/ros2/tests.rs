@@ -318,9 +318,9 @@ fn open_err(p: &Path, opts: Ros2Options) -> String {
 fn close(m: &FrameMeta, want: &Isometry3<f64>) -> bool {
     let t = want.translation.vector;
     let q = want.rotation.into_inner();
-    let got_q = m.world_from_camera.quat_xyzw;
+    let got_q = m.world_from_camera.quat_xyzw();
     let dot = got_q[0] * q.i + got_q[1] * q.j + got_q[2] * q.k + got_q[3] * q.w;
-    let dt = (Vector3::from(m.world_from_camera.translation_m) - t).norm();
+    let dt = (Vector3::from(m.world_from_camera.translation_m()) - t).norm();
     dt < 1e-9 && (dot.abs() - 1.0).abs() < 1e-9
 }
 
@@ -718,8 +718,8 @@ fn synthetic_run_round_trips_with_its_ground_truth() {
             let a = direct.next_into(&mut c0, &mut d0).unwrap().unwrap();
             let b = src.next_into(&mut c1, &mut d1).unwrap().unwrap();
             let (pa, pb) = (a.world_from_camera, b.world_from_camera);
-            let dt: f64 = pa.translation_m.iter().zip(pb.translation_m).map(|(x, y)| (x - y).abs()).sum();
-            let dq: f64 = pa.quat_xyzw.iter().zip(pb.quat_xyzw).map(|(x, y)| x * y).sum();
+            let dt: f64 = pa.translation_m().iter().zip(pb.translation_m()).map(|(x, y)| (x - y).abs()).sum();
+            let dq: f64 = pa.quat_xyzw().iter().zip(pb.quat_xyzw()).map(|(x, y)| x * y).sum();
             assert!(dt < 1e-9 && (dq.abs() - 1.0).abs() < 1e-12, "frame {i}: {pa:?} vs {pb:?}");
             assert_eq!(a.intrinsics, b.intrinsics);
             assert_eq!(d0, d1, "frame {i}: millimetre depth is exact");

@@ -13,7 +13,7 @@
 //! frame and per row) so that unoptimised debug builds of this crate still render usably.
 
 use crate::rng;
-use crate::source::Pose;
+use crate::source::WorldFromCamera;
 
 /// Room extent along world x (west → east wall), metres.
 pub const ROOM_X_M: f32 = 6.0;
@@ -373,9 +373,9 @@ struct Visible {
 
 impl Visible {
     /// `None` when the box lies entirely behind the camera.
-    fn new(index: usize, f: &Furniture, world_from_camera: &Pose) -> Option<Self> {
-        let m = world_from_camera.rotation_matrix();
-        let o = world_from_camera.translation_m;
+    fn new(index: usize, f: &Furniture, world_from_camera: &WorldFromCamera) -> Option<Self> {
+        let m = world_from_camera.rotation_rows();
+        let o = world_from_camera.translation_m();
         let mut window = [f32::INFINITY, f32::NEG_INFINITY, f32::INFINITY, f32::NEG_INFINITY];
         let (mut in_front, mut behind, mut touching) = (0, 0, false);
         for corner in 0..8 {
@@ -457,16 +457,16 @@ impl Scene {
     /// `color` and `depth` are the full RGB8 and u16-LE (millimetre) images.
     pub fn render(
         &self,
-        world_from_camera: &Pose,
+        world_from_camera: &WorldFromCamera,
         width_px: usize,
         rays: &[[f32; 2]],
         color: &mut [u8],
         depth: &mut [u8],
     ) {
-        let m = world_from_camera.rotation_matrix();
+        let m = world_from_camera.rotation_rows();
         let cam = Camera {
             r: [0, 1, 2].map(|row| [m[row][0] as f32, m[row][1] as f32, m[row][2] as f32]),
-            o: world_from_camera.translation_m.map(|v| v as f32),
+            o: world_from_camera.translation_m().map(|v| v as f32),
         };
         // Per frame, not per pixel: which furniture can be hit, and where in the image.
         let visible: Vec<Visible> =

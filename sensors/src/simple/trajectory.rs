@@ -21,7 +21,7 @@
 
 use std::f64::consts::{FRAC_PI_2, PI};
 
-use crate::source::Pose;
+use crate::source::WorldFromCamera;
 
 /// Camera height above the floor, metres.
 pub const CAMERA_HEIGHT_M: f64 = 1.2;
@@ -175,7 +175,7 @@ fn planar(i: u64) -> ([f64; 2], f64) {
 
 /// `world_from_camera` of a camera at `xy` (height [`CAMERA_HEIGHT_M`]) with heading `yaw`,
 /// pitched down by [`PITCH_DOWN_RAD`], no roll.
-pub fn camera_pose(xy: [f64; 2], yaw: f64) -> Pose {
+pub fn camera_pose(xy: [f64; 2], yaw: f64) -> WorldFromCamera {
     let (sp, cp) = PITCH_DOWN_RAD.sin_cos();
     let (sy, cy) = yaw.sin_cos();
     // Camera axes in the world: z forward, x right, y = z × x (down, tilted back).
@@ -183,11 +183,11 @@ pub fn camera_pose(xy: [f64; 2], yaw: f64) -> Pose {
     let r = [sy, -cy, 0.0];
     let d = [f[1] * r[2] - f[2] * r[1], f[2] * r[0] - f[0] * r[2], f[0] * r[1] - f[1] * r[0]];
     let m = [[r[0], d[0], f[0]], [r[1], d[1], f[1]], [r[2], d[2], f[2]]];
-    Pose::from_rotation_matrix([xy[0], xy[1], CAMERA_HEIGHT_M], &m)
+    WorldFromCamera::from_rotation_rows([xy[0], xy[1], CAMERA_HEIGHT_M], &m)
 }
 
 /// `world_from_camera` of frame `i` (periodic with [`lap_len`]).
-pub fn pose(i: u64) -> Pose {
+pub fn pose(i: u64) -> WorldFromCamera {
     let (xy, yaw) = planar(i);
     camera_pose(xy, yaw)
 }
@@ -196,18 +196,18 @@ pub fn pose(i: u64) -> Pose {
 mod tests {
     use super::*;
 
-    fn dist(a: &Pose, b: &Pose) -> f64 {
-        let t = (0..3).map(|k| (a.translation_m[k] - b.translation_m[k]).powi(2)).sum::<f64>();
+    fn dist(a: &WorldFromCamera, b: &WorldFromCamera) -> f64 {
+        let t = (0..3).map(|k| (a.translation_m()[k] - b.translation_m()[k]).powi(2)).sum::<f64>();
         t.sqrt()
     }
 
-    fn angle(a: &Pose, b: &Pose) -> f64 {
-        let dot: f64 = (0..4).map(|k| a.quat_xyzw[k] * b.quat_xyzw[k]).sum();
+    fn angle(a: &WorldFromCamera, b: &WorldFromCamera) -> f64 {
+        let dot: f64 = (0..4).map(|k| a.quat_xyzw()[k] * b.quat_xyzw()[k]).sum();
         2.0 * dot.abs().min(1.0).acos()
     }
 
     /// The agent's rule, by brute force.
-    fn keyframes(poses: &[Pose]) -> Vec<usize> {
+    fn keyframes(poses: &[WorldFromCamera]) -> Vec<usize> {
         let mut kept: Vec<usize> = Vec::new();
         for (i, p) in poses.iter().enumerate() {
             if !kept.iter().any(|&k| dist(&poses[k], p) <= 0.05 && angle(&poses[k], p) <= 0.05) {
@@ -229,10 +229,10 @@ mod tests {
         let n = lap_len() + 1;
         for i in 0..n {
             let p = pose(i);
-            let q = p.quat_xyzw;
+            let q = p.quat_xyzw();
             let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
             assert!((norm - 1.0).abs() < 1e-12, "frame {i}: |q| = {norm}");
-            assert!((p.translation_m[2] - CAMERA_HEIGHT_M).abs() < 1e-12);
+            assert!((p.translation_m()[2] - CAMERA_HEIGHT_M).abs() < 1e-12);
             if i > 0 {
                 let prev = pose(i - 1);
                 assert!(dist(&prev, &p) <= STEP_M + 1e-9, "frame {i} moved {}", dist(&prev, &p));
@@ -252,13 +252,13 @@ mod tests {
         let first = pose(turn[0]);
         let widest = turn.iter().map(|&i| angle(&first, &pose(i))).fold(0.0, f64::max);
         assert!((widest - FRAC_PI_2).abs() < 0.03, "{widest}");
-        assert!(turn.iter().all(|&i| pose(i).translation_m == first.translation_m));
+        assert!(turn.iter().all(|&i| pose(i).translation_m() == first.translation_m()));
     }
 
     #[test]
     fn keyframe_rule_is_exercised() {
         let lap = lap_len() as usize;
-        let poses: Vec<Pose> = (0..2 * lap as u64).map(pose).collect();
+        let poses: Vec<WorldFromCamera> = (0..2 * lap as u64).map(pose).collect();
         let one = keyframes(&poses[..lap]);
         let two = keyframes(&poses);
         // Roughly every 3rd to 5th frame is kept on lap one; lap two adds nothing new.

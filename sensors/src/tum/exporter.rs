@@ -180,7 +180,11 @@ pub fn export(source: &mut dyn FrameSource, dir: &Path, frames: u64) -> Result<E
         let pose = true_pose.unwrap_or(meta.world_from_camera);
         rgb_txt.push_str(&format!("{name} {rgb_rel}\n"));
         depth_txt.push_str(&format!("{name} {depth_rel}\n"));
-        gt_txt.push_str(&format!("{name} {} {}\n", fmt_f64(&pose.translation_m), fmt_f64(&pose.quat_xyzw)));
+        gt_txt.push_str(&format!(
+            "{name} {} {}\n",
+            fmt_f64(&pose.translation_m()),
+            fmt_f64(&pose.quat_xyzw())
+        ));
         debug!(index, stamp = %name, "exported frame");
         index += 1;
     }

@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use crate::source::{Intrinsics, Pose};
+use crate::source::{Intrinsics, WorldFromCamera};
 
 use super::TumError;
 
@@ -30,7 +30,7 @@ pub struct PoseSample {
     /// Timestamp, nanoseconds.
     pub stamp_ns: u64,
     /// `world_from_camera` with a normalised quaternion.
-    pub world_from_camera: Pose,
+    pub world_from_camera: WorldFromCamera,
 }
 
 /// Why a timestamp did not parse.
@@ -189,7 +189,7 @@ pub fn parse_groundtruth(text: &str, file: &Path) -> Result<Vec<PoseSample>, Tum
                 detail: "the quaternion has zero length".into(),
             });
         }
-        let world_from_camera = Pose { translation_m: [v[0], v[1], v[2]], quat_xyzw: q.map(|c| c / n) };
+        let world_from_camera = WorldFromCamera::from_parts([v[0], v[1], v[2]], q.map(|c| c / n));
         samples.push(PoseSample { stamp_ns, world_from_camera });
         lines.push(line);
     }
@@ -300,7 +300,7 @@ pub fn slerp(q0: [f64; 4], q1: [f64; 4], t: f64) -> [f64; 4] {
 /// translation and slerped rotation between the two samples around it, if they are at most
 /// `max_gap_ns` apart. `None` outside the trajectory or across a gap. `samples` must be
 /// sorted by timestamp (as [`parse_groundtruth`] returns them).
-pub fn interpolate(samples: &[PoseSample], stamp_ns: u64, max_gap_ns: u64) -> Option<Pose> {
+pub fn interpolate(samples: &[PoseSample], stamp_ns: u64, max_gap_ns: u64) -> Option<WorldFromCamera> {
     let k = samples.partition_point(|s| s.stamp_ns < stamp_ns);
     if let Some(s) = samples.get(k).filter(|s| s.stamp_ns == stamp_ns) {
         return Some(s.world_from_camera);
@@ -313,8 +313,8 @@ pub fn interpolate(samples: &[PoseSample], stamp_ns: u64, max_gap_ns: u64) -> Op
     let t = (stamp_ns - a.stamp_ns) as f64 / gap as f64;
     let (pa, pb) = (a.world_from_camera, b.world_from_camera);
     let translation_m =
-        [0, 1, 2].map(|i| pa.translation_m[i] + t * (pb.translation_m[i] - pa.translation_m[i]));
-    Some(Pose { translation_m, quat_xyzw: slerp(pa.quat_xyzw, pb.quat_xyzw, t) })
+        [0, 1, 2].map(|i| pa.translation_m()[i] + t * (pb.translation_m()[i] - pa.translation_m()[i]));
+    Some(WorldFromCamera::from_parts(translation_m, slerp(pa.quat_xyzw(), pb.quat_xyzw(), t)))
 }
 
 #[cfg(test)]
@@ -387,7 +387,7 @@ mod tests {
         assert_eq!(g[0].stamp_ns, S / 2);
         assert_eq!(
             g[1].world_from_camera,
-            Pose { translation_m: [1.0, 2.0, 3.0], quat_xyzw: [0.0, 0.0, 0.0, 1.0] }
+            WorldFromCamera::from_parts([1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0])
         );
         let e = parse_groundtruth("1.0 1 2 3 0 0 0\n", file()).unwrap_err();
         assert!(matches!(e, TumError::Line { line: 1, .. }), "{e}");
@@ -477,24 +477,24 @@ mod tests {
         let h = std::f64::consts::FRAC_1_SQRT_2;
         let a = PoseSample {
             stamp_ns: S,
-            world_from_camera: Pose { translation_m: [0.0, 0.0, 0.0], quat_xyzw: [0.0, 0.0, 0.0, 1.0] },
+            world_from_camera: WorldFromCamera::from_parts([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
         };
         // 90° about z.
         let b = PoseSample {
             stamp_ns: S + 40_000_000,
-            world_from_camera: Pose { translation_m: [1.0, 2.0, -4.0], quat_xyzw: [0.0, 0.0, h, h] },
+            world_from_camera: WorldFromCamera::from_parts([1.0, 2.0, -4.0], [0.0, 0.0, h, h]),
         };
         let g = [a, b];
         let gap = 100_000_000;
         assert_eq!(interpolate(&g, S, gap), Some(a.world_from_camera));
         assert_eq!(interpolate(&g, S + 40_000_000, gap), Some(b.world_from_camera));
         let mid = interpolate(&g, S + 10_000_000, gap).unwrap();
-        for (got, want) in mid.translation_m.iter().zip([0.25, 0.5, -1.0]) {
+        for (got, want) in mid.translation_m().iter().zip([0.25, 0.5, -1.0]) {
             assert!((got - want).abs() < 1e-12, "{mid:?}");
         }
         // A quarter of the way: 22.5° about z.
         let (s, c) = (std::f64::consts::PI / 16.0).sin_cos();
-        for (got, want) in mid.quat_xyzw.iter().zip([0.0, 0.0, s, c]) {
+        for (got, want) in mid.quat_xyzw().iter().zip([0.0, 0.0, s, c]) {
             assert!((got - want).abs() < 1e-12, "{mid:?}");
         }
         // Outside the trajectory, or across a gap wider than allowed: no pose.

@@ -31,7 +31,7 @@
 //! # Frames of reference
 //! TUM's ground truth is `world_from_camera` for the camera's optical frame (x right, y down,
 //! z forward: the frame in which TUM's own tools back-project depth pixels), which is exactly
-//! Vigil's [`Pose`](crate::source::Pose) convention; poses pass through unchanged. The world
+//! Vigil's [`WorldFromCamera`](crate::source::WorldFromCamera) convention; poses pass through unchanged. The world
 //! frame is the motion-capture frame (z up in TUM's recordings), not Vigil's synthetic world.
 
 mod exporter;

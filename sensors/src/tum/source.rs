@@ -20,7 +20,7 @@ use super::{
     ROS_DEFAULT_INTRINSICS, TumError,
 };
 use crate::simple::MAX_PIXELS;
-use crate::source::{FrameMeta, FrameSource, Intrinsics, Pose, SourceError, check_buffers};
+use crate::source::{FrameMeta, FrameSource, Intrinsics, SourceError, WorldFromCamera, check_buffers};
 
 /// How a sequence is read; [`Default`] is TUM's conventions.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -82,7 +82,7 @@ pub struct TumFrame {
     /// The depth image file.
     pub depth_file: PathBuf,
     /// The ground truth at `stamp_ns`.
-    pub world_from_camera: Pose,
+    pub world_from_camera: WorldFromCamera,
 }
 
 /// A TUM RGB-D sequence directory as a frame source. See the [module](super) documentation.

@@ -11,7 +11,7 @@ use png::{BitDepth, ColorType};
 use super::*;
 use crate::driver::{SourceSpec, open_source};
 use crate::simple::{SimpleConfig, SimpleSource};
-use crate::source::{FrameMeta, FrameSource, FrameTruth, Intrinsics, Pose, SourceError};
+use crate::source::{FrameMeta, FrameSource, FrameTruth, Intrinsics, SourceError, WorldFromCamera};
 
 /// A fresh directory under the system temp dir, removed on drop.
 struct TempDir(PathBuf);
@@ -152,10 +152,10 @@ fn simple_source_round_trips_through_a_tum_directory() {
         // The ground truth is sampled at the frame stamps, so no interpolation happens.
         let (a, b) = (meta.world_from_camera, want.world_from_camera);
         for k in 0..3 {
-            assert!((a.translation_m[k] - b.translation_m[k]).abs() < 1e-9, "frame {i}: {a:?} vs {b:?}");
+            assert!((a.translation_m()[k] - b.translation_m()[k]).abs() < 1e-9, "frame {i}: {a:?} vs {b:?}");
         }
         for k in 0..4 {
-            assert!((a.quat_xyzw[k] - b.quat_xyzw[k]).abs() < 1e-9, "frame {i}: {a:?} vs {b:?}");
+            assert!((a.quat_xyzw()[k] - b.quat_xyzw()[k]).abs() < 1e-9, "frame {i}: {a:?} vs {b:?}");
         }
     }
 
@@ -172,8 +172,8 @@ fn simple_source_round_trips_through_a_tum_directory() {
             (y.2.stamp_ns, y.2.intrinsics, y.2.depth_m_per_unit)
         );
         let (a, b) = (x.2.world_from_camera, y.2.world_from_camera);
-        assert!(a.quat_xyzw.iter().zip(b.quat_xyzw).all(|(p, q)| (p - q).abs() < 1e-12));
-        assert_eq!(a.translation_m, b.translation_m);
+        assert!(a.quat_xyzw().iter().zip(b.quat_xyzw()).all(|(p, q)| (p - q).abs() < 1e-12));
+        assert_eq!(a.translation_m(), b.translation_m());
     }
 }
 
@@ -239,11 +239,11 @@ fn poses_are_interpolated_at_rgb_stamps_and_gaps_skip_frames() {
     // 100.100 lies in the 200 ms gap, 100.300 after the trajectory.
     assert_eq!((src.len(), src.skipped_without_pose()), (1, 2));
     let p = src.frames()[0].world_from_camera;
-    for (got, want) in p.translation_m.iter().zip([0.25, 0.5, -1.0]) {
+    for (got, want) in p.translation_m().iter().zip([0.25, 0.5, -1.0]) {
         assert!((got - want).abs() < 1e-12, "{p:?}");
     }
     let (s, c) = (std::f64::consts::PI / 16.0).sin_cos();
-    for (got, want) in p.quat_xyzw.iter().zip([0.0, 0.0, s, c]) {
+    for (got, want) in p.quat_xyzw().iter().zip([0.0, 0.0, s, c]) {
         assert!((got - want).abs() < 1e-12, "{p:?}");
     }
     // A wider allowed gap takes the middle frame too.
@@ -426,13 +426,13 @@ fn broken_pngs_are_decode_errors() {
 /// A source with scripted stamps, intrinsics and (optionally) true poses.
 struct Scripted {
     metas: Vec<FrameMeta>,
-    truth: Option<Pose>,
+    truth: Option<WorldFromCamera>,
     ids: Vec<u16>,
     next: usize,
 }
 
 impl Scripted {
-    fn new(stamps_ns: &[u64], truth: Option<Pose>) -> Self {
+    fn new(stamps_ns: &[u64], truth: Option<WorldFromCamera>) -> Self {
         let k = Intrinsics { fx_px: 5.0, fy_px: 5.0, cx_px: 3.5, cy_px: 2.5 };
         let metas = stamps_ns
             .iter()
@@ -441,7 +441,7 @@ impl Scripted {
                 stamp_ns,
                 intrinsics: k,
                 depth_m_per_unit: 0.001,
-                world_from_camera: Pose { translation_m: [i as f64, 0.0, 0.0], ..Pose::IDENTITY },
+                world_from_camera: WorldFromCamera::from_parts([i as f64, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
             })
             .collect();
         Self { metas, truth, ids: vec![0; N], next: 0 }
@@ -469,7 +469,7 @@ impl FrameSource for Scripted {
 #[test]
 fn export_writes_true_poses_when_the_source_has_them() {
     let tmp = TempDir::new("truth");
-    let true_pose = Pose { translation_m: [7.0, 8.0, 9.0], quat_xyzw: [0.0, 1.0, 0.0, 0.0] };
+    let true_pose = WorldFromCamera::from_parts([7.0, 8.0, 9.0], [0.0, 1.0, 0.0, 0.0]);
     let s = export(&mut Scripted::new(&[1_000_000_000, 1_033_000_000], Some(true_pose)), &tmp.0, 10).unwrap();
     assert!(s.true_poses);
     let src = TumSource::open(&tmp.0).unwrap();
@@ -477,7 +477,7 @@ fn export_writes_true_poses_when_the_source_has_them() {
     let s = export(&mut Scripted::new(&[1_000_000_000, 1_033_000_000], None), &tmp.0, 10).unwrap();
     assert!(!s.true_poses);
     let src = TumSource::open(&tmp.0).unwrap();
-    assert_eq!(src.frames()[1].world_from_camera.translation_m, [1.0, 0.0, 0.0]);
+    assert_eq!(src.frames()[1].world_from_camera.translation_m(), [1.0, 0.0, 0.0]);
 }
 
 #[test]

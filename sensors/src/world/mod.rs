@@ -58,7 +58,7 @@ pub use truth::GroundTruth;
 
 use crate::classes::{ChangeKind, ObjectClass, ObjectInfo, ObjectTable};
 use crate::rng;
-use crate::source::{FrameMeta, Intrinsics, Pose, SourceError, check_buffers};
+use crate::source::{FrameMeta, Intrinsics, SourceError, WorldFromCamera, check_buffers};
 use camera::CameraResponse;
 use geometry::{Part, V3};
 use lighting::Lighting;
@@ -331,12 +331,12 @@ impl World {
     }
 
     /// The true `world_from_camera` of frame `i`.
-    pub fn true_pose(&self, i: u64) -> Pose {
+    pub fn true_pose(&self, i: u64) -> WorldFromCamera {
         self.trajectory.pose(i)
     }
 
     /// The pose frame `i`'s header carries (with odometry error when `pose_noise` is on).
-    pub fn header_pose(&self, i: u64) -> Pose {
+    pub fn header_pose(&self, i: u64) -> WorldFromCamera {
         self.trajectory.header_pose(i, self.cfg.pose_noise)
     }
 
@@ -356,9 +356,9 @@ impl World {
     }
 
     /// The people's parts at frame `i` with the camera at `camera`.
-    fn dynamic_parts(&self, i: u64, camera: &Pose) -> Vec<Part> {
+    fn dynamic_parts(&self, i: u64, camera: &WorldFromCamera) -> Vec<Part> {
         let t = self.time_s(i) as f32;
-        let c = camera.translation_m.map(|v| v as f32);
+        let c = camera.translation_m().map(|v| v as f32);
         let mut out = Vec::new();
         for (p, id) in &self.people {
             p.parts(t, c, *id, &mut out);
@@ -388,7 +388,7 @@ impl World {
     /// Renders the scene as it is at frame `i` (people, depth noise) from any `pose`.
     pub fn render_from(
         &self,
-        pose: &Pose,
+        pose: &WorldFromCamera,
         i: u64,
         color: &mut [u8],
         depth: &mut [u8],
@@ -415,10 +415,10 @@ impl World {
 
     /// What the ray through pixel `(u, v)` from `pose` hits at frame `i`, by brute force
     /// (every part tested): an independent check of the rendered ids and depths.
-    pub fn cast_pixel(&self, pose: &Pose, u: f64, v: f64, i: u64) -> Hit {
+    pub fn cast_pixel(&self, pose: &WorldFromCamera, u: f64, v: f64, i: u64) -> Hit {
         let k = self.intrinsics();
-        let p = pose.transform_point([(u - k.cx_px) / k.fx_px, (v - k.cy_px) / k.fy_px, 1.0]);
-        let o = pose.translation_m;
+        let p = pose.to_world(&[(u - k.cx_px) / k.fx_px, (v - k.cy_px) / k.fy_px, 1.0]);
+        let o = pose.translation_m();
         let d = [p[0] - o[0], p[1] - o[1], p[2] - o[2]].map(|x| x as f32);
         self.renderer.cast_brute(o.map(|x| x as f32), d, &self.dynamic_parts(i, pose))
     }

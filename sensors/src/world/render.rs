@@ -28,7 +28,7 @@ use super::shadow::{CubeMap, Face, SHADOW_MAP_PX, ShadowMaps};
 use super::stereo::{StereoModel, hole_probability};
 use super::texture::{FACE_FRONT, Material, Pattern, TextureBank};
 use crate::rng::mix64;
-use crate::source::{Intrinsics, Pose};
+use crate::source::{Intrinsics, WorldFromCamera};
 
 /// Side of an image tile, pixels.
 const TILE: usize = 8;
@@ -309,14 +309,14 @@ impl Renderer {
         out
     }
 
-    fn cam(pose: &Pose) -> Cam {
-        let m = pose.rotation_matrix();
-        Cam { r: m.map(|row| row.map(|v| v as f32)), o: pose.translation_m.map(|v| v as f32) }
+    fn cam(pose: &WorldFromCamera) -> Cam {
+        let m = pose.rotation_rows();
+        Cam { r: m.map(|row| row.map(|v| v as f32)), o: pose.translation_m().map(|v| v as f32) }
     }
 
     /// Renders the view from `pose` with the static parts plus `dynamic` ones (people);
     /// `noise_key` seeds the depth noise of this frame. Buffers must match the image size.
-    pub fn render(&self, pose: &Pose, dynamic: &[Part], noise_key: u64, out: Targets<'_>) {
+    pub fn render(&self, pose: &WorldFromCamera, dynamic: &[Part], noise_key: u64, out: Targets<'_>) {
         let cam = Self::cam(pose);
         let (prepared, bins) = self.prepare(&self.view(), &cam, dynamic);
 

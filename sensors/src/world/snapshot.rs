@@ -81,7 +81,7 @@ pub fn write_route_map(cfg: &WorldConfig, out_dir: &Path) -> Result<PathBuf, Wor
     };
     for (world, rgb) in [(&base, [255, 220, 0]), (&run, [255, 0, 255])] {
         for i in (0..world.lap_len()).step_by(2) {
-            let p = world.true_pose(i).translation_m;
+            let p = world.true_pose(i).translation_m();
             dot(p[0], p[1], 0, rgb);
         }
         for s in &world.route_stops().stops {

@@ -11,7 +11,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use ipc_types::FrameLayout;
 
 use super::{World, WorldConfig};
-use crate::source::{FrameMeta, FrameSource, FrameTruth, Pose, SourceError};
+use crate::source::{FrameMeta, FrameSource, FrameTruth, SourceError, WorldFromCamera};
 
 /// The synthetic world as a frame source. See the module documentation.
 #[derive(Debug)]
@@ -21,7 +21,7 @@ pub struct WorldSource {
     start_ns: u64,
     ids: Vec<u16>,
     /// True pose of the frame last returned (`None` before the first).
-    last_true_pose: Option<Pose>,
+    last_true_pose: Option<WorldFromCamera>,
 }
 
 impl WorldSource {
@@ -46,7 +46,7 @@ impl WorldSource {
     }
 
     /// The true `world_from_camera` of frame `i`.
-    pub fn true_pose(&self, i: u64) -> Pose {
+    pub fn true_pose(&self, i: u64) -> WorldFromCamera {
         self.world.true_pose(i)
     }
 
@@ -104,7 +104,7 @@ mod tests {
             let truth = src.truth().unwrap();
             assert_eq!(truth.object_ids.len(), 40 * 30);
             assert_eq!(truth.world_from_camera, src.true_pose(i));
-            // Pose noise off: the header carries the true pose.
+            // WorldFromCamera noise off: the header carries the true pose.
             assert_eq!(meta.world_from_camera, truth.world_from_camera);
             assert_eq!(meta.depth_m_per_unit, 0.001);
             assert_eq!(meta.stamp_ns, src.stamp_ns(i));

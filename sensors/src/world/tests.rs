@@ -32,7 +32,7 @@ fn frame(w: &World, i: u64) -> Frame {
     unpack(c, d, ids)
 }
 
-fn frame_from(w: &World, pose: &Pose, i: u64) -> Frame {
+fn frame_from(w: &World, pose: &WorldFromCamera, i: u64) -> Frame {
     let (mut c, mut d, mut ids) = buffers(w);
     w.render_from(pose, i, &mut c, &mut d, &mut ids).unwrap();
     unpack(c, d, ids)
@@ -186,10 +186,11 @@ fn truth_pose_and_pose_noise() {
         let meta = src.next_into(&mut col, &mut dep).unwrap().unwrap();
         let truth = src.truth().unwrap().world_from_camera;
         assert_eq!(truth, src.world().true_pose(i));
-        let (h, t) = (meta.world_from_camera.translation_m, truth.translation_m);
+        let (h, t) = (meta.world_from_camera.translation_m(), truth.translation_m());
         let d = (0..3).map(|k| (h[k] - t[k]).powi(2)).sum::<f64>().sqrt();
         assert!(d > 0.0 && d < 0.06, "frame {i}: header {d} m off");
-        let dot: f64 = meta.world_from_camera.quat_xyzw.iter().zip(truth.quat_xyzw).map(|(a, b)| a * b).sum();
+        let dot: f64 =
+            meta.world_from_camera.quat_xyzw().iter().zip(truth.quat_xyzw()).map(|(a, b)| a * b).sum();
         assert!(2.0 * dot.abs().min(1.0).acos() < 0.012);
     }
     // Robot and handheld heights.
@@ -197,7 +198,7 @@ fn truth_pose_and_pose_noise() {
         let w =
             World::new(&WorldConfig { path, ..cfg(Environment::Office, RunSpec::Baseline, 16, 12) }).unwrap();
         for i in (0..w.lap_len()).step_by(37) {
-            let z = w.true_pose(i).translation_m[2];
+            let z = w.true_pose(i).translation_m()[2];
             assert!((lo..=hi).contains(&z), "{path}: {z}");
         }
     }
@@ -221,7 +222,7 @@ fn cameras_stay_in_the_room_and_out_of_the_furniture() {
                 let w = World::new(&c).unwrap();
                 let room = w.room_m();
                 for i in (0..w.lap_len()).step_by(5) {
-                    let p = w.true_pose(i).translation_m;
+                    let p = w.true_pose(i).translation_m();
                     let ok = (0..3).all(|a| p[a] > 0.25 && p[a] < room[a] - 0.25);
                     assert!(ok, "{env} {path} {route} {i}: {p:?}");
                     for part in w.renderer.parts() {
@@ -249,7 +250,7 @@ fn hold_positions(w: &World) -> Vec<[f64; 2]> {
         let p = w.true_pose(i);
         let still = p == prev;
         if still && !held {
-            out.push([p.translation_m[0], p.translation_m[1]]);
+            out.push([p.translation_m()[0], p.translation_m()[1]]);
         }
         held = still;
         prev = p;
@@ -490,7 +491,7 @@ fn floor_points(w: &World, i: u64, step: usize) -> Vec<[f64; 3]> {
             let hit = w.cast_pixel(&pose, u as f64, v as f64, i);
             if f.ids[v * wd + u] == 5 && hit.id == 5 {
                 let z = f64::from(hit.t);
-                out.push(pose.transform_point([
+                out.push(pose.to_world(&[
                     z * (u as f64 - k.cx_px) / k.fx_px,
                     z * (v as f64 - k.cy_px) / k.fy_px,
                     z,

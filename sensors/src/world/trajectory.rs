@@ -7,7 +7,7 @@
 //! The robot camera rides at 0.9 m pitched 0.15 rad down; the handheld one at ~1.5 m pitched
 //! 0.35 rad down, bobbing and swaying with the steps. World frame: x east, y north, z up.
 //!
-//! Pose noise (off by default): the header pose is the true pose moved by a slow drift
+//! WorldFromCamera noise (off by default): the header pose is the true pose moved by a slow drift
 //! (two incommensurate sinusoids per axis, up to ~3 cm and ~6 mrad) plus per-frame jitter
 //! (±2 mm, ±1.5 mrad). The true pose always goes into the frame's ground truth.
 
@@ -16,7 +16,7 @@ use std::f64::consts::{PI, TAU};
 use super::config::PathKind;
 use super::site::Stop;
 use crate::rng;
-use crate::source::Pose;
+use crate::source::WorldFromCamera;
 
 /// Robot camera height, metres.
 pub const ROBOT_HEIGHT_M: f64 = 0.9;
@@ -179,7 +179,7 @@ impl Trajectory {
     }
 
     /// The true `world_from_camera` of frame `i`.
-    pub fn pose(&self, i: u64) -> Pose {
+    pub fn pose(&self, i: u64) -> WorldFromCamera {
         let g = self.ground(i);
         let ph = &self.phases;
         // Periodic with the lap, like the path: frame `lap_len()` equals frame 0.
@@ -209,7 +209,7 @@ impl Trajectory {
 
     /// The pose the header reports for frame `i`: the true pose with drift and jitter when
     /// `noisy`, else the true pose.
-    pub fn header_pose(&self, i: u64, noisy: bool) -> Pose {
+    pub fn header_pose(&self, i: u64, noisy: bool) -> WorldFromCamera {
         let truth = self.pose(i);
         if !noisy {
             return truth;
@@ -223,14 +223,14 @@ impl Trajectory {
                 * ((TAU * t / 900.0 + ph[a]).sin() + (TAU * t / 2300.0 + ph[(a + 3) % 8]).sin())
                 * if a == 2 { 0.3 } else { 1.0 }
         };
-        let p = truth.translation_m;
+        let p = truth.translation_m();
         let translation_m = [0, 1, 2].map(|a| p[a] + drift(a) + MAX_JITTER_M * jitter(a as u32));
         let dyaw = MAX_DRIFT_RAD * (TAU * t / 1500.0 + ph[6]).sin() + MAX_JITTER_RAD * jitter(3);
         let (droll, dpitch) = (MAX_JITTER_RAD * jitter(4), MAX_JITTER_RAD * jitter(5));
         let small = rot_z(dyaw);
         let small = mat_mul(&small, &mat_mul(&rot_x(droll), &rot_y(dpitch)));
-        let r = mat_mul(&small, &truth.rotation_matrix());
-        Pose::from_rotation_matrix(translation_m, &r)
+        let r = mat_mul(&small, &truth.rotation_rows());
+        WorldFromCamera::from_rotation_rows(translation_m, &r)
     }
 }
 
@@ -255,7 +255,7 @@ fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
 
 /// `world_from_camera` of a camera at `p` heading `yaw` (about world z, 0 = looking along
 /// +x), pitched `pitch` below the horizon and rolled `roll` about its optical axis.
-pub fn camera_pose(p: [f64; 3], yaw: f64, pitch: f64, roll: f64) -> Pose {
+pub fn camera_pose(p: [f64; 3], yaw: f64, pitch: f64, roll: f64) -> WorldFromCamera {
     let (sy, cy) = yaw.sin_cos();
     let (sp, cp) = pitch.sin_cos();
     let f = [cp * cy, cp * sy, -sp];
@@ -266,7 +266,7 @@ pub fn camera_pose(p: [f64; 3], yaw: f64, pitch: f64, roll: f64) -> Pose {
     let r2 = [0, 1, 2].map(|k| r[k] * cr + d[k] * sr);
     let d2 = [0, 1, 2].map(|k| d[k] * cr - r[k] * sr);
     let m = [[r2[0], d2[0], f[0]], [r2[1], d2[1], f[1]], [r2[2], d2[2], f[2]]];
-    Pose::from_rotation_matrix(p, &m)
+    WorldFromCamera::from_rotation_rows(p, &m)
 }
 
 #[cfg(test)]
@@ -282,8 +282,8 @@ mod tests {
         ]
     }
 
-    fn angle_between(a: &Pose, b: &Pose) -> f64 {
-        let dot: f64 = a.quat_xyzw.iter().zip(b.quat_xyzw).map(|(x, y)| x * y).sum();
+    fn angle_between(a: &WorldFromCamera, b: &WorldFromCamera) -> f64 {
+        let dot: f64 = a.quat_xyzw().iter().zip(b.quat_xyzw()).map(|(x, y)| x * y).sum();
         2.0 * dot.abs().min(1.0).acos()
     }
 
@@ -299,8 +299,10 @@ mod tests {
             let mut prev = t.pose(0);
             for i in 1..=lap {
                 let p = t.pose(i);
-                let d: f64 =
-                    (0..3).map(|k| (p.translation_m[k] - prev.translation_m[k]).powi(2)).sum::<f64>().sqrt();
+                let d: f64 = (0..3)
+                    .map(|k| (p.translation_m()[k] - prev.translation_m()[k]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
                 assert!(d <= 0.03, "{kind:?} frame {i}: moved {d}");
                 assert!(angle_between(&p, &prev) <= 0.05, "{kind:?} frame {i}");
                 prev = p;
@@ -311,16 +313,16 @@ mod tests {
     #[test]
     fn camera_looks_along_yaw_and_down() {
         let p = camera_pose([0.0; 3], std::f64::consts::FRAC_PI_2, 0.2, 0.0);
-        let fwd = p.transform_point([0.0, 0.0, 1.0]);
+        let fwd = p.to_world(&[0.0, 0.0, 1.0]);
         assert!(
             fwd[0].abs() < 1e-9
                 && (fwd[1] - 0.2f64.cos()).abs() < 1e-9
                 && (fwd[2] + 0.2f64.sin()).abs() < 1e-9
         );
-        let right = p.transform_point([1.0, 0.0, 0.0]);
+        let right = p.to_world(&[1.0, 0.0, 0.0]);
         assert!((right[0] - 1.0).abs() < 1e-9, "{right:?}");
         let robot = Trajectory::new(&square(), PathKind::Robot, 3).pose(17);
-        assert!((robot.translation_m[2] - ROBOT_HEIGHT_M).abs() < 1e-12);
+        assert!((robot.translation_m()[2] - ROBOT_HEIGHT_M).abs() < 1e-12);
     }
 
     #[test]
@@ -331,7 +333,7 @@ mod tests {
         for i in (0..t.lap_len()).step_by(7) {
             assert_eq!(t.header_pose(i, false), t.pose(i));
             let (h, p) = (t.header_pose(i, true), t.pose(i));
-            let d = (0..3).map(|k| (h.translation_m[k] - p.translation_m[k]).powi(2)).sum::<f64>().sqrt();
+            let d = (0..3).map(|k| (h.translation_m()[k] - p.translation_m()[k]).powi(2)).sum::<f64>().sqrt();
             max_d = max_d.max(d);
             max_a = max_a.max(angle_between(&h, &p));
         }

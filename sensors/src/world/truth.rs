@@ -150,7 +150,7 @@ impl World {
         let poses = (0..self.frames())
             .map(|frame| {
                 let p = self.true_pose(frame);
-                PoseRecord { frame, translation_m: p.translation_m, quat_xyzw: p.quat_xyzw }
+                PoseRecord { frame, translation_m: p.translation_m(), quat_xyzw: p.quat_xyzw() }
             })
             .collect();
         GroundTruth { poses: Some(poses), ..self.ground_truth() }

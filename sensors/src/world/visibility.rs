@@ -34,7 +34,7 @@ impl Views {
             .step_by(STEP as usize)
             .map(|i| {
                 let p = t.pose(i);
-                (p.translation_m.map(|v| v as f32), p.rotation_matrix().map(|r| r.map(|v| v as f32)))
+                (p.translation_m().map(|v| v as f32), p.rotation_rows().map(|r| r.map(|v| v as f32)))
             })
             .collect();
         Self { poses }

@@ -307,8 +307,8 @@ pub fn run(args: &RecordArgs) -> Result<()> {
             fy_px: meta.intrinsics.fy_px,
             cx_px: meta.intrinsics.cx_px,
             cy_px: meta.intrinsics.cy_px,
-            world_from_camera_translation_m: meta.world_from_camera.translation_m,
-            world_from_camera_quat_xyzw: meta.world_from_camera.quat_xyzw,
+            world_from_camera_translation_m: meta.world_from_camera.translation_m(),
+            world_from_camera_quat_xyzw: meta.world_from_camera.quat_xyzw(),
             ..FrameHeader::default()
         };
         l.apply(&mut header);

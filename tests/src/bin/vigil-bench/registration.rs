@@ -127,10 +127,6 @@ pub struct RegistrationArgs {
     pub verbose: bool,
 }
 
-fn to_agent_pose(p: &sensors::Pose) -> WorldFromCamera {
-    WorldFromCamera::from_parts(p.translation_m, p.quat_xyzw)
-}
-
 fn to_agent_intrinsics(k: &sensors::Intrinsics) -> Intrinsics {
     Intrinsics { fx_px: k.fx_px, fy_px: k.fy_px, cx_px: k.cx_px, cy_px: k.cy_px }
 }
@@ -364,10 +360,9 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
         let base_cfg = WorldConfig { env, run: RunSpec::Baseline, seed: args.seed, ..WorldConfig::default() };
         let base = World::new(&base_cfg).context("baseline world")?;
         let k = to_agent_intrinsics(&base.intrinsics());
-        let kf_frames = keyframes(&base, |i| to_agent_pose(&base.true_pose(i)));
+        let kf_frames = keyframes(&base, |i| base.true_pose(i));
         let kf_imgs: Vec<Rendered> = kf_frames.iter().map(|&i| render(&base, i)).collect::<Result<_>>()?;
-        let kf_poses: Vec<WorldFromCamera> =
-            kf_frames.iter().map(|&i| to_agent_pose(&base.true_pose(i))).collect();
+        let kf_poses: Vec<WorldFromCamera> = kf_frames.iter().map(|&i| base.true_pose(i)).collect();
         fn frame_of<'a>(r: &'a Rendered, c: &WorldConfig, k: Intrinsics) -> FrameImage<'a> {
             FrameImage {
                 width_px: c.width_px,
@@ -398,7 +393,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
         let room = qworld.room_m();
         let centre = [room[0] / 2.0, room[1] / 2.0, 0.0];
         let offset = Offset::random(args.offset_seed ^ u64::from(env as u8), qworld.frames(), centre, 1.0);
-        let header = |i: u64| offset.header(i, &to_agent_pose(&qworld.true_pose(i)));
+        let header = |i: u64| offset.header(i, &qworld.true_pose(i));
         let q_frames: Vec<u64> =
             keyframes(&qworld, header).into_iter().step_by(args.query_stride as usize).collect();
         let mut q_imgs = Vec::with_capacity(q_frames.len());
@@ -418,7 +413,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                 let t = Instant::now();
                 let r = index.relocalise_with(&q, mode);
                 let ms = t.elapsed().as_secs_f64() * 1e3;
-                let truth = to_agent_pose(&qworld.true_pose(*i));
+                let truth = qworld.true_pose(*i);
                 if args.verbose {
                     match &r {
                         Ok(e) => {
@@ -483,7 +478,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
             let mut first_stale: Option<usize> = None;
             for (n, (i, o)) in q_frames.iter().zip(&shortlist_outcomes).enumerate() {
                 if let Some(est) = &o.est {
-                    al.add(&off.header(*i, &to_agent_pose(&qworld.true_pose(*i))), est);
+                    al.add(&off.header(*i, &qworld.true_pose(*i)), est);
                     if first_stale.is_none() && matches!(al.status(), AlignmentStatus::Stale { .. }) {
                         first_stale = Some(n);
                     }
@@ -500,7 +495,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                     q_frames
                         .iter()
                         .map(|&i| {
-                            let truth = to_agent_pose(&qworld.true_pose(i));
+                            let truth = qworld.true_pose(i);
                             pose_error(&a.apply(&off.header(i, &truth)), &truth)
                         })
                         .collect()
@@ -548,7 +543,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                 Ok(out) => {
                     let mut outs = Vec::new();
                     for (j, r) in r_idx.iter().zip(&out.results) {
-                        let truth = to_agent_pose(&qworld.true_pose(q_frames[*j]));
+                        let truth = qworld.true_pose(q_frames[*j]);
                         let err = r.pose().map(|p| pose_error(&p, &truth));
                         outs.push(Outcome {
                             est: r.pose(),

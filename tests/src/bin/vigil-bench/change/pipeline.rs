@@ -115,10 +115,6 @@ struct Held {
     stamp_ns: u64,
 }
 
-fn to_agent_pose(p: &sensors::Pose) -> WorldFromCamera {
-    WorldFromCamera::from_parts(p.translation_m, p.quat_xyzw)
-}
-
 fn to_agent_intrinsics(k: &sensors::Intrinsics) -> Intrinsics {
     Intrinsics { fx_px: k.fx_px, fy_px: k.fy_px, cx_px: k.cx_px, cy_px: k.cy_px }
 }
@@ -232,7 +228,7 @@ fn run_once(
         Ok(())
     };
     for i in 0..world.lap_len() {
-        let odometry = to_agent_pose(&world.header_pose(i));
+        let odometry = world.header_pose(i);
         let header_pose = if registration.is_some() {
             offset.compose(&Rigid::from_pose(&odometry)).to_pose()
         } else {
@@ -274,7 +270,7 @@ fn run_once(
                     relocalised += 1;
                     aligner.add(&header_pose, &est.world_from_camera);
                 }
-                let true_pose = to_agent_pose(&world.true_pose(i));
+                let true_pose = world.true_pose(i);
                 held.push(Held {
                     frame: i,
                     header_pose,
