@@ -11,11 +11,9 @@
 //! shared memory is released) → return. Nothing here blocks for long, so it completes well
 //! within 2 s.
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use iceoryx2::node::CleanupState;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
@@ -86,19 +84,7 @@ fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> MissionError
 }
 
 /// A handle to stop [`run`] from another thread (tests, embedding). Signals work without it.
-#[derive(Debug, Clone, Default)]
-pub struct Shutdown(Arc<AtomicBool>);
-
-impl Shutdown {
-    /// Asks the mission to stop at its next wake-up.
-    pub fn request(&self) {
-        self.0.store(true, Ordering::Relaxed);
-    }
-    /// Whether a stop was requested.
-    pub fn requested(&self) -> bool {
-        self.0.load(Ordering::Relaxed)
-    }
-}
+pub use ipc_types::services::Shutdown;
 
 /// Why the mission loop ended, and the final status.
 #[derive(Debug)]
@@ -1420,7 +1406,7 @@ struct Ports {
 }
 
 fn cleanup_dead_nodes(node: &Node<Ipc>) {
-    let CleanupState { cleanups, failed_cleanups } = node.try_cleanup_dead_nodes();
+    let (cleanups, failed_cleanups) = services::cleanup_dead_nodes(node);
     if cleanups > 0 || failed_cleanups > 0 {
         info!(cleanups, failed_cleanups, "removed stale iceoryx2 resources of dead nodes");
     }

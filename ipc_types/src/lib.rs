@@ -18,6 +18,7 @@ pub mod geometry;
 pub mod keyframe;
 pub mod names;
 pub mod queries;
+pub mod rng;
 pub mod services;
 pub mod text;
 

@@ -276,6 +276,30 @@ pub fn control_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<Control
 /// How often a waiting loop wakes to check for termination when nothing arrives.
 pub const IDLE_WAKE: Duration = Duration::from_millis(100);
 
+/// A handle that asks a process's loop to stop from another thread (tests, embedding); signals
+/// work without it. Clones share one flag.
+#[derive(Debug, Clone, Default)]
+pub struct Shutdown(std::sync::Arc<std::sync::atomic::AtomicBool>);
+
+impl Shutdown {
+    /// Asks the loop to stop at its next turn.
+    pub fn request(&self) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+    /// Whether a stop was requested.
+    pub fn requested(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+/// Removes what dead nodes of this iceoryx2 domain left behind (their ports, their shared
+/// memory) and returns `(cleaned, failed)`, for the caller to log: a non-zero count tells the
+/// operator that a previous process was killed.
+pub fn cleanup_dead_nodes(node: &Node<Ipc>) -> (u64, u64) {
+    let state = node.try_cleanup_dead_nodes();
+    (state.cleanups, state.failed_cleanups)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -15,7 +15,7 @@ pub mod driver;
 pub mod mcap_source;
 pub mod offset;
 pub mod publish;
-pub mod rng;
+pub use ipc_types::rng;
 pub mod ros2;
 pub mod simple;
 pub mod simreport;

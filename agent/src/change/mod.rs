@@ -21,6 +21,7 @@ pub mod prefilter;
 pub mod worker;
 
 use ipc_types::ChangeState;
+use ipc_types::rng::splitmix64;
 use serde::{Deserialize, Serialize};
 
 use crate::archive::{ArchiveError, ArchivedRun, ImageCache, KeyframeImages};
@@ -191,20 +192,14 @@ pub struct Assessment {
     pub image_errors: u32,
 }
 
-/// splitmix64 step.
-fn mix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
-}
-
 /// `n` of the views, chosen by a seeded shuffle (all of them when there are fewer).
 pub fn sample_views(views: &[View], n: usize, seed: u64, cluster_id: u64) -> Vec<View> {
     let mut order: Vec<(u64, usize)> = views
         .iter()
         .enumerate()
-        .map(|(i, v)| (mix(seed ^ mix(cluster_id ^ mix(u64::from(v.keyframe_index)))), i))
+        .map(|(i, v)| {
+            (splitmix64(seed ^ splitmix64(cluster_id ^ splitmix64(u64::from(v.keyframe_index)))), i)
+        })
         .collect();
     order.sort_unstable();
     order.into_iter().take(n).filter_map(|(_, i)| views.get(i).cloned()).collect()

@@ -248,7 +248,7 @@ impl RunAligner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::registration::pnp::splitmix;
+    use ipc_types::rng;
     use proptest::prelude::*;
 
     fn rigid(w: V3, t: V3) -> Rigid {
@@ -270,7 +270,7 @@ mod tests {
             let truth = rigid(w, t);
             let mut al = RunAligner::new(RunAlignerConfig::default());
             let mut s = seed;
-            let mut r = || (splitmix(&mut s) as f64 / u64::MAX as f64) * 2.0 - 1.0;
+            let mut r = || (rng::step(&mut s) as f64 / u64::MAX as f64) * 2.0 - 1.0;
             for i in 0..60 {
                 let base = path(i);
                 let mut run = truth.inverse().compose(&base);

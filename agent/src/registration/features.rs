@@ -276,7 +276,7 @@ pub(crate) mod tests {
         let mut s = seed;
         let mut cells = vec![0u8; 64 * 64];
         for c in cells.iter_mut() {
-            *c = (crate::registration::pnp::splitmix(&mut s) % 256) as u8;
+            *c = (ipc_types::rng::step(&mut s) % 256) as u8;
         }
         let mut img = vec![0u8; (width * height) as usize];
         for y in 0..height {

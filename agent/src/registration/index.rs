@@ -995,7 +995,7 @@ impl RegistrationIndex {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::registration::pnp::splitmix;
+    use ipc_types::rng;
 
     const W: u32 = 320;
     const H: u32 = 240;
@@ -1008,7 +1008,7 @@ mod tests {
     fn wall(x: f64, y: f64, seed: u64) -> f64 {
         let (cx, cy) = ((x / 0.04).floor() as i64, (y / 0.04).floor() as i64);
         let mut s = seed ^ (cx as u64).wrapping_mul(0x9e37_79b9) ^ (cy as u64).wrapping_mul(0x85eb_ca6b);
-        let v = (splitmix(&mut s) % 200) as f64 + 30.0;
+        let v = (rng::step(&mut s) % 200) as f64 + 30.0;
         v + 20.0 * (x * 7.0).sin() * (y * 5.0).cos()
     }
 

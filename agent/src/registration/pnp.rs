@@ -6,6 +6,8 @@
 //! Convention: the solvers return `camera_from_world` (`x_cam = r x_world + t`), pixels from
 //! the pinhole model `u = fx x/z + cx`.
 
+use ipc_types::rng;
+
 use crate::ingest::Intrinsics;
 
 use super::math::{self, M3, Rigid, V3};
@@ -247,15 +249,6 @@ pub fn bearing(k: &Intrinsics, px: [f64; 2]) -> V3 {
     math::scale(b, 1.0 / math::norm(b))
 }
 
-/// SplitMix64 step: a tiny deterministic generator for RANSAC samples.
-pub(crate) fn splitmix(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
 /// Iterations needed to draw an all-inlier sample of `m` with probability `confidence` when
 /// a fraction `w` of the data are inliers.
 pub fn ransac_iterations(confidence: f64, w: f64, m: i32, max: u32) -> u32 {
@@ -459,7 +452,7 @@ pub fn solve_pnp_ransac(k: &Intrinsics, cs: &[Correspondence], params: &RansacPa
         let mut guard = 0;
         while k_drawn < 4 && guard < 64 {
             guard += 1;
-            let cand = (splitmix(&mut rng) % n as u64) as usize;
+            let cand = (rng::step(&mut rng) % n as u64) as usize;
             if !s[..k_drawn].contains(&cand) {
                 s[k_drawn] = cand;
                 k_drawn += 1;
@@ -528,7 +521,7 @@ mod tests {
 
     fn scene(seed: u64, n: usize) -> (Rigid, Vec<V3>) {
         let mut s = seed;
-        let mut r = || (splitmix(&mut s) as f64 / u64::MAX as f64) * 2.0 - 1.0;
+        let mut r = || (rng::step(&mut s) as f64 / u64::MAX as f64) * 2.0 - 1.0;
         let cfw = Rigid { r: math::exp_so3([r() * 2.0, r() * 2.0, r() * 2.0]), t: [r(), r(), r()] };
         let wfc = cfw.inverse();
         let pts = (0..n).map(|_| wfc.apply([r() * 1.5, r() * 1.0, 1.0 + 3.0 * (r() + 1.0)])).collect();
@@ -574,7 +567,7 @@ mod tests {
         for seed in 0..20u64 {
             let (cfw, pts) = scene(seed, 200);
             let mut s = seed.wrapping_mul(77);
-            let mut r = || (splitmix(&mut s) as f64 / u64::MAX as f64) * 2.0 - 1.0;
+            let mut r = || (rng::step(&mut s) as f64 / u64::MAX as f64) * 2.0 - 1.0;
             let cs: Vec<Correspondence> = pts
                 .iter()
                 .enumerate()

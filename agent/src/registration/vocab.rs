@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::features::{Descriptor, hamming};
-use super::pnp::splitmix;
+use ipc_types::rng;
 
 /// File magic of a saved vocabulary.
 const MAGIC: &[u8; 8] = b"VGLVOCAB";
@@ -130,7 +130,7 @@ fn kmeans(
 ) -> (Vec<Descriptor>, Vec<u8>) {
     let n = members.len();
     let mut centroids: Vec<Descriptor> = Vec::with_capacity(k);
-    centroids.push(descs[members[(splitmix(rng) % n as u64) as usize] as usize]);
+    centroids.push(descs[members[(rng::step(rng) % n as u64) as usize] as usize]);
     let mut d2: Vec<f64> =
         members.iter().map(|&m| f64::from(hamming(&descs[m as usize], &centroids[0])).powi(2)).collect();
     while centroids.len() < k {
@@ -138,7 +138,7 @@ fn kmeans(
         if total <= 0.0 {
             break;
         }
-        let mut pick = (splitmix(rng) as f64 / u64::MAX as f64) * total;
+        let mut pick = (rng::step(rng) as f64 / u64::MAX as f64) * total;
         let mut chosen = n - 1;
         for (i, v) in d2.iter().enumerate() {
             if pick < *v {
@@ -457,13 +457,13 @@ mod tests {
     use super::*;
 
     fn random_desc(s: &mut u64) -> Descriptor {
-        [splitmix(s), splitmix(s), splitmix(s), splitmix(s)]
+        [rng::step(s), rng::step(s), rng::step(s), rng::step(s)]
     }
 
     fn flip(d: &Descriptor, bits: u32, s: &mut u64) -> Descriptor {
         let mut o = *d;
         for _ in 0..bits {
-            let b = (splitmix(s) % 256) as usize;
+            let b = (rng::step(s) % 256) as usize;
             o[b / 64] ^= 1 << (b % 64);
         }
         o

@@ -16,8 +16,6 @@
 //!
 //! The matching logic lives in [`crate::detector::state`], which holds no ports.
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use iceoryx2::node::NodeCreationFailure;
@@ -73,19 +71,7 @@ fn port_err<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> Process
 }
 
 /// A handle to stop [`run_with`] from another thread (tests, embedding). Signals work without.
-#[derive(Debug, Clone, Default)]
-pub struct Shutdown(Arc<AtomicBool>);
-
-impl Shutdown {
-    /// Asks the loop to stop at its next turn.
-    pub fn request(&self) {
-        self.0.store(true, Ordering::Relaxed);
-    }
-    /// Whether a stop was requested.
-    pub fn requested(&self) -> bool {
-        self.0.load(Ordering::Relaxed)
-    }
-}
+pub use ipc_types::services::Shutdown;
 
 /// What one run of the detector did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -286,9 +272,9 @@ pub fn run_with(
     // iceoryx2 captures SIGINT/SIGTERM lazily, on the first check: check now, so a signal during
     // start-up is seen rather than killing the process mid-setup.
     let stop_early = !still_running(&node, Duration::ZERO);
-    let cleanup = node.try_cleanup_dead_nodes();
-    if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {
-        info!(cleaned = cleanup.cleanups, failed = cleanup.failed_cleanups, "cleaned up dead iceoryx2 nodes");
+    let (cleaned, failed) = ipc_types::services::cleanup_dead_nodes(&node);
+    if cleaned > 0 || failed > 0 {
+        info!(cleaned, failed, "cleaned up dead iceoryx2 nodes");
     }
     let mut ports = open_ports(&node, &names)?;
     info!(
@@ -351,7 +337,11 @@ mod tests {
 
     fn unique_prefix() -> String {
         static N: AtomicU64 = AtomicU64::new(0);
-        format!("vigil/test-det-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+        format!(
+            "vigil/test-det-{}-{}",
+            std::process::id(),
+            N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+        )
     }
 
     fn receive_detection(sub: &Subscriber<Ipc, [u8], DetectionHeader>) -> Option<(DetectionHeader, Vec<u8>)> {

@@ -326,8 +326,8 @@ pub fn run(cfg: DriverConfig) -> Result<RunSummary, DriverError> {
     let stop_early = !still_running(&node, Duration::ZERO);
     // Node creation already removed what dead nodes left behind; a second pass is cheap and
     // tells the operator whether a previous sensor was killed.
-    let cleanup = node.try_cleanup_dead_nodes();
-    info!(cleaned = cleanup.cleanups, failed = cleanup.failed_cleanups, "cleaned up dead iceoryx2 nodes");
+    let (cleaned, failed) = ipc_types::services::cleanup_dead_nodes(&node);
+    info!(cleaned, failed, "cleaned up dead iceoryx2 nodes");
 
     if let SourceSpec::Mcap(file) = &cfg.source {
         if stop_early {

@@ -195,13 +195,7 @@ pub struct Offset {
 impl Offset {
     fn random(seed: u64, lap: u64, centre: [f64; 3], drift_scale: f64) -> Self {
         let mut s = seed;
-        let mut r = || {
-            s = s.wrapping_add(0x9e37_79b9_7f4a_7c15);
-            let mut z = s;
-            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-            ((z ^ (z >> 31)) as f64 / u64::MAX as f64) * 2.0 - 1.0
-        };
+        let mut r = || (ipc_types::rng::step(&mut s) as f64 / u64::MAX as f64) * 2.0 - 1.0;
         let w = [0.1 * r(), 0.1 * r(), std::f64::consts::PI * r()];
         let t = [5.0 * r(), 5.0 * r(), 0.5 * r()];
         Self {

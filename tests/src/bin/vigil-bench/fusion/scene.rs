@@ -12,6 +12,7 @@
 
 use agent::ingest::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
+use ipc_types::rng::splitmix64;
 
 /// Image width, pixels.
 pub const WIDTH_PX: u32 = 640;
@@ -25,17 +26,9 @@ const SENSOR_MAX_M: f64 = 8.0;
 /// The queries, in query-set order; a box's `query` indexes this.
 pub const QUERIES: [&str; 4] = ["cardboard box", "cabinet", "poster", "pallet"];
 
-/// splitmix64's finaliser: a well-mixed 64-bit hash of `x`.
-pub fn mix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
-}
-
 /// Hash of three words (order matters).
 pub fn hash3(a: u64, b: u64, c: u64) -> u64 {
-    mix(a ^ mix(b ^ mix(c)))
+    splitmix64(a ^ splitmix64(b ^ splitmix64(c)))
 }
 
 /// The top 53 bits of `h` as a number in [0, 1).
@@ -49,7 +42,7 @@ struct Rng(u64);
 impl Rng {
     fn next(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(1);
-        mix(self.0)
+        splitmix64(self.0)
     }
 
     fn range(&mut self, lo: f64, hi: f64) -> f64 {
@@ -98,7 +91,7 @@ impl Scene {
     /// cabinets, pallets, clutter and gaps; posters on both walls.
     pub fn aisle(length_m: f64, seed: u64) -> Self {
         let (width_m, height_m) = (3.2, 2.8);
-        let mut rng = Rng(mix(seed));
+        let mut rng = Rng(splitmix64(seed));
         let mut boxes = Vec::new();
         for side in [1.0f64, -1.0] {
             let wall = side * width_m / 2.0;

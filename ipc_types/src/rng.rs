@@ -1,8 +1,9 @@
-//! A tiny deterministic PRNG and integer hash (SplitMix64).
+//! A tiny deterministic PRNG and integer hash (SplitMix64), the one copy every crate uses.
 //!
 //! The synthetic world must produce byte-identical frames from a seed on every machine and in
-//! every build, so it cannot depend on a general-purpose RNG crate whose streams may change
-//! between versions. SplitMix64 is small, fast, well mixed, and fully specified here.
+//! every build, and the agent's seeded choices (RANSAC samples, view shuffles, vocabulary
+//! seeding) must repeat, so neither can depend on a general-purpose RNG crate whose streams may
+//! change between versions. SplitMix64 is small, fast, well mixed, and fully specified here.
 
 /// SplitMix64's output function: a bijective 64-bit mix (Steele, Lea, Flood 2014).
 pub const fn mix64(mut z: u64) -> u64 {
@@ -21,7 +22,20 @@ pub fn unit_f64(h: u64) -> f64 {
     (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
-const GAMMA: u64 = 0x9e37_79b9_7f4a_7c15;
+/// SplitMix64's increment, the golden ratio's 64-bit fraction.
+pub const GAMMA: u64 = 0x9e37_79b9_7f4a_7c15;
+
+/// One SplitMix64 step on a bare state: advances it and returns the next 64 bits (the same
+/// stream as [`SplitMix64::next_u64`]).
+pub fn step(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(GAMMA);
+    mix64(*state)
+}
+
+/// The first output of a SplitMix64 seeded with `x`: a well-mixed 64-bit hash of one word.
+pub const fn splitmix64(x: u64) -> u64 {
+    mix64(x.wrapping_add(GAMMA))
+}
 
 /// The SplitMix64 generator: a counter stepped by the golden gamma, passed through [`mix64`].
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -37,8 +51,7 @@ impl SplitMix64 {
 
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(GAMMA);
-        mix64(self.state)
+        step(&mut self.state)
     }
 
     /// A float in `[0, 1)`.
