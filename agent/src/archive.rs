@@ -39,7 +39,7 @@ use tracing::{info, warn};
 
 use crate::codec::{CodecError, decode_jpeg, decode_png16, encode_jpeg, encode_png16};
 use crate::fusion::KeyframeGeometry;
-use crate::ingest::Intrinsics;
+use ipc_types::geometry::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
 
 /// Archive format version written into manifests.

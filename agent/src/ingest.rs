@@ -11,7 +11,7 @@ use std::ops::Range;
 use ipc_types::{COLOR_FORMAT_RGB8, DEPTH_FORMAT_U16, FrameHeader, LAYOUT_VERSION};
 use serde::Deserialize;
 
-use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{Intrinsics, WorldFromCamera};
 
 /// Frame validation limits.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -165,19 +165,6 @@ impl RejectReason {
     pub fn index(self) -> usize {
         Self::ALL.iter().position(|r| *r == self).unwrap_or(0)
     }
-}
-
-/// Camera intrinsics of an accepted frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Intrinsics {
-    /// Focal length x, pixels.
-    pub fx_px: f64,
-    /// Focal length y, pixels.
-    pub fy_px: f64,
-    /// Principal point x, pixels.
-    pub cx_px: f64,
-    /// Principal point y, pixels.
-    pub cy_px: f64,
 }
 
 /// What validation established about a frame: where its images are and its camera model.

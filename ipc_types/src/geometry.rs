@@ -1,6 +1,6 @@
 //! The one geometry of every Vigil process: camera poses as [`WorldFromCamera`] over
-//! nalgebra's `Isometry3<f64>`, and the [`PinholeCamera`] that maps between the camera frame and
-//! pixels.
+//! nalgebra's `Isometry3<f64>`, and the [`Intrinsics`] / [`PinholeCamera`] that map between the
+//! camera frame and pixels.
 //!
 //! Frames carry their pose as plain numbers (translation + quaternion `x, y, z, w`, see
 //! [`crate::FrameHeader`]); [`WorldFromCamera::from_parts`] and [`WorldFromCamera::parts`] are
@@ -175,40 +175,20 @@ pub enum CameraError {
     },
 }
 
-/// A pinhole camera: intrinsics and image size (colour and depth are registered and share it).
+/// Pinhole intrinsics, pixels (colour and depth are registered and share them).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PinholeCamera {
+pub struct Intrinsics {
     /// Focal length along x, pixels.
     pub fx_px: f64,
     /// Focal length along y, pixels.
     pub fy_px: f64,
-    /// Principal point x, pixels from the left edge.
+    /// Principal point x, pixels from the left edge (pixel centres are at integer coordinates).
     pub cx_px: f64,
     /// Principal point y, pixels from the top edge.
     pub cy_px: f64,
-    /// Image width, pixels.
-    pub width_px: u32,
-    /// Image height, pixels.
-    pub height_px: u32,
 }
 
-impl PinholeCamera {
-    /// Checks that the model can project: positive finite focal lengths, a finite principal
-    /// point, a non-empty image.
-    pub fn validate(&self) -> Result<(), CameraError> {
-        let ok = |f: f64| f.is_finite() && f > 0.0;
-        if !ok(self.fx_px) || !ok(self.fy_px) {
-            return Err(CameraError::Focal { fx_px: self.fx_px, fy_px: self.fy_px });
-        }
-        if !self.cx_px.is_finite() || !self.cy_px.is_finite() {
-            return Err(CameraError::Principal { cx_px: self.cx_px, cy_px: self.cy_px });
-        }
-        if self.width_px == 0 || self.height_px == 0 {
-            return Err(CameraError::Size { width_px: self.width_px, height_px: self.height_px });
-        }
-        Ok(())
-    }
-
+impl Intrinsics {
     /// Pixel of a camera-frame point in front of the camera (`z > 0`; callers check).
     #[inline]
     pub fn project(&self, c: &[f64; 3]) -> [f64; 2] {
@@ -219,6 +199,53 @@ impl PinholeCamera {
     #[inline]
     pub fn unproject(&self, u: f64, v: f64, z: f64) -> [f64; 3] {
         [(u - self.cx_px) / self.fx_px * z, (v - self.cy_px) / self.fy_px * z, z]
+    }
+
+    /// Checks that the model can project: positive finite focal lengths, a finite principal
+    /// point.
+    pub fn validate(&self) -> Result<(), CameraError> {
+        let ok = |f: f64| f.is_finite() && f > 0.0;
+        if !ok(self.fx_px) || !ok(self.fy_px) {
+            return Err(CameraError::Focal { fx_px: self.fx_px, fy_px: self.fy_px });
+        }
+        if !self.cx_px.is_finite() || !self.cy_px.is_finite() {
+            return Err(CameraError::Principal { cx_px: self.cx_px, cy_px: self.cy_px });
+        }
+        Ok(())
+    }
+}
+
+/// A pinhole camera: intrinsics and image size.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PinholeCamera {
+    /// The intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Image width, pixels.
+    pub width_px: u32,
+    /// Image height, pixels.
+    pub height_px: u32,
+}
+
+impl PinholeCamera {
+    /// Checks that the model can project and the image has pixels.
+    pub fn validate(&self) -> Result<(), CameraError> {
+        self.intrinsics.validate()?;
+        if self.width_px == 0 || self.height_px == 0 {
+            return Err(CameraError::Size { width_px: self.width_px, height_px: self.height_px });
+        }
+        Ok(())
+    }
+
+    /// Pixel of a camera-frame point in front of the camera (`z > 0`; callers check).
+    #[inline]
+    pub fn project(&self, c: &[f64; 3]) -> [f64; 2] {
+        self.intrinsics.project(c)
+    }
+
+    /// Camera-frame point of pixel `(u, v)` at depth `z`.
+    #[inline]
+    pub fn unproject(&self, u: f64, v: f64, z: f64) -> [f64; 3] {
+        self.intrinsics.unproject(u, v, z)
     }
 
     /// Whether pixel `(u, v)` lies inside the image with `margin_px` to spare on every side.
@@ -382,7 +409,7 @@ mod tests {
         #[test]
         fn project_inverts_unproject(u in 0.0f64..640.0, v in 0.0f64..480.0, z in 0.3f64..10.0, q in quat(), t in point()) {
             let cam = PosedCamera {
-                camera: PinholeCamera { fx_px: 525.0, fy_px: 520.0, cx_px: 319.5, cy_px: 239.5, width_px: 640, height_px: 480 },
+                camera: PinholeCamera { intrinsics: Intrinsics { fx_px: 525.0, fy_px: 520.0, cx_px: 319.5, cy_px: 239.5 }, width_px: 640, height_px: 480 },
                 world_from_camera: WorldFromCamera::from_parts_normalized(t, q),
             };
             let w = cam.unproject(u, v, z);
@@ -402,11 +429,14 @@ mod tests {
         );
         assert!(WorldFromCamera::from_parts_normalized([1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 2.0]).is_unit());
         assert!(!WorldFromCamera::from_parts([1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 2.0]).is_unit());
-        let ok = PinholeCamera { fx_px: 1.0, fy_px: 1.0, cx_px: 0.0, cy_px: 0.0, width_px: 1, height_px: 1 };
+        let k = Intrinsics { fx_px: 1.0, fy_px: 1.0, cx_px: 0.0, cy_px: 0.0 };
+        let ok = PinholeCamera { intrinsics: k, width_px: 1, height_px: 1 };
         assert_eq!(ok.validate(), Ok(()));
-        assert!(matches!(PinholeCamera { fx_px: f64::NAN, ..ok }.validate(), Err(CameraError::Focal { .. })));
+        let nan = Intrinsics { fx_px: f64::NAN, ..k };
+        assert!(matches!(PinholeCamera { intrinsics: nan, ..ok }.validate(), Err(CameraError::Focal { .. })));
+        let inf = Intrinsics { cy_px: f64::INFINITY, ..k };
         assert!(matches!(
-            PinholeCamera { cy_px: f64::INFINITY, ..ok }.validate(),
+            PinholeCamera { intrinsics: inf, ..ok }.validate(),
             Err(CameraError::Principal { .. })
         ));
         assert!(matches!(PinholeCamera { width_px: 0, ..ok }.validate(), Err(CameraError::Size { .. })));

@@ -6,20 +6,7 @@
 //! the loaned shared-memory slices: a frame is never copied between production and delivery.
 
 use ipc_types::FrameLayout;
-pub use ipc_types::geometry::WorldFromCamera;
-
-/// Pinhole intrinsics of the color and depth images (registered: they share one model).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Intrinsics {
-    /// Focal length along x, pixels.
-    pub fx_px: f64,
-    /// Focal length along y, pixels.
-    pub fy_px: f64,
-    /// Principal point x, pixels from the left edge (pixel centres are at integer coordinates).
-    pub cx_px: f64,
-    /// Principal point y, pixels from the top edge.
-    pub cy_px: f64,
-}
+pub use ipc_types::geometry::{Intrinsics, WorldFromCamera};
 
 /// Everything about one frame except its pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -3,12 +3,12 @@
 //! brings its poses back onto the true ones; the vocabulary survives a save/load round trip.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use agent::ingest::Intrinsics;
 use agent::registration::math::{self, Rigid};
 use agent::registration::{
     AlignmentStatus, FrameImage, RegistrationConfig, RegistrationIndex, RunAligner, RunAlignerConfig,
     Vocabulary,
 };
+use ipc_types::geometry::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
 use sensors::world::{DEPTH_M_PER_UNIT, Environment, RunSpec, World, WorldConfig};
 
@@ -40,7 +40,7 @@ fn offset_run_is_relocalised_and_aligned_back() {
         WorldConfig { env: Environment::Presentation, run: RunSpec::Baseline, ..WorldConfig::default() };
     let base = World::new(&base_cfg).unwrap();
     let si = base.intrinsics();
-    let k = Intrinsics { fx_px: si.fx_px, fy_px: si.fy_px, cx_px: si.cx_px, cy_px: si.cy_px };
+    let k = si;
     let kf: Vec<u64> = (0..base.frames()).step_by(8).collect();
     let imgs: Vec<(Vec<u8>, Vec<u8>)> = kf.iter().map(|&i| render(&base, i)).collect();
     let pairs: Vec<(FrameImage<'_>, WorldFromCamera)> =

@@ -1,7 +1,7 @@
 //! A pinhole camera with its pose, as the change filter uses it: world ↔ camera ↔ pixel.
 
 use crate::archive::KeyframeRecord;
-use crate::ingest::Intrinsics;
+use ipc_types::geometry::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
 
 /// Camera model and `world_from_camera` of one keyframe.

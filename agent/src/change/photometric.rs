@@ -186,7 +186,7 @@ pub fn compare(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ingest::Intrinsics;
+    use ipc_types::geometry::Intrinsics;
     use ipc_types::geometry::WorldFromCamera;
 
     fn cam() -> Camera {

@@ -200,7 +200,7 @@ pub fn prefilter(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ingest::Intrinsics;
+    use ipc_types::geometry::Intrinsics;
     use ipc_types::geometry::WorldFromCamera;
 
     fn camera() -> Camera {

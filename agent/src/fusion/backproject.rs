@@ -4,7 +4,7 @@
 //! Masks may be at a reduced resolution: each mask pixel is mapped to the frame pixel under
 //! its centre, so a half-resolution mask costs a quarter of the work.
 
-use crate::ingest::Intrinsics;
+use ipc_types::geometry::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
 
 /// What back-projection needs of a keyframe (its depth is owned: the frame's shared-memory

@@ -212,7 +212,7 @@ impl Join {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ingest::Intrinsics;
+    use ipc_types::geometry::Intrinsics;
     use ipc_types::geometry::WorldFromCamera;
 
     fn geom() -> KeyframeGeometry {

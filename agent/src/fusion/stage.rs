@@ -345,7 +345,7 @@ impl FusionStage {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ingest::Intrinsics;
+    use ipc_types::geometry::Intrinsics;
     use ipc_types::geometry::WorldFromCamera;
 
     fn keyframe(index: u32) -> KeyframeGeometry {

@@ -237,7 +237,7 @@ impl KeyframeStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ingest::Intrinsics;
+    use ipc_types::geometry::Intrinsics;
     use ipc_types::geometry::WorldFromCamera;
 
     fn kf(index: u32, depth_mm: u16) -> KeyframeGeometry {

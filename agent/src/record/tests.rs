@@ -7,7 +7,7 @@ use ipc_types::{ChangeState, ClusterStatus, DetectionHeader, RunKind, RunStatus}
 
 use super::*;
 use crate::fusion::KeyframeGeometry;
-use crate::ingest::Intrinsics;
+use ipc_types::geometry::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
 
 fn tmp_dir(tag: &str) -> PathBuf {

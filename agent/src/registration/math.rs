@@ -1,8 +1,10 @@
 //! Small dense linear algebra for registration: 3×3 rotations, rigid transforms, quaternion
-//! conversion, the exponential map, a symmetric solver for the 6×6 normal equations and the
-//! closed-form absolute orientation (Horn) used by the 3D-3D check and the run aligner.
+//! conversion, the exponential map, the symmetric solver of the 6×6 normal equations
+//! (nalgebra's Cholesky) and the closed-form absolute orientation (nalgebra's SVD) used by the
+//! 3D-3D check and the run aligner.
 
 use ipc_types::geometry::WorldFromCamera;
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// A 3-vector.
 pub type V3 = [f64; 3];
@@ -152,147 +154,42 @@ impl Rigid {
     }
 }
 
-/// Solves the symmetric positive-definite system `a x = b` (Cholesky); `None` when `a` is not
-/// positive definite.
+/// Solves the symmetric positive-definite system `a x = b` (nalgebra's Cholesky, which reads the
+/// lower triangle); `None` when `a` is not positive definite or the solution is not finite.
 pub fn solve_spd<const N: usize>(a: &[[f64; N]; N], b: &[f64; N]) -> Option<[f64; N]> {
-    let mut l = [[0.0; N]; N];
-    for i in 0..N {
-        for j in 0..=i {
-            let mut s = a[i][j];
-            for k in 0..j {
-                s -= l[i][k] * l[j][k];
-            }
-            if i == j {
-                if s <= 0.0 || !s.is_finite() {
-                    return None;
-                }
-                l[i][i] = s.sqrt();
-            } else {
-                l[i][j] = s / l[j][j];
-            }
-        }
-    }
-    let mut y = [0.0; N];
-    for i in 0..N {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= l[i][k] * y[k];
-        }
-        y[i] = s / l[i][i];
-    }
-    let mut x = [0.0; N];
-    for i in (0..N).rev() {
-        let mut s = y[i];
-        for k in i + 1..N {
-            s -= l[k][i] * x[k];
-        }
-        x[i] = s / l[i][i];
-    }
-    Some(x)
+    let m = SMatrix::<f64, N, N>::from_fn(|i, j| a[i][j]);
+    let x = m.cholesky()?.solve(&SVector::<f64, N>::from_column_slice(b));
+    x.iter().all(|v| v.is_finite()).then(|| std::array::from_fn(|i| x[i]))
 }
 
-/// Largest eigenvector of a symmetric 4×4 matrix (cyclic Jacobi rotations).
-fn top_eigenvector4(mut a: [[f64; 4]; 4]) -> [f64; 4] {
-    let mut v = [[0.0; 4]; 4];
-    for (i, row) in v.iter_mut().enumerate() {
-        row[i] = 1.0;
-    }
-    for _sweep in 0..30 {
-        let off: f64 = (0..4)
-            .flat_map(|i| (0..4).filter(move |&j| j != i).map(move |j| (i, j)))
-            .map(|(i, j)| a[i][j] * a[i][j])
-            .sum();
-        if off < 1e-30 {
-            break;
-        }
-        for p in 0..4 {
-            for q in p + 1..4 {
-                if a[p][q].abs() < 1e-300 {
-                    continue;
-                }
-                let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let t = if theta == 0.0 { 1.0 } else { t };
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
-                for k in 0..4 {
-                    let akp = a[k][p];
-                    let akq = a[k][q];
-                    a[k][p] = c * akp - s * akq;
-                    a[k][q] = s * akp + c * akq;
-                }
-                for k in 0..4 {
-                    let apk = a[p][k];
-                    let aqk = a[q][k];
-                    a[p][k] = c * apk - s * aqk;
-                    a[q][k] = s * apk + c * aqk;
-                }
-                for row in v.iter_mut() {
-                    let vkp = row[p];
-                    let vkq = row[q];
-                    row[p] = c * vkp - s * vkq;
-                    row[q] = s * vkp + c * vkq;
-                }
-            }
-        }
-    }
-    let mut best = 0;
-    for i in 1..4 {
-        if a[i][i] > a[best][best] {
-            best = i;
-        }
-    }
-    [v[0][best], v[1][best], v[2][best], v[3][best]]
-}
-
-/// The rigid transform `dst ≈ r src + t` minimising the (weighted) squared distances (Horn's
-/// closed form with unit quaternions). `None` for fewer than 3 pairs or degenerate input.
+/// The rigid transform `dst ≈ r src + t` minimising the (weighted) squared distances: the
+/// closed form of Kabsch and Umeyama (without scale) by nalgebra's SVD of the cross-covariance,
+/// with the reflection case turned into the nearest proper rotation. `None` for fewer than 3
+/// pairs or degenerate input.
 pub fn absolute_orientation(src: &[V3], dst: &[V3], weights: Option<&[f64]>) -> Option<Rigid> {
     let n = src.len();
     if n < 3 || dst.len() != n || weights.is_some_and(|w| w.len() != n) {
         return None;
     }
     let w = |i: usize| weights.map_or(1.0, |w| w[i]);
-    let mut ws = 0.0;
-    let mut cs = [0.0; 3];
-    let mut cd = [0.0; 3];
-    for i in 0..n {
-        ws += w(i);
-        cs = add(cs, scale(src[i], w(i)));
-        cd = add(cd, scale(dst[i], w(i)));
-    }
+    let ws: f64 = (0..n).map(w).sum();
     if ws <= 0.0 || !ws.is_finite() {
         return None;
     }
-    cs = scale(cs, 1.0 / ws);
-    cd = scale(cd, 1.0 / ws);
-    let mut s = [[0.0; 3]; 3];
-    for i in 0..n {
-        let a = sub(src[i], cs);
-        let b = sub(dst[i], cd);
-        for (r, row) in s.iter_mut().enumerate() {
-            for (c, v) in row.iter_mut().enumerate() {
-                *v += w(i) * a[r] * b[c];
-            }
-        }
-    }
-    let [[sxx, sxy, sxz], [syx, syy, syz], [szx, szy, szz]] = s;
-    let k = [
-        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
-        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
-        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
-        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
-    ];
-    let q = top_eigenvector4(k);
-    // Horn's quaternion is (w, x, y, z).
-    let quat = [q[1], q[2], q[3], q[0]];
-    let n = (quat.iter().map(|v| v * v).sum::<f64>()).sqrt();
-    if !(n.is_finite() && n > 0.5) {
+    let cs = (0..n).fold(Vector3::zeros(), |c, i| c + Vector3::from(src[i]) * w(i)) / ws;
+    let cd = (0..n).fold(Vector3::zeros(), |c, i| c + Vector3::from(dst[i]) * w(i)) / ws;
+    let h = (0..n).fold(Matrix3::zeros(), |h, i| {
+        h + (Vector3::from(src[i]) - cs) * (Vector3::from(dst[i]) - cd).transpose() * w(i)
+    });
+    if !h.iter().all(|v| v.is_finite()) {
         return None;
     }
-    let r = quat_to_mat(&[quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n]);
-    let t = sub(cd, mul_mv(&r, cs));
-    let out = Rigid { r, t };
+    let svd = h.svd(true, true);
+    let (u, v) = (svd.u?, svd.v_t?.transpose());
+    let d = (v * u.transpose()).determinant().signum();
+    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
+    let t = cd - r * cs;
+    let out = Rigid { r: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)])), t: t.into() };
     out.is_finite().then_some(out)
 }
 
@@ -300,6 +197,156 @@ pub fn absolute_orientation(src: &[V3], dst: &[V3], weights: Option<&[f64]>) -> 
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// The hand-written solvers nalgebra replaced, kept as the reference the new ones must agree
+    /// with: Cholesky by hand, and Horn's quaternion method with cyclic Jacobi rotations.
+    mod old {
+        use super::super::{Rigid, V3, add, mul_mv, quat_to_mat, scale, sub};
+
+        /// Solves the symmetric positive-definite system `a x = b` (Cholesky); `None` when `a` is not
+        /// positive definite.
+        pub fn solve_spd<const N: usize>(a: &[[f64; N]; N], b: &[f64; N]) -> Option<[f64; N]> {
+            let mut l = [[0.0; N]; N];
+            for i in 0..N {
+                for j in 0..=i {
+                    let mut s = a[i][j];
+                    for k in 0..j {
+                        s -= l[i][k] * l[j][k];
+                    }
+                    if i == j {
+                        if s <= 0.0 || !s.is_finite() {
+                            return None;
+                        }
+                        l[i][i] = s.sqrt();
+                    } else {
+                        l[i][j] = s / l[j][j];
+                    }
+                }
+            }
+            let mut y = [0.0; N];
+            for i in 0..N {
+                let mut s = b[i];
+                for k in 0..i {
+                    s -= l[i][k] * y[k];
+                }
+                y[i] = s / l[i][i];
+            }
+            let mut x = [0.0; N];
+            for i in (0..N).rev() {
+                let mut s = y[i];
+                for k in i + 1..N {
+                    s -= l[k][i] * x[k];
+                }
+                x[i] = s / l[i][i];
+            }
+            Some(x)
+        }
+
+        /// Largest eigenvector of a symmetric 4×4 matrix (cyclic Jacobi rotations).
+        pub fn top_eigenvector4(mut a: [[f64; 4]; 4]) -> [f64; 4] {
+            let mut v = [[0.0; 4]; 4];
+            for (i, row) in v.iter_mut().enumerate() {
+                row[i] = 1.0;
+            }
+            for _sweep in 0..30 {
+                let off: f64 = (0..4)
+                    .flat_map(|i| (0..4).filter(move |&j| j != i).map(move |j| (i, j)))
+                    .map(|(i, j)| a[i][j] * a[i][j])
+                    .sum();
+                if off < 1e-30 {
+                    break;
+                }
+                for p in 0..4 {
+                    for q in p + 1..4 {
+                        if a[p][q].abs() < 1e-300 {
+                            continue;
+                        }
+                        let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+                        let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                        let t = if theta == 0.0 { 1.0 } else { t };
+                        let c = 1.0 / (t * t + 1.0).sqrt();
+                        let s = t * c;
+                        for k in 0..4 {
+                            let akp = a[k][p];
+                            let akq = a[k][q];
+                            a[k][p] = c * akp - s * akq;
+                            a[k][q] = s * akp + c * akq;
+                        }
+                        for k in 0..4 {
+                            let apk = a[p][k];
+                            let aqk = a[q][k];
+                            a[p][k] = c * apk - s * aqk;
+                            a[q][k] = s * apk + c * aqk;
+                        }
+                        for row in v.iter_mut() {
+                            let vkp = row[p];
+                            let vkq = row[q];
+                            row[p] = c * vkp - s * vkq;
+                            row[q] = s * vkp + c * vkq;
+                        }
+                    }
+                }
+            }
+            let mut best = 0;
+            for i in 1..4 {
+                if a[i][i] > a[best][best] {
+                    best = i;
+                }
+            }
+            [v[0][best], v[1][best], v[2][best], v[3][best]]
+        }
+
+        /// The rigid transform `dst ≈ r src + t` minimising the (weighted) squared distances (Horn's
+        /// closed form with unit quaternions). `None` for fewer than 3 pairs or degenerate input.
+        pub fn absolute_orientation(src: &[V3], dst: &[V3], weights: Option<&[f64]>) -> Option<Rigid> {
+            let n = src.len();
+            if n < 3 || dst.len() != n || weights.is_some_and(|w| w.len() != n) {
+                return None;
+            }
+            let w = |i: usize| weights.map_or(1.0, |w| w[i]);
+            let mut ws = 0.0;
+            let mut cs = [0.0; 3];
+            let mut cd = [0.0; 3];
+            for i in 0..n {
+                ws += w(i);
+                cs = add(cs, scale(src[i], w(i)));
+                cd = add(cd, scale(dst[i], w(i)));
+            }
+            if ws <= 0.0 || !ws.is_finite() {
+                return None;
+            }
+            cs = scale(cs, 1.0 / ws);
+            cd = scale(cd, 1.0 / ws);
+            let mut s = [[0.0; 3]; 3];
+            for i in 0..n {
+                let a = sub(src[i], cs);
+                let b = sub(dst[i], cd);
+                for (r, row) in s.iter_mut().enumerate() {
+                    for (c, v) in row.iter_mut().enumerate() {
+                        *v += w(i) * a[r] * b[c];
+                    }
+                }
+            }
+            let [[sxx, sxy, sxz], [syx, syy, syz], [szx, szy, szz]] = s;
+            let k = [
+                [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+                [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+                [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+                [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+            ];
+            let q = top_eigenvector4(k);
+            // Horn's quaternion is (w, x, y, z).
+            let quat = [q[1], q[2], q[3], q[0]];
+            let n = (quat.iter().map(|v| v * v).sum::<f64>()).sqrt();
+            if !(n.is_finite() && n > 0.5) {
+                return None;
+            }
+            let r = quat_to_mat(&[quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n]);
+            let t = sub(cd, mul_mv(&r, cs));
+            let out = Rigid { r, t };
+            out.is_finite().then_some(out)
+        }
+    }
 
     fn rigid_from(w: V3, t: V3) -> Rigid {
         Rigid { r: exp_so3(w), t }
@@ -347,6 +394,23 @@ mod tests {
             let err = est.inverse().compose(&g);
             prop_assert!(rotation_angle(&err.r) < 1e-6, "rot {}", rotation_angle(&err.r));
             prop_assert!(norm(err.t) < 1e-6);
+            // And it agrees with Horn's method, on noisy pairs too.
+            let noisy: Vec<V3> = dst.iter().enumerate().map(|(i, p)| add(*p, [0.01 * ((i * 7 % 5) as f64 - 2.0), 0.0, 0.005])).collect();
+            let (new, old) = (absolute_orientation(&pts, &noisy, None).unwrap(), old::absolute_orientation(&pts, &noisy, None).unwrap());
+            // Entry by entry (an angle from acos near 1 cannot resolve 1e-9).
+            let close = new.r.as_flattened().iter().chain(&new.t).zip(old.r.as_flattened().iter().chain(&old.t)).all(|(a, b)| (a - b).abs() < 1e-9);
+            prop_assert!(close, "{new:?} vs {old:?}");
+        }
+
+        #[test]
+        fn cholesky_agrees_with_the_hand_written_one(m in proptest::array::uniform6(proptest::array::uniform6(-1.0f64..1.0)),
+                                                      b in proptest::array::uniform6(-10.0f64..10.0)) {
+            // mᵀm + I is symmetric positive definite.
+            let a: [[f64; 6]; 6] = std::array::from_fn(|i| std::array::from_fn(|j| {
+                (0..6).map(|k| m[k][i] * m[k][j]).sum::<f64>() + if i == j { 1.0 } else { 0.0 }
+            }));
+            let (new, old) = (solve_spd(&a, &b).unwrap(), old::solve_spd(&a, &b).unwrap());
+            prop_assert!(new.iter().zip(&old).all(|(x, y)| (x - y).abs() < 1e-9 * (1.0 + y.abs())), "{new:?} vs {old:?}");
         }
     }
 }

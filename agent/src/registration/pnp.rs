@@ -8,7 +8,7 @@
 
 use ipc_types::rng;
 
-use crate::ingest::Intrinsics;
+use ipc_types::geometry::Intrinsics;
 
 use super::math::{self, M3, Rigid, V3};
 

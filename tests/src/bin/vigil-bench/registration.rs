@@ -34,7 +34,6 @@ mod reference;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use agent::ingest::Intrinsics;
 use agent::keyframe::{Decision, KeyframeSelector};
 use agent::registration::math::{self, Rigid};
 use agent::registration::{
@@ -42,6 +41,7 @@ use agent::registration::{
 };
 use anyhow::{Context, Result};
 use clap::Args;
+use ipc_types::geometry::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
 use sensors::world::{DEPTH_M_PER_UNIT, Environment, RunSpec, World, WorldConfig};
 use serde_json::{Value, json};
@@ -125,10 +125,6 @@ pub struct RegistrationArgs {
     /// Print one line per query on stderr.
     #[arg(long)]
     pub verbose: bool,
-}
-
-fn to_agent_intrinsics(k: &sensors::Intrinsics) -> Intrinsics {
-    Intrinsics { fx_px: k.fx_px, fy_px: k.fy_px, cx_px: k.cx_px, cy_px: k.cy_px }
 }
 
 /// One rendered frame.
@@ -353,7 +349,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
         let started = Instant::now();
         let base_cfg = WorldConfig { env, run: RunSpec::Baseline, seed: args.seed, ..WorldConfig::default() };
         let base = World::new(&base_cfg).context("baseline world")?;
-        let k = to_agent_intrinsics(&base.intrinsics());
+        let k = base.intrinsics();
         let kf_frames = keyframes(&base, |i| base.true_pose(i));
         let kf_imgs: Vec<Rendered> = kf_frames.iter().map(|&i| render(&base, i)).collect::<Result<_>>()?;
         let kf_poses: Vec<WorldFromCamera> = kf_frames.iter().map(|&i| base.true_pose(i)).collect();

@@ -13,7 +13,6 @@ use agent::change::matching::BaselineIndex;
 use agent::change::{Assessment, ChangeConfig, ClusterCase, Sources, assess};
 use agent::fusion::FusionConfig;
 use agent::fusion::{ClusterSummary, FusionStage, KeyframeGeometry};
-use agent::ingest::Intrinsics;
 use agent::keyframe::KeyframeConfig;
 use agent::keyframe::{Decision, KeyframeSelector};
 use agent::registration::math::{Rigid, exp_so3};
@@ -113,10 +112,6 @@ struct Held {
     geometry: KeyframeGeometry,
     masks: Option<(sensors::detector::MaskSize, Vec<u8>)>,
     stamp_ns: u64,
-}
-
-fn to_agent_intrinsics(k: &sensors::Intrinsics) -> Intrinsics {
-    Intrinsics { fx_px: k.fx_px, fy_px: k.fy_px, cx_px: k.cx_px, cy_px: k.cy_px }
 }
 
 fn manifest(
@@ -249,7 +244,7 @@ fn run_once(
             keyframe_index: index as u32,
             width_px: w,
             height_px: h,
-            intrinsics: to_agent_intrinsics(&meta.intrinsics),
+            intrinsics: meta.intrinsics,
             world_from_camera: header_pose,
             depth_m_per_unit: meta.depth_m_per_unit,
             depth: depth.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect(),

@@ -10,7 +10,7 @@
 //! (σ = 1.2 mm + 1.9 mm·(z − 0.4 m)², Nguyen et al. 2012), 1 % dropouts and no return beyond
 //! 8 m.
 
-use agent::ingest::Intrinsics;
+use ipc_types::geometry::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
 use ipc_types::rng::splitmix64;
 
