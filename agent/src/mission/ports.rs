@@ -1,0 +1,168 @@
+//! The mission's iceoryx2 ports and the thin layer that moves bytes between them and the
+//! mission's state: frames in, detections in, events out, control requests answered.
+
+use super::*;
+
+/// The ports of one mission.
+pub(super) struct Ports {
+    pub(super) frames: Subscriber<Ipc, [u8], FrameHeader>,
+    pub(super) frames_ready: Listener<Ipc>,
+    pub(super) keyframes: Publisher<Ipc, KeyframeNotice, ()>,
+    pub(super) queries: Publisher<Ipc, QuerySet, ()>,
+    pub(super) detections: Subscriber<Ipc, [u8], DetectionHeader>,
+    pub(super) control: Server<Ipc, [u8], (), [u8], ()>,
+    pub(super) events: Publisher<Ipc, ipc_types::ChangeEvent, ()>,
+}
+
+pub(super) fn cleanup_dead_nodes(node: &Node<Ipc>) {
+    let (cleanups, failed_cleanups) = services::cleanup_dead_nodes(node);
+    if cleanups > 0 || failed_cleanups > 0 {
+        info!(cleanups, failed_cleanups, "removed stale iceoryx2 resources of dead nodes");
+    }
+}
+
+pub(super) fn open_ports(node: &Node<Ipc>, names: &ServiceNames) -> Result<Ports, MissionError> {
+    let frames = services::frames_service(node, names)?
+        .subscriber_builder()
+        .buffer_size(FRAMES_SUBSCRIBER_BUFFER)
+        .create()
+        .map_err(iox("frames subscriber"))?;
+    let frames_ready = services::frames_ready_service(node, names)?
+        .listener_builder()
+        .create()
+        .map_err(iox("frames listener"))?;
+    let keyframes = services::keyframes_service(node, names)?
+        .publisher_builder()
+        .create()
+        .map_err(iox("keyframes publisher"))?;
+    let queries = services::queries_service(node, names)?
+        .publisher_builder()
+        .create()
+        .map_err(iox("queries publisher"))?;
+    let detections = services::detections_service(node, names)?
+        .subscriber_builder()
+        .buffer_size(services::DETECTIONS_SUBSCRIBER_BUFFER)
+        .create()
+        .map_err(iox("detections subscriber"))?;
+    let control = services::control_service(node, names)?
+        .server_builder()
+        .initial_max_slice_len(4096)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .map_err(iox("control server"))?;
+    let events = services::events_service(node, names)?
+        .publisher_builder()
+        .create()
+        .map_err(iox("events publisher"))?;
+    Ok(Ports { frames, frames_ready, keyframes, queries, detections, control, events })
+}
+
+impl Ports {
+    /// Takes every waiting frame. Each sample is released before the next is taken.
+    pub(super) fn drain_frames(&self, state: &mut State) {
+        loop {
+            match self.frames.receive() {
+                Ok(Some(sample)) => {
+                    // Copy the header out of shared memory first: validation then works on
+                    // values the producer can no longer change underneath us.
+                    let header = *sample.user_header();
+                    if let Some(notice) = state.on_frame(&header, sample.payload())
+                        && let Err(e) = self.keyframes.send_copy(notice)
+                    {
+                        state.counters.notice_publish_failures += 1;
+                        warn!("keyframe notice not published: {e:?}");
+                    }
+                }
+                Ok(None) => return,
+                Err(e) => {
+                    state.counters.receive_errors += 1;
+                    if state.counters.receive_errors.is_power_of_two() {
+                        error!(count = state.counters.receive_errors, "frame receive failed: {e:?}");
+                    }
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Takes every waiting detection message and fuses the valid ones.
+    pub(super) fn drain_detections(&self, state: &mut State) {
+        loop {
+            match self.detections.receive() {
+                Ok(Some(sample)) => {
+                    let header = *sample.user_header();
+                    let now = Instant::now();
+                    let result = state.fuse_detection(&header, sample.payload(), now);
+                    state.note_detection(&header, &result);
+                    match result {
+                        Ok(points) => debug!(frame_id = header.frame_id, points, "detection fused"),
+                        Err(reason) => {
+                            debug!(frame_id = header.frame_id, reason = reason.name(), "detection refused")
+                        }
+                    }
+                    state.record_detection(&header, sample.payload(), result.map_err(|r| r.name()));
+                }
+                Ok(None) => return,
+                Err(e) => {
+                    warn!("detection receive failed: {e:?}");
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Publishes the change events the tick produced.
+    pub(super) fn publish_events(&self, state: &mut State) {
+        for e in state.events_out.drain(..) {
+            match self.events.send_copy(e) {
+                Ok(_) => state.events_published += 1,
+                Err(err) => {
+                    state.events_failed += 1;
+                    if state.events_failed.is_power_of_two() {
+                        warn!(failed = state.events_failed, "change event not published: {err:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    pub(super) fn serve_control(&self, state: &mut State) {
+        loop {
+            let request = match self.control.receive() {
+                Ok(Some(r)) => r,
+                Ok(None) => return,
+                Err(e) => {
+                    warn!("control receive failed: {e:?}");
+                    return;
+                }
+            };
+            let (response, new_queries) = match decode::<ControlRequest>(request.payload()) {
+                Ok(req) => {
+                    debug!(?req, "control request");
+                    state.on_control(req)
+                }
+                Err(e) => (ControlResponse::Error(ControlError::BadRequest(e.to_string())), None),
+            };
+            if let Some(set) = new_queries
+                && let Err(e) = self.queries.send_copy(set)
+            {
+                warn!("query set not published: {e:?}");
+            }
+            let bytes = match encode(&response) {
+                Ok(b) => b,
+                Err(e) => match encode(&ControlResponse::Error(ControlError::Internal(e.to_string()))) {
+                    Ok(b) => b,
+                    Err(_) => continue,
+                },
+            };
+            match request.loan_slice_uninit(bytes.len()) {
+                Ok(slot) => {
+                    if let Err(e) = slot.write_from_slice(&bytes).send() {
+                        warn!("control response not sent: {e:?}");
+                    }
+                }
+                Err(e) => warn!("control response of {} bytes not loaned: {e:?}", bytes.len()),
+            }
+        }
+    }
+}

@@ -1,0 +1,281 @@
+//! The mission's status: the snapshot the control service and the API return, the warnings it
+//! raises, and the periodic status line.
+
+use super::*;
+
+impl State {
+    pub(super) fn status(&self) -> AgentStatus {
+        let bounded = vec![
+            QueueFill {
+                name: "keyframe_index".into(),
+                len: self.selector.len(),
+                capacity: self.selector.capacity() as u64,
+                dropped: self.selector.refused_at_bound,
+            },
+            QueueFill {
+                name: "tracked_streams".into(),
+                len: self.tracker.len() as u64,
+                capacity: self.tracker.capacity() as u64,
+                dropped: self.tracker.evicted,
+            },
+            QueueFill {
+                name: "run_history".into(),
+                len: self.runs.history_len() as u64,
+                capacity: self.runs.capacity() as u64,
+                dropped: self.runs.evicted,
+            },
+        ];
+        let (join_len, join_cap) = self.fusion.join_fill();
+        let mut bounded = bounded;
+        bounded.push(QueueFill {
+            name: "join_pending_keyframes".into(),
+            len: join_len as u64,
+            capacity: join_cap as u64,
+            dropped: self
+                .fusion
+                .counters()
+                .iter()
+                .filter(|c| c.name == "join_evicted")
+                .map(|c| c.count)
+                .sum(),
+        });
+        let (store_len, store_cap, store_evicted) = self.fusion.store_fill();
+        bounded.push(QueueFill {
+            name: "view_keyframe_store".into(),
+            len: store_len as u64,
+            capacity: store_cap as u64,
+            dropped: store_evicted,
+        });
+        if let Some(w) = &self.archive {
+            let (len, cap) = w.fill();
+            let c = w.counters();
+            bounded.push(QueueFill {
+                name: "archive_queue".into(),
+                len,
+                capacity: cap as u64,
+                dropped: c.dropped_queue_full.load(Ordering::Relaxed),
+            });
+        }
+        if let Some(c) = &self.archive_counters {
+            bounded.push(QueueFill {
+                name: "archive_disk_bytes".into(),
+                len: c.bytes_used.load(Ordering::Relaxed),
+                capacity: self.cfg.archive.max_bytes,
+                dropped: c.refused_disk_budget.load(Ordering::Relaxed),
+            });
+        }
+        if let Some(w) = &self.worker {
+            let (len, cap) = w.fill();
+            bounded.push(QueueFill {
+                name: "change_queue_batches".into(),
+                len: len + self.pending_batches.len() as u64,
+                capacity: (cap + MAX_PENDING_BATCHES) as u64,
+                dropped: self.batches_dropped,
+            });
+            bounded.push(QueueFill {
+                name: "change_image_cache_bytes".into(),
+                len: w.counters().cache_bytes.load(Ordering::Relaxed),
+                capacity: self.cfg.archive.cache_bytes,
+                dropped: 0,
+            });
+        }
+        if let Some(vlm) = &self.vlm {
+            let st = vlm.stats();
+            bounded.push(QueueFill {
+                name: "vlm_queue".into(),
+                len: st.queue_depth as u64,
+                capacity: st.queue_capacity as u64,
+                dropped: st.evicted + st.refused + self.vlm_refused,
+            });
+        }
+        bounded.push(QueueFill {
+            name: "verdicts".into(),
+            len: self.verdicts.len() as u64,
+            capacity: self.verdicts.capacity() as u64,
+            dropped: self.verdicts.evicted,
+        });
+        let run_id = self.runs.current_or_last().map_or(0, |r| r.run_id);
+        let (mut clusters, clusters_total) = self.fusion.cluster_status(run_id);
+        clusters.iter_mut().for_each(|c| self.verdicts.annotate(c));
+        let mut counters = self.fusion.counters();
+        counters.push(CounterEntry {
+            name: "keyframe_notice_publish_failures".into(),
+            count: self.counters.notice_publish_failures,
+        });
+        counters
+            .push(CounterEntry { name: "frame_receive_errors".into(), count: self.counters.receive_errors });
+        counters.push(CounterEntry {
+            name: "frames_outside_run".into(),
+            count: self.counters.frames_outside_run,
+        });
+        if let Some(c) = &self.archive_counters {
+            for (name, v) in [
+                ("archive_keyframes_written", &c.written),
+                ("archive_dropped_queue_full", &c.dropped_queue_full),
+                ("archive_refused_disk_budget", &c.refused_disk_budget),
+                ("archive_write_errors", &c.write_errors),
+                ("archive_runs_deleted", &c.runs_deleted),
+            ] {
+                counters.push(CounterEntry { name: name.into(), count: v.load(Ordering::Relaxed) });
+            }
+        }
+        if let Some(w) = &self.worker {
+            let c = w.counters();
+            for (name, v) in [
+                ("change_clusters_assessed", &c.assessed),
+                ("change_clusters_failed", &c.failed),
+                ("change_evidence_written", &c.evidence_written),
+                ("change_evidence_skipped", &c.evidence_skipped),
+                ("change_images_unreadable", &c.images_unreadable),
+            ] {
+                counters.push(CounterEntry { name: name.into(), count: v.load(Ordering::Relaxed) });
+            }
+        }
+        if let Some(vlm) = &self.vlm {
+            let st = vlm.stats();
+            for (name, v) in [
+                ("vlm_sent", st.sent),
+                ("vlm_answered", st.answered),
+                ("vlm_unparseable", st.unparseable),
+                ("vlm_failed", st.failed),
+                ("vlm_retries", st.retries),
+                ("vlm_server_reachable", u64::from(st.server_reachable)),
+                ("vlm_median_latency_ms", st.median_latency_ms.unwrap_or(0)),
+                ("vlm_in_flight", st.in_flight as u64),
+                ("vlm_jobs_replaced", st.replaced),
+                ("vlm_answers_superseded", st.superseded_answers),
+                ("vlm_answers_orphaned", self.vlm_orphaned),
+                ("vlm_refused_decided_locally", self.vlm_refused),
+                ("vlm_evicted_decided_locally", self.vlm_evicted_local),
+                ("vlm_unanswered_decided_locally", self.vlm_unanswered_local),
+                ("vlm_verdicts_after_restart", self.vlm_late),
+                ("vlm_late_verdicts_not_written", self.vlm_late_not_written),
+            ] {
+                counters.push(CounterEntry { name: name.into(), count: v });
+            }
+        }
+        counters.push(CounterEntry { name: "queries_save_failed".into(), count: self.queries_save_failed });
+        counters.push(CounterEntry { name: "run_detections_fused".into(), count: self.detections_run[0] });
+        counters.push(CounterEntry { name: "run_detections_refused".into(), count: self.detections_run[1] });
+        counters.push(CounterEntry { name: "change_events_published".into(), count: self.events_published });
+        counters.push(CounterEntry { name: "change_events_failed".into(), count: self.events_failed });
+        let (record_fill, record_counters) = self.recorder.fill();
+        bounded.push(record_fill);
+        counters.extend(record_counters);
+        self.registration_status(&mut bounded, &mut counters);
+        let mut status = snapshot(
+            &self.counters,
+            Extra {
+                service_prefix: self.names.prefix().to_owned(),
+                frames_lost: self.tracker.lost,
+                streams_seen: self.tracker.streams_seen,
+                queries: (self.queries.version, self.queries.to_vec()),
+                run: self.runs.current_or_last().cloned(),
+                bounded,
+                counters,
+                fusion: self.fusion.query_fill(),
+                clusters,
+                clusters_total,
+                warnings: self.warnings(),
+            },
+        );
+        status.registration = self.registration.as_ref().map(OnlineRegistration::report);
+        status
+    }
+
+    /// What the operator must know now (status, status line, CLI).
+    pub(super) fn warnings(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        let [fused, refused] = self.detections_run;
+        if let Some(run) = self.runs.current_or_last()
+            && fused == 0
+            && refused >= DETECTIONS_REFUSED_ALERT
+        {
+            let why = match self.detection_last_refusal {
+                Some((crate::fusion::JoinReject::QueryVersion, v)) => format!(
+                    ": the detector answers query set v{v}, the agent's is v{} (set the queries again)",
+                    self.queries.version
+                ),
+                Some((r, _)) => format!(": {}", r.name()),
+                None => String::new(),
+            };
+            w.push(format!("run {}: every detection refused ({refused} of {refused}){why}", run.name));
+        }
+        if let Some(note) = &self.baseline_warning {
+            w.push(note.clone());
+        }
+        let silent_after = self.cfg.ingest.sensor_silent_after_s;
+        if let Some(run) = self.runs.active()
+            && silent_after > 0.0
+        {
+            // Since the last frame, or since the start when none came in this run.
+            let since = match self.last_frame_at {
+                Some(t) if t > self.run_started_at => t,
+                _ => self.run_started_at,
+            };
+            let silent = since.elapsed().as_secs_f64();
+            if silent >= silent_after {
+                let last = self.last_frame_at.filter(|t| *t > self.run_started_at).map_or_else(
+                    || " since the run started".to_owned(),
+                    |_| format!(" (last: frame {:?})", self.counters.last_frame.map_or(0, |f| f.1)),
+                );
+                w.push(format!(
+                    "run {}: no frame from the sensor for {silent:.0} s{last}: is it frozen, dead or unplugged?",
+                    run.name
+                ));
+            }
+        }
+        if let Some(run) = self.runs.active()
+            && let Some(c) = &self.archive_counters
+        {
+            let failed = c.write_errors.load(Ordering::Relaxed);
+            if failed > 0 {
+                w.push(format!(
+                    "run {}: {failed} keyframes not archived: the disk refused the writes (full?)",
+                    run.name
+                ));
+            }
+        }
+        let rec = self.recorder.stats();
+        if let Some(paused) = rec.paused_s {
+            w.push(format!(
+                "recording paused for {paused:.0} s: the disk refused a write (full?); {} items held (images dropped first), resumes when there is room",
+                rec.queue_len
+            ));
+        }
+        w
+    }
+
+    /// Registration's counters and bound fills for status.
+    pub(super) fn registration_status(&self, bounded: &mut Vec<QueueFill>, counters: &mut Vec<CounterEntry>) {
+        for (name, v) in [
+            "registration_vocabularies_saved",
+            "registration_vocabularies_failed",
+            "registration_vocabularies_skipped",
+        ]
+        .iter()
+        .zip(self.vocabularies)
+        .chain(
+            ["registration_archive_saved", "registration_archive_failed"]
+                .iter()
+                .zip(self.registrations_archived),
+        ) {
+            counters.push(CounterEntry { name: (*name).into(), count: v });
+        }
+        if let Some(r) = &self.registration {
+            bounded.extend(r.fills());
+            counters.extend(r.counters());
+        }
+    }
+
+    pub(super) fn maybe_status_line(&mut self, now: Instant) {
+        let interval = self.cfg.status.interval_s;
+        if interval > 0.0 && now.duration_since(self.last_status_line).as_secs_f64() >= interval {
+            self.counters.update_rates(now, interval.min(1.0));
+            self.last_status_line = now;
+            info!("status: {}", status_line(&self.status()));
+        } else {
+            self.counters.update_rates(now, interval.clamp(1.0, 5.0));
+        }
+    }
+}
