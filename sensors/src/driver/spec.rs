@@ -41,7 +41,7 @@ pub enum SourceSpec {
     /// ([`crate::mcap_source`]).
     Mcap(PathBuf),
     /// A ROS 2 bag (MCAP with CDR messages), read by [`crate::ros2::Ros2Source`] with
-    /// [`DriverConfig::ros2`].
+    /// [`DriverConfig::ros2`](super::DriverConfig::ros2).
     Ros2(PathBuf),
 }
 
