@@ -16,7 +16,7 @@ use std::collections::HashMap;
 use kiddo::SquaredEuclidean;
 use serde::Deserialize;
 
-use ipc_types::geometry::{UnitQuaternion, WorldFromCamera};
+use ipc_types::geometry::{UnitQuaternion, WorldFromCamera, quaternion_angle};
 
 /// Keyframe selection (paper §3.1: 5 cm and 0.05 rad).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -120,7 +120,7 @@ impl KeyframeSelector {
             self.sites[nn.item as usize]
                 .quats
                 .iter()
-                .any(|q| q.angle_to(&rotation) <= self.cfg.min_rotation_rad)
+                .any(|q| quaternion_angle(q, &rotation) <= self.cfg.min_rotation_rad)
         })
     }
 

@@ -52,14 +52,28 @@ impl WorldFromCamera {
     /// From a rotation matrix given as rows (columns = the camera axes in the world) and a
     /// translation. The quaternion's sign is chosen so that `w >= 0`: equal rotations give equal
     /// bytes on the wire.
-    pub fn from_rotation_rows(translation_m: [f64; 3], rows: &[[f64; 3]; 3]) -> Self {
-        let m = Matrix3::from_row_slice(&[
-            rows[0][0], rows[0][1], rows[0][2], rows[1][0], rows[1][1], rows[1][2], rows[2][0], rows[2][1],
-            rows[2][2],
-        ]);
-        let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
-        let q = if q.w < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { q };
-        Self(Isometry3::from_parts(Translation3::from(Vector3::from(translation_m)), q))
+    ///
+    /// Shepperd's method (pivot on the largest of the trace and the diagonal), written out as the
+    /// sensors had it, rather than nalgebra's `from_rotation_matrix`: the synthetic world builds
+    /// its camera poses this way, and its frames must stay byte-identical.
+    pub fn from_rotation_rows(translation_m: [f64; 3], m: &[[f64; 3]; 3]) -> Self {
+        let trace = m[0][0] + m[1][1] + m[2][2];
+        let q = if trace > 0.0 {
+            let s = (trace + 1.0).sqrt() * 2.0;
+            [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s]
+        } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
+            let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
+            [0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s, (m[2][1] - m[1][2]) / s]
+        } else if m[1][1] > m[2][2] {
+            let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
+            [(m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s, (m[0][2] - m[2][0]) / s]
+        } else {
+            let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
+            [(m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s, (m[1][0] - m[0][1]) / s]
+        };
+        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+        let k = if q[3] < 0.0 { -1.0 } else { 1.0 } / n;
+        Self::from_parts(translation_m, [q[0] * k, q[1] * k, q[2] * k, q[3] * k])
     }
 
     /// The wire form: translation (metres) and quaternion `x, y, z, w`.
@@ -81,13 +95,19 @@ impl WorldFromCamera {
     /// The rotation as rows of a 3×3 matrix; its columns are the camera axes in the world. The
     /// quaternion is normalised first, so a slightly denormalised one (a TUM file's four
     /// decimals) still gives a proper rotation.
+    ///
+    /// Written out (`1 − 2(y² + z²)`, …) rather than nalgebra's `to_rotation_matrix` (`w² + x² −
+    /// y² − z²`, …): the two differ in the last bit, and every pixel the renderer casts, the
+    /// fusion back-projects and the change filter projects goes through these rows, so the
+    /// published figures stay bit-identical with the maths this replaced.
     pub fn rotation_rows(&self) -> [[f64; 3]; 3] {
-        let m =
-            UnitQuaternion::new_normalize(*self.0.rotation.quaternion()).to_rotation_matrix().into_inner();
+        let [x, y, z, w] = self.quat_xyzw();
+        let n = (x * x + y * y + z * z + w * w).sqrt();
+        let (x, y, z, w) = if n > 0.0 { (x / n, y / n, z / n, w / n) } else { (0.0, 0.0, 0.0, 1.0) };
         [
-            [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
-            [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
-            [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+            [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+            [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+            [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
         ]
     }
 
@@ -98,10 +118,21 @@ impl WorldFromCamera {
 
     /// `self ∘ other`: with `self = a_from_b` and `other = b_from_c`, the transform `a_from_c`
     /// (e.g. `baseline_from_run ∘ run_from_camera = baseline_from_camera`).
+    ///
+    /// The Hamilton product and the rotation are written out in the order the agent used before
+    /// this type existed, so that an unregistered patrol's cameras keep their exact bytes.
     pub fn compose(&self, other: &WorldFromCamera) -> WorldFromCamera {
-        let mut iso = self.0 * other.0;
-        iso.rotation.renormalize_fast();
-        WorldFromCamera(iso)
+        let [x1, y1, z1, w1] = self.quat_xyzw();
+        let [x2, y2, z2, w2] = other.quat_xyzw();
+        let q = [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ];
+        let r = self.rotate(&other.translation_m());
+        let t = self.translation_m();
+        WorldFromCamera::from_parts_normalized([r[0] + t[0], r[1] + t[1], r[2] + t[2]], q)
     }
 
     /// The inverse transform (`camera_from_world`).
@@ -111,12 +142,22 @@ impl WorldFromCamera {
 
     /// A vector rotated by this transform's rotation (no translation).
     pub fn rotate(&self, v: &[f64; 3]) -> [f64; 3] {
-        (self.0.rotation * Vector3::from(*v)).into()
+        let [x, y, z, w] = self.quat_xyzw();
+        // v + 2w (u × v) + 2 u × (u × v), u = (x, y, z).
+        let c = [y * v[2] - z * v[1], z * v[0] - x * v[2], x * v[1] - y * v[0]];
+        let cc = [y * c[2] - z * c[1], z * c[0] - x * c[2], x * c[1] - y * c[0]];
+        [v[0] + 2.0 * (w * c[0] + cc[0]), v[1] + 2.0 * (w * c[1] + cc[1]), v[2] + 2.0 * (w * c[2] + cc[2])]
     }
 
-    /// A camera-frame point in the world frame.
+    /// A camera-frame point in the world frame (through [`Self::rotation_rows`], as the
+    /// renderer's rays are).
     pub fn to_world(&self, p_camera: &[f64; 3]) -> [f64; 3] {
-        (self.0 * Point3::from(*p_camera)).coords.into()
+        let (r, t, p) = (self.rotation_rows(), self.translation_m(), p_camera);
+        [
+            r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + t[0],
+            r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + t[1],
+            r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + t[2],
+        ]
     }
 
     /// A world point in the camera frame.
@@ -126,7 +167,7 @@ impl WorldFromCamera {
 
     /// Geodesic angle between the two orientations, radians in `[0, pi]`.
     pub fn angle_to(&self, other: &WorldFromCamera) -> f64 {
-        self.0.rotation.angle_to(&other.0.rotation)
+        quaternion_angle(&self.0.rotation, &other.0.rotation)
     }
 
     /// Squared distance between the two camera centres, square metres.
@@ -144,6 +185,16 @@ impl WorldFromCamera {
     pub fn is_unit(&self) -> bool {
         self.is_finite() && (self.0.rotation.quaternion().norm() - 1.0).abs() < 1e-3
     }
+}
+
+/// Geodesic angle between two orientations, radians in `[0, pi]`: `2 acos |⟨a, b⟩|`, the dot
+/// product summed in `x, y, z, w` order. nalgebra's `angle_to` sums the same terms in another
+/// order; the keyframe rule compares this angle with its threshold, and synthetic routes turn
+/// by exactly that threshold, so the order is kept.
+pub fn quaternion_angle(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
+    let (a, b) = (a.quaternion(), b.quaternion());
+    let dot = (a.i * b.i + a.j * b.j + a.k * b.k + a.w * b.w).abs().min(1.0);
+    2.0 * dot.acos()
 }
 
 /// Why a camera model is unusable.

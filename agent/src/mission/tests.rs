@@ -1,0 +1,125 @@
+//! The mission driven in-process, without ports or other processes: the state is given control
+//! requests and frames exactly as the ports layer hands them over, and what an operator would
+//! see (status, the run's keyframes, the baseline a patrol is compared with) is checked.
+
+use super::*;
+use ipc_types::{FrameLayout, RunKind};
+
+/// A fresh data and log folder for one test.
+fn config(tag: &str) -> AgentConfig {
+    let dir = std::env::temp_dir().join(format!("vigil-mission-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut cfg = AgentConfig::default();
+    cfg.archive.data_dir = dir.join("data");
+    cfg.record.dir = dir.join("logs").display().to_string();
+    cfg.record.enabled = false;
+    cfg.vlm.provider = crate::vlm::Provider::None;
+    cfg
+}
+
+fn state(cfg: &AgentConfig) -> State {
+    State::new(cfg.clone(), ServiceNames::new("vigil/mission-test").unwrap())
+}
+
+/// A valid 64×48 frame at `x` metres along the world x axis, looking along it.
+fn frame(frame_id: u64, x: f64) -> (FrameHeader, Vec<u8>) {
+    let mut h = FrameHeader {
+        stream_id: 7,
+        frame_id,
+        stamp_ns: 1_000_000_000 + frame_id * 33_000_000,
+        fx_px: 50.0,
+        fy_px: 50.0,
+        cx_px: 31.5,
+        cy_px: 23.5,
+        depth_m_per_unit: 0.001,
+        world_from_camera_translation_m: [x, 0.0, 1.0],
+        world_from_camera_quat_xyzw: [-0.5, 0.5, -0.5, 0.5],
+        ..FrameHeader::default()
+    };
+    FrameLayout { width_px: 64, height_px: 48 }.apply(&mut h);
+    let mut payload = vec![90u8; 64 * 48 * 3];
+    payload.extend((0..64 * 48).flat_map(|_| 2000u16.to_le_bytes()));
+    h.payload_crc32 = crc32fast::hash(&payload);
+    (h, payload)
+}
+
+fn start(state: &mut State, kind: RunKind, site: &str) -> ipc_types::RunStatus {
+    let request = ControlRequest::StartRun { kind, site: site.into(), baseline: None, unregistered: false };
+    match state.on_control(request).0 {
+        ControlResponse::Ok { run: Some(run), .. } => run,
+        other => panic!("start refused: {other:?}"),
+    }
+}
+
+fn rejected(status: &AgentStatus, reason: &str) -> u64 {
+    status.frames_rejected.iter().find(|c| c.name == reason).map_or(0, |c| c.count)
+}
+
+#[test]
+fn a_baseline_keeps_its_keyframes_and_a_restarted_agent_compares_the_next_patrol_with_it() {
+    let cfg = config("baseline");
+    let mut s = state(&cfg);
+    let baseline = start(&mut s, RunKind::Baseline, "lab");
+    // Five poses 10 cm apart are keyframes; the same pose again is redundant; a NaN pose is
+    // rejected with its reason and never reaches the run.
+    let mut notices = 0;
+    for i in 0..5 {
+        let (h, p) = frame(i, 0.1 * i as f64);
+        notices += usize::from(s.on_frame(&h, &p).is_some());
+    }
+    let (h, p) = frame(5, 0.4);
+    assert!(s.on_frame(&h, &p).is_none(), "a frame at a kept keyframe's pose is redundant");
+    let (mut h, p) = frame(6, 0.9);
+    h.world_from_camera_translation_m[1] = f64::NAN;
+    assert!(s.on_frame(&h, &p).is_none());
+    assert_eq!(notices, 5);
+    let status = s.status();
+    assert_eq!((status.frames_received, status.frames_accepted, status.keyframes), (7, 6, 5));
+    assert_eq!(rejected(&status, RejectReason::NonFinitePose.name()), 1);
+    assert_eq!(status.run.as_ref().map(|r| r.keyframes), Some(5));
+
+    let (stop, _) = s.on_control(ControlRequest::StopRun);
+    let ControlResponse::Ok { message, .. } = stop else { panic!("stop refused: {stop:?}") };
+    assert!(message.contains("5 keyframes archived, 0 lost"), "{message}");
+    assert_eq!(s.status().run.map(|r| r.active), Some(false), "the last run, stopped");
+    drop(s);
+
+    // A new process on the same disk: the baseline is found again, and a patrol of the same
+    // site is compared with it (and one of another site with nothing).
+    let mut s = state(&cfg);
+    let patrol = start(&mut s, RunKind::Patrol, "lab");
+    assert_eq!(patrol.baseline.as_deref(), Some(baseline.name.as_str()));
+    assert!(patrol.run_id > baseline.run_id, "run ids keep growing across restarts");
+    let (h, p) = frame(0, 0.0);
+    assert!(s.on_frame(&h, &p).is_some(), "a new run starts with an empty keyframe map");
+    let _ = s.on_control(ControlRequest::StopRun);
+    let other = ControlRequest::StartRun {
+        kind: RunKind::Patrol,
+        site: "yard".into(),
+        baseline: None,
+        unregistered: false,
+    };
+    assert!(matches!(s.on_control(other).0, ControlResponse::Error(_)), "no baseline for the yard");
+    let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
+}
+
+#[test]
+fn frames_outside_a_run_and_a_second_start_change_nothing() {
+    let cfg = config("idle");
+    let mut s = state(&cfg);
+    let (h, p) = frame(0, 0.0);
+    assert!(s.on_frame(&h, &p).is_none(), "no run: no keyframe");
+    assert_eq!(s.status().keyframes, 0);
+    let run = start(&mut s, RunKind::Baseline, "lab");
+    let again = ControlRequest::StartRun {
+        kind: RunKind::Baseline,
+        site: "lab".into(),
+        baseline: None,
+        unregistered: false,
+    };
+    assert!(matches!(s.on_control(again).0, ControlResponse::Error(_)), "one run at a time");
+    assert_eq!(s.status().run.map(|r| r.run_id), Some(run.run_id));
+    let (h, p) = frame(1, 0.0);
+    assert!(s.on_frame(&h, &p).is_some());
+    let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
+}
