@@ -309,21 +309,82 @@ impl PinholeCamera {
     }
 }
 
-/// A camera at a pose: world ↔ camera ↔ pixel.
+/// A camera at a pose: world ↔ camera ↔ pixel. The rotation's rows are computed once, since a
+/// posed camera projects thousands of points (the change filter's voxels, a cluster's views).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PosedCamera {
-    /// The camera model.
-    pub camera: PinholeCamera,
-    /// Its pose.
-    pub world_from_camera: WorldFromCamera,
+    camera: PinholeCamera,
+    world_from_camera: WorldFromCamera,
+    rows: [[f64; 3]; 3],
 }
 
 impl PosedCamera {
+    /// The camera `camera` at `world_from_camera`.
+    pub fn new(camera: PinholeCamera, world_from_camera: WorldFromCamera) -> Self {
+        Self { camera, world_from_camera, rows: world_from_camera.rotation_rows() }
+    }
+
+    /// The camera model.
+    pub fn camera(&self) -> &PinholeCamera {
+        &self.camera
+    }
+
+    /// The pose.
+    pub fn world_from_camera(&self) -> &WorldFromCamera {
+        &self.world_from_camera
+    }
+
+    /// The rotation's rows ([`WorldFromCamera::rotation_rows`]).
+    pub fn rotation_rows(&self) -> &[[f64; 3]; 3] {
+        &self.rows
+    }
+
+    /// The camera centre, world metres.
+    pub fn centre_m(&self) -> [f64; 3] {
+        self.world_from_camera.translation_m()
+    }
+
+    /// The optical (z) axis in the world frame.
+    pub fn z_axis(&self) -> [f64; 3] {
+        [self.rows[0][2], self.rows[1][2], self.rows[2][2]]
+    }
+
+    /// Camera-frame coordinates of a world point.
+    #[inline]
+    pub fn to_camera(&self, p: &[f64; 3]) -> [f64; 3] {
+        let t = self.world_from_camera.0.translation.vector;
+        let d = [p[0] - t.x, p[1] - t.y, p[2] - t.z];
+        let r = &self.rows;
+        [
+            r[0][0] * d[0] + r[1][0] * d[1] + r[2][0] * d[2],
+            r[0][1] * d[0] + r[1][1] * d[1] + r[2][1] * d[2],
+            r[0][2] * d[0] + r[1][2] * d[1] + r[2][2] * d[2],
+        ]
+    }
+
+    /// World coordinates of a camera-frame point.
+    #[inline]
+    pub fn to_world(&self, c: &[f64; 3]) -> [f64; 3] {
+        let r = &self.rows;
+        let t = self.world_from_camera.0.translation.vector;
+        [
+            r[0][0] * c[0] + r[0][1] * c[1] + r[0][2] * c[2] + t.x,
+            r[1][0] * c[0] + r[1][1] * c[1] + r[1][2] * c[2] + t.y,
+            r[2][0] * c[0] + r[2][1] * c[1] + r[2][2] * c[2] + t.z,
+        ]
+    }
+
+    /// Pixel of a camera-frame point in front of the camera (`z > 0`; callers check).
+    #[inline]
+    pub fn project(&self, c: &[f64; 3]) -> [f64; 2] {
+        self.camera.project(c)
+    }
+
     /// Pixel of a world point at least `min_z` in front of the camera and inside the image with
     /// `margin_px` to spare, with its depth.
     #[inline]
     pub fn sees(&self, p_world: &[f64; 3], min_z: f64, margin_px: f64) -> Option<([f64; 2], f64)> {
-        let c = self.world_from_camera.to_camera(p_world);
+        let c = self.to_camera(p_world);
         if c[2].is_nan() || c[2] <= min_z {
             return None;
         }
@@ -331,10 +392,10 @@ impl PosedCamera {
         self.camera.contains(&px, margin_px).then_some((px, c[2]))
     }
 
-    /// World point of pixel `(u, v)` at depth `z`.
+    /// World point of pixel `(u, v)` at depth `z` (metres along the optical axis).
     #[inline]
     pub fn unproject(&self, u: f64, v: f64, z: f64) -> [f64; 3] {
-        self.world_from_camera.to_world(&self.camera.unproject(u, v, z))
+        self.to_world(&self.camera.unproject(u, v, z))
     }
 }
 
@@ -459,10 +520,10 @@ mod tests {
 
         #[test]
         fn project_inverts_unproject(u in 0.0f64..640.0, v in 0.0f64..480.0, z in 0.3f64..10.0, q in quat(), t in point()) {
-            let cam = PosedCamera {
-                camera: PinholeCamera { intrinsics: Intrinsics { fx_px: 525.0, fy_px: 520.0, cx_px: 319.5, cy_px: 239.5 }, width_px: 640, height_px: 480 },
-                world_from_camera: WorldFromCamera::from_parts_normalized(t, q),
-            };
+            let cam = PosedCamera::new(
+                PinholeCamera { intrinsics: Intrinsics { fx_px: 525.0, fy_px: 520.0, cx_px: 319.5, cy_px: 239.5 }, width_px: 640, height_px: 480 },
+                WorldFromCamera::from_parts_normalized(t, q),
+            );
             let w = cam.unproject(u, v, z);
             let (px, depth) = cam.sees(&w, 0.0, 0.0).ok_or_else(|| TestCaseError::fail("not seen"))?;
             prop_assert!(close(&px, &[u, v], 1e-6) && (depth - z).abs() < 1e-9);

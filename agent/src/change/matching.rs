@@ -14,7 +14,7 @@
 use kiddo::SquaredEuclidean;
 use serde::{Deserialize, Serialize};
 
-use super::camera::{Camera, angle_between, distance};
+use super::camera::{self, Camera, angle_between, distance};
 use crate::archive::KeyframeRecord;
 
 /// Matching parameters (`[change]`).
@@ -48,7 +48,7 @@ impl Default for MatchParams {
 impl MatchParams {
     /// The paper's similarity of two cameras.
     pub fn similarity(&self, a: &Camera, b: &Camera) -> f64 {
-        let d = distance(&a.centre_m, &b.centre_m);
+        let d = distance(&a.centre_m(), &b.centre_m());
         let dt = angle_between(&a.z_axis(), &b.z_axis());
         (-d * d / (2.0 * self.sigma_t_m * self.sigma_t_m)).exp()
             + (-dt * dt / (2.0 * self.sigma_a_rad * self.sigma_a_rad)).exp()
@@ -100,7 +100,7 @@ impl BaselineIndex {
                 sites.len() - 1
             });
             sites[site].push(cameras.len());
-            cameras.push(Camera::of_record(r));
+            cameras.push(camera::of_record(r));
             indices.push(r.index);
         }
         Self { cameras, indices, sites, tree }
@@ -133,7 +133,7 @@ impl BaselineIndex {
     /// The best baseline keyframe for a view from `current` of a cluster at `centroid`.
     pub fn best_match(&self, current: &Camera, centroid: &[f64; 3], p: &MatchParams) -> Option<Match> {
         let mut best: Option<Match> = None;
-        for k in self.candidates(&current.centre_m, p) {
+        for k in self.candidates(&current.centre_m(), p) {
             let Some(cam) = self.cameras.get(k) else { continue };
             if cam.sees(centroid, 0.1, p.image_margin_px).is_none() {
                 continue;
@@ -200,7 +200,7 @@ mod tests {
         ];
         let index = BaselineIndex::new(&records);
         assert_eq!(index.len(), 4);
-        let current = Camera::of_record(&record(9, [0.1, 0.0, 1.0], 0.05));
+        let current = camera::of_record(&record(9, [0.1, 0.0, 1.0], 0.05));
         let p = MatchParams::default();
         let m = index.best_match(&current, &[3.0, 0.0, 1.0], &p).unwrap();
         // Keyframe 2 is nearest but looks away; 0 and 1 are 0.1 and 0.2 m off at 0.05 rad, 3 is

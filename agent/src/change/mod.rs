@@ -265,7 +265,7 @@ pub fn assess(case: ClusterCase<'_>, src: &mut Sources<'_>, cfg: &ChangeConfig) 
             view.box_px,
             &s.min_m,
             &s.max_m,
-            &image_view(&base, Camera::of_record(&base.record)),
+            &image_view(&base, camera::of_record(&base.record)),
             &cfg.photometric,
         );
         if photometric.score.is_finite() {
@@ -303,7 +303,7 @@ pub fn assess(case: ClusterCase<'_>, src: &mut Sources<'_>, cfg: &ChangeConfig) 
     let depth_views: Vec<DepthView<'_>> = depth_images
         .iter()
         .map(|img| DepthView {
-            camera: Camera::of_record(&img.record),
+            camera: camera::of_record(&img.record),
             depth: &img.depth,
             depth_m_per_unit: img.record.depth_m_per_unit,
         })

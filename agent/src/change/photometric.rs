@@ -48,7 +48,7 @@ pub struct ImageView<'a> {
 
 impl ImageView<'_> {
     fn index(&self, u: i64, v: i64) -> Option<usize> {
-        let (w, h) = (i64::from(self.camera.width_px), i64::from(self.camera.height_px));
+        let (w, h) = (i64::from(self.camera.camera().width_px), i64::from(self.camera.camera().height_px));
         (u >= 0 && v >= 0 && u < w && v < h).then(|| (v * w + u) as usize)
     }
 
@@ -186,12 +186,15 @@ pub fn compare(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ipc_types::geometry::Intrinsics;
     use ipc_types::geometry::WorldFromCamera;
+    use ipc_types::geometry::{Intrinsics, PinholeCamera};
 
     fn cam() -> Camera {
         let k = Intrinsics { fx_px: 100.0, fy_px: 100.0, cx_px: 49.5, cy_px: 39.5 };
-        Camera::new(k, &WorldFromCamera::from_parts([0.0; 3], [0.0, 0.0, 0.0, 1.0]), 100, 80)
+        Camera::new(
+            PinholeCamera { intrinsics: k, width_px: 100, height_px: 80 },
+            WorldFromCamera::from_parts([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+        )
     }
 
     /// A wall at 2 m with a horizontal colour ramp, and optionally a red square object at

@@ -114,7 +114,7 @@ impl DepthView<'_> {
     /// Depth in metres at a pixel (0 = none).
     #[inline]
     pub fn at(&self, u: f64, v: f64) -> f64 {
-        let (w, h) = (self.camera.width_px as usize, self.camera.height_px as usize);
+        let (w, h) = (self.camera.camera().width_px as usize, self.camera.camera().height_px as usize);
         let (ui, vi) = (u as usize, v as usize);
         if u < 0.0 || v < 0.0 || ui >= w || vi >= h {
             return 0.0;
@@ -200,13 +200,16 @@ pub fn prefilter(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ipc_types::geometry::Intrinsics;
     use ipc_types::geometry::WorldFromCamera;
+    use ipc_types::geometry::{Intrinsics, PinholeCamera};
 
     fn camera() -> Camera {
         // Looking along world +z from the origin (identity rotation).
         let k = Intrinsics { fx_px: 100.0, fy_px: 100.0, cx_px: 49.5, cy_px: 39.5 };
-        Camera::new(k, &WorldFromCamera::from_parts([0.0; 3], [0.0, 0.0, 0.0, 1.0]), 100, 80)
+        Camera::new(
+            PinholeCamera { intrinsics: k, width_px: 100, height_px: 80 },
+            WorldFromCamera::from_parts([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+        )
     }
 
     fn cube(centre: [f64; 3], size: f64) -> Vec<[f64; 3]> {
