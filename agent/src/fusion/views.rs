@@ -10,6 +10,8 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
+use ipc_types::geometry::{PinholeCamera, PosedCamera};
+
 use super::backproject::KeyframeGeometry;
 use super::voxel::ClusterSummary;
 
@@ -18,22 +20,8 @@ use super::voxel::ClusterSummary;
 pub struct StoredKeyframe {
     /// Keyframe index in the run.
     pub index: u32,
-    /// Full image width, pixels.
-    pub width_px: u32,
-    /// Full image height, pixels.
-    pub height_px: u32,
-    /// Intrinsics (full resolution).
-    pub fx_px: f64,
-    /// Intrinsics.
-    pub fy_px: f64,
-    /// Intrinsics.
-    pub cx_px: f64,
-    /// Intrinsics.
-    pub cy_px: f64,
-    /// `world_from_camera` rotation (rows) and translation.
-    pub rotation: [[f64; 3]; 3],
-    /// Camera centre, world metres.
-    pub translation_m: [f64; 3],
+    /// The keyframe's camera (full resolution) at its pose.
+    pub camera: PosedCamera,
     /// Decimation factor of `depth_m`.
     pub decimation: u32,
     /// Block-minimum depth in metres (0 = none), `ceil(w/d) × ceil(h/d)`.
@@ -65,41 +53,22 @@ impl StoredKeyframe {
             .collect();
         Self {
             index: g.keyframe_index,
-            width_px: g.width_px,
-            height_px: g.height_px,
-            fx_px: g.intrinsics.fx_px,
-            fy_px: g.intrinsics.fy_px,
-            cx_px: g.intrinsics.cx_px,
-            cy_px: g.intrinsics.cy_px,
-            rotation: g.world_from_camera.rotation_rows(),
-            translation_m: g.world_from_camera.translation_m(),
+            camera: PosedCamera::new(
+                PinholeCamera { intrinsics: g.intrinsics, width_px: g.width_px, height_px: g.height_px },
+                g.world_from_camera,
+            ),
             decimation: decimation.max(1),
             depth_m,
         }
     }
 
-    /// Camera-frame coordinates of a world point.
-    fn to_camera(&self, p: &[f64; 3]) -> [f64; 3] {
-        let d = [p[0] - self.translation_m[0], p[1] - self.translation_m[1], p[2] - self.translation_m[2]];
-        let r = &self.rotation;
-        // camera_from_world = Rᵀ.
-        [
-            r[0][0] * d[0] + r[1][0] * d[1] + r[2][0] * d[2],
-            r[0][1] * d[0] + r[1][1] * d[1] + r[2][1] * d[2],
-            r[0][2] * d[0] + r[1][2] * d[1] + r[2][2] * d[2],
-        ]
-    }
-
-    fn project(&self, c: &[f64; 3]) -> [f64; 2] {
-        [self.fx_px * c[0] / c[2] + self.cx_px, self.fy_px * c[1] / c[2] + self.cy_px]
-    }
-
     fn stored_depth(&self, u: f64, v: f64) -> Option<f32> {
-        if u < 0.0 || v < 0.0 || u >= f64::from(self.width_px) || v >= f64::from(self.height_px) {
+        let (w, h) = (self.camera.camera().width_px, self.camera.camera().height_px);
+        if u < 0.0 || v < 0.0 || u >= f64::from(w) || v >= f64::from(h) {
             return None;
         }
         let d = self.decimation as usize;
-        let dw = (self.width_px as usize).div_ceil(d);
+        let dw = (w as usize).div_ceil(d);
         let z = *self.depth_m.get((v as usize / d) * dw + u as usize / d)?;
         (z > 0.0).then_some(z)
     }
@@ -181,7 +150,7 @@ impl KeyframeStore {
         let mut out = Vec::new();
         for &k in &cluster.keyframes {
             let Some(kf) = self.keyframes.get(&k) else { continue };
-            let c = kf.to_camera(&cluster.centroid_m);
+            let c = kf.camera.to_camera(&cluster.centroid_m);
             if c[2] <= 0.05 {
                 continue;
             }
@@ -189,14 +158,14 @@ impl KeyframeStore {
                 .map(|i| {
                     let pick =
                         |bit: usize, a: usize| if i & bit == 0 { cluster.min_m[a] } else { cluster.max_m[a] };
-                    kf.to_camera(&[pick(1, 0), pick(2, 1), pick(4, 2)])
+                    kf.camera.to_camera(&[pick(1, 0), pick(2, 1), pick(4, 2)])
                 })
                 .collect();
             if corners.iter().any(|p| p[2] <= 0.05) {
                 continue; // The box straddles the camera plane: no usable view.
             }
-            let px: Vec<[f64; 2]> = corners.iter().map(|p| kf.project(p)).collect();
-            let (w, h) = (f64::from(kf.width_px), f64::from(kf.height_px));
+            let px: Vec<[f64; 2]> = corners.iter().map(|p| kf.camera.project(p)).collect();
+            let (w, h) = (f64::from(kf.camera.camera().width_px), f64::from(kf.camera.camera().height_px));
             let u0 = px.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min).max(0.0);
             let v0 = px.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min).max(0.0);
             let u1 = px.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max).min(w - 1.0);
