@@ -123,3 +123,53 @@ fn frames_outside_a_run_and_a_second_start_change_nothing() {
     assert!(s.on_frame(&h, &p).is_some());
     let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
 }
+
+/// A detection of every query over the whole keyframe, at likelihood 1.
+fn detection(h: &FrameHeader, run_id: u64, set: &QuerySet) -> (DetectionHeader, Vec<u8>) {
+    let header = DetectionHeader {
+        frame_id: h.frame_id,
+        stream_id: h.stream_id,
+        run_id,
+        query_set_version: set.version,
+        stamp_ns: h.stamp_ns,
+        mask_width_px: 64,
+        mask_height_px: 48,
+        mask_count: set.len() as u32,
+        ..DetectionHeader::default()
+    };
+    (header, vec![255u8; 64 * 48 * set.len()])
+}
+
+#[test]
+fn detections_of_the_active_queries_are_fused_and_the_query_set_survives_a_restart() {
+    let cfg = config("queries");
+    let mut s = state(&cfg);
+    let (reply, published) =
+        s.on_control(ControlRequest::SetQueries { texts: vec!["box".into(), "chair".into()] });
+    assert!(matches!(reply, ControlResponse::Ok { .. }), "{reply:?}");
+    let set = published.expect("a new set is published to the detector");
+    assert_eq!(set.to_vec(), ["box", "chair"]);
+    let run = start(&mut s, RunKind::Baseline, "lab");
+    let (h, p) = frame(0, 0.0);
+    assert!(s.on_frame(&h, &p).is_some());
+    let now = Instant::now();
+    // A detection for an old query-set version is refused and counted, never fused.
+    let (mut stale, masks) = detection(&h, run.run_id, &set);
+    stale.query_set_version = set.version + 7;
+    let refused = s.fuse_detection(&stale, &masks, now);
+    s.note_detection(&stale, &refused);
+    assert!(refused.is_err());
+    let (good, masks) = detection(&h, run.run_id, &set);
+    let fused = s.fuse_detection(&good, &masks, now);
+    s.note_detection(&good, &fused);
+    assert!(fused.is_ok_and(|points| points > 0), "{fused:?}");
+    let status = s.status();
+    let voxels: Vec<(String, u64)> = status.fusion.iter().map(|q| (q.query.clone(), q.voxels)).collect();
+    assert_eq!(voxels.len(), 2, "{voxels:?}");
+    assert!(voxels.iter().all(|(_, v)| *v > 0), "every query's map holds the wall: {voxels:?}");
+    let _ = s.on_control(ControlRequest::StopRun);
+    drop(s);
+    let s = state(&cfg);
+    assert_eq!(s.status().queries, (set.version, vec!["box".to_owned(), "chair".to_owned()]));
+    let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
+}
