@@ -21,8 +21,9 @@ fn state(cfg: &AgentConfig) -> State {
     State::new(cfg.clone(), ServiceNames::new("vigil/mission-test").unwrap())
 }
 
-/// A valid 64×48 frame at `x` metres along the world x axis, looking along it.
-fn frame(frame_id: u64, x: f64) -> (FrameHeader, Vec<u8>) {
+/// A valid 64×48 frame of a wall 2 m ahead, the camera `y` metres along the world y axis
+/// looking along world x.
+fn frame(frame_id: u64, y: f64) -> (FrameHeader, Vec<u8>) {
     let mut h = FrameHeader {
         stream_id: 7,
         frame_id,
@@ -32,7 +33,7 @@ fn frame(frame_id: u64, x: f64) -> (FrameHeader, Vec<u8>) {
         cx_px: 31.5,
         cy_px: 23.5,
         depth_m_per_unit: 0.001,
-        world_from_camera_translation_m: [x, 0.0, 1.0],
+        world_from_camera_translation_m: [0.0, y, 1.0],
         world_from_camera_quat_xyzw: [-0.5, 0.5, -0.5, 0.5],
         ..FrameHeader::default()
     };
@@ -172,4 +173,103 @@ fn detections_of_the_active_queries_are_fused_and_the_query_set_survives_a_resta
     let s = state(&cfg);
     assert_eq!(s.status().queries, (set.version, vec!["box".to_owned(), "chair".to_owned()]));
     let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
+}
+
+/// A detection of every query over a 12×12 pixel patch in the middle of the keyframe.
+fn patch_detection(h: &FrameHeader, run_id: u64, set: &QuerySet) -> (DetectionHeader, Vec<u8>) {
+    let (header, _) = detection(h, run_id, set);
+    let mask: Vec<u8> = (0..64 * 48)
+        .map(|i| if (26..38).contains(&(i % 64)) && (18..30).contains(&(i / 64)) { 255 } else { 0 })
+        .collect();
+    (header, mask.repeat(set.len()))
+}
+
+/// One run over the same wall with the same detections.
+/// The patch's pixels, row-major.
+fn in_patch(i: usize) -> bool {
+    (26..38).contains(&(i % 64)) && (18..30).contains(&(i / 64))
+}
+
+/// One run over the wall; `object_mm` puts a box in front of the wall where the patch is.
+fn drive(
+    s: &mut State,
+    kind: RunKind,
+    set: &QuerySet,
+    first_frame: u64,
+    object_mm: Option<u16>,
+) -> ipc_types::RunStatus {
+    let run = start(s, kind, "lab");
+    for i in 0..8 {
+        let (mut h, mut p) = frame(first_frame + i, 0.1 * i as f64);
+        if let Some(mm) = object_mm {
+            for px in (0..64 * 48).filter(|&i| in_patch(i)) {
+                p[64 * 48 * 3 + 2 * px..64 * 48 * 3 + 2 * px + 2].copy_from_slice(&mm.to_le_bytes());
+            }
+            h.payload_crc32 = crc32fast::hash(&p);
+        }
+        assert!(s.on_frame(&h, &p).is_some());
+        let (d, masks) = patch_detection(&h, run.run_id, set);
+        let fused = s.fuse_detection(&d, &masks, Instant::now());
+        s.note_detection(&d, &fused);
+        assert!(fused.is_ok_and(|n| n > 0), "{fused:?}");
+    }
+    run
+}
+
+/// Baseline over the bare wall, then a patrol (with `object_mm`); the patrol's verdicts.
+fn verdicts(
+    tag: &str,
+    object_mm: Option<u16>,
+) -> (Vec<ipc_types::ClusterStatus>, Vec<ipc_types::ChangeEvent>) {
+    let cfg = config(tag);
+    let mut s = state(&cfg);
+    let (_, set) = s.on_control(ControlRequest::SetQueries { texts: vec!["box".into()] });
+    let set = set.expect("published");
+    drive(&mut s, RunKind::Baseline, &set, 0, None);
+    let _ = s.on_control(ControlRequest::StopRun);
+    let patrol = drive(&mut s, RunKind::Patrol, &set, 100, object_mm);
+    assert!(!s.status().clusters.is_empty(), "the patch is a cluster");
+    let (stop, _) = s.on_control(ControlRequest::StopRun);
+    let ControlResponse::Ok { message, .. } = stop else { panic!("{stop:?}") };
+    assert!(message.contains("clusters queued for the change filter"), "{message}");
+    // The worker thread assesses the clusters; the tick collects its verdicts.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let decided = |s: &State| {
+        let st = s.status();
+        !st.clusters.is_empty() && st.clusters.iter().all(|c| c.state != ipc_types::ChangeState::Candidate)
+    };
+    while !decided(&s) && Instant::now() < deadline {
+        s.change_tick(Instant::now());
+        std::thread::yield_now();
+    }
+    let clusters = s.status().clusters;
+    assert!(decided(&s), "verdicts: {:?}", clusters.iter().map(|c| c.state).collect::<Vec<_>>());
+    assert!(clusters.iter().all(|c| c.run_id == patrol.run_id));
+    let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
+    (clusters, s.events_out.clone())
+}
+
+#[test]
+fn a_patrol_that_sees_what_its_baseline_saw_reports_no_change() {
+    let (clusters, events) = verdicts("unchanged", None);
+    assert!(
+        clusters.iter().all(|c| c.state == ipc_types::ChangeState::Unchanged),
+        "the baseline saw the same wall: {:?}",
+        clusters.iter().map(|c| (c.cluster_id, c.state)).collect::<Vec<_>>()
+    );
+    assert!(events.iter().all(|e| e.state != ipc_types::ChangeState::Changed as u32), "no change event");
+}
+
+#[test]
+fn a_box_where_the_baseline_saw_through_to_the_wall_is_a_change() {
+    let (clusters, events) = verdicts("changed", Some(1500));
+    assert!(
+        clusters.iter().any(|c| c.state == ipc_types::ChangeState::Changed),
+        "the baseline saw the wall through where the box stands: {:?}",
+        clusters.iter().map(|c| (c.cluster_id, c.state)).collect::<Vec<_>>()
+    );
+    assert!(
+        events.iter().any(|e| e.state == ipc_types::ChangeState::Changed as u32),
+        "a change event is published"
+    );
 }
