@@ -111,11 +111,6 @@ impl WorldFromCamera {
         ]
     }
 
-    /// The camera's optical (z) axis in the world frame.
-    pub fn z_axis(&self) -> [f64; 3] {
-        (self.0.rotation * Vector3::z()).into()
-    }
-
     /// `self ∘ other`: with `self = a_from_b` and `other = b_from_c`, the transform `a_from_c`
     /// (e.g. `baseline_from_run ∘ run_from_camera = baseline_from_camera`).
     ///
@@ -133,11 +128,6 @@ impl WorldFromCamera {
         let r = self.rotate(&other.translation_m());
         let t = self.translation_m();
         WorldFromCamera::from_parts_normalized([r[0] + t[0], r[1] + t[1], r[2] + t[2]], q)
-    }
-
-    /// The inverse transform (`camera_from_world`).
-    pub fn inverse(&self) -> WorldFromCamera {
-        WorldFromCamera(self.0.inverse())
     }
 
     /// A vector rotated by this transform's rotation (no translation).
@@ -405,67 +395,19 @@ mod tests {
 
     use super::*;
 
-    /// The hand-written maths these types replace, kept here as the reference they must agree
-    /// with (agent `geometry.rs`, sensors `source.rs`, `fusion::backproject::rotation_matrix`).
-    mod old {
-        pub fn rotation_matrix(q: &[f64; 4]) -> [[f64; 3]; 3] {
-            let [x, y, z, w] = *q;
-            [
-                [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
-                [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
-                [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
-            ]
-        }
-
-        pub fn quat_from_rotation(r: &[[f64; 3]; 3]) -> [f64; 4] {
-            let tr = r[0][0] + r[1][1] + r[2][2];
-            let q = if tr > 0.0 {
-                let s = (tr + 1.0).sqrt() * 2.0;
-                [(r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s, 0.25 * s]
-            } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
-                let s = (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt() * 2.0;
-                [0.25 * s, (r[0][1] + r[1][0]) / s, (r[0][2] + r[2][0]) / s, (r[2][1] - r[1][2]) / s]
-            } else if r[1][1] > r[2][2] {
-                let s = (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt() * 2.0;
-                [(r[0][1] + r[1][0]) / s, 0.25 * s, (r[1][2] + r[2][1]) / s, (r[0][2] - r[2][0]) / s]
-            } else {
-                let s = (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt() * 2.0;
-                [(r[0][2] + r[2][0]) / s, (r[1][2] + r[2][1]) / s, 0.25 * s, (r[1][0] - r[0][1]) / s]
-            };
-            let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-            let q = [q[0] / n, q[1] / n, q[2] / n, q[3] / n];
-            if q[3] < 0.0 { [-q[0], -q[1], -q[2], -q[3]] } else { q }
-        }
-
-        pub fn compose(a: ([f64; 3], [f64; 4]), b: ([f64; 3], [f64; 4])) -> ([f64; 3], [f64; 4]) {
-            let [x1, y1, z1, w1] = a.1;
-            let [x2, y2, z2, w2] = b.1;
-            let q = [
-                w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-                w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            ];
-            let r = rotation_matrix(&a.1);
-            let v = b.0;
-            let t = [
-                r[0][0] * v[0] + r[0][1] * v[1] + r[0][2] * v[2] + a.0[0],
-                r[1][0] * v[0] + r[1][1] * v[1] + r[1][2] * v[2] + a.0[1],
-                r[2][0] * v[0] + r[2][1] * v[1] + r[2][2] * v[2] + a.0[2],
-            ];
-            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-            (t, [q[0] / n, q[1] / n, q[2] / n, q[3] / n])
-        }
-
-        pub fn angle_between(a: &[f64; 4], b: &[f64; 4]) -> f64 {
-            let dot = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]).abs().min(1.0);
-            2.0 * dot.acos()
-        }
+    /// nalgebra's own answer for the written-out formulas: an independent reference (the
+    /// formulas are kept for bit-identical figures, the maths must still be nalgebra's).
+    fn reference(t: [f64; 3], q: [f64; 4]) -> Isometry3<f64> {
+        let [x, y, z, w] = q;
+        Isometry3::from_parts(
+            Translation3::from(Vector3::from(t)),
+            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+        )
     }
 
-    fn unit(q: [f64; 4]) -> [f64; 4] {
-        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-        [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+    fn rows_of(iso: &Isometry3<f64>) -> [[f64; 3]; 3] {
+        let m = iso.rotation.to_rotation_matrix().into_inner();
+        std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
     }
 
     fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
@@ -483,39 +425,39 @@ mod tests {
 
     proptest! {
         #[test]
-        fn rotation_rows_agree_with_the_old_matrix(q in quat()) {
-            let new = WorldFromCamera::from_parts_normalized([0.0; 3], q).rotation_rows();
-            let old = old::rotation_matrix(&unit(q));
-            prop_assert!(close(new.as_flattened(), old.as_flattened(), 1e-12), "{new:?} vs {old:?}");
+        fn rotation_rows_agree_with_nalgebra(q in quat()) {
+            let ours = WorldFromCamera::from_parts_normalized([0.0; 3], q).rotation_rows();
+            let theirs = rows_of(&reference([0.0; 3], q));
+            prop_assert!(close(ours.as_flattened(), theirs.as_flattened(), 1e-12), "{ours:?} vs {theirs:?}");
         }
 
         #[test]
-        fn from_rotation_rows_agrees_with_shepperd(q in quat(), t in point()) {
-            let rows = old::rotation_matrix(&unit(q));
-            let new = WorldFromCamera::from_rotation_rows(t, &rows);
-            let old = old::quat_from_rotation(&rows);
-            prop_assert!(close(&new.quat_xyzw(), &old, 1e-9), "{:?} vs {old:?}", new.quat_xyzw());
-            prop_assert!(new.quat_xyzw()[3] >= 0.0);
-            prop_assert_eq!(new.translation_m(), t);
+        fn from_rotation_rows_agrees_with_nalgebra(q in quat(), t in point()) {
+            let rows = rows_of(&reference([0.0; 3], q));
+            let ours = WorldFromCamera::from_rotation_rows(t, &rows);
+            let theirs = UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2]));
+            let s = if theirs.w < 0.0 { -1.0 } else { 1.0 };
+            let theirs = [s * theirs.i, s * theirs.j, s * theirs.k, s * theirs.w];
+            prop_assert!(close(&ours.quat_xyzw(), &theirs, 1e-9), "{:?} vs {theirs:?}", ours.quat_xyzw());
+            prop_assert!(ours.quat_xyzw()[3] >= 0.0);
+            prop_assert_eq!(ours.translation_m(), t);
         }
 
         #[test]
-        fn compose_and_points_agree_with_the_old_maths(qa in quat(), qb in quat(), ta in point(), tb in point(), p in point()) {
+        fn compose_points_and_angles_agree_with_nalgebra(qa in quat(), qb in quat(), ta in point(), tb in point(), p in point()) {
             let (a, b) = (WorldFromCamera::from_parts_normalized(ta, qa), WorldFromCamera::from_parts_normalized(tb, qb));
+            let (ra, rb) = (reference(ta, qa), reference(tb, qb));
             let (t, q) = a.compose(&b).parts();
-            let (ot, oq) = old::compose((ta, unit(qa)), (tb, unit(qb)));
-            prop_assert!(close(&t, &ot, 1e-9));
-            prop_assert!(close(&q, &oq, 1e-9) || close(&q, &oq.map(|v| -v), 1e-9));
-            let r = old::rotation_matrix(&unit(qa));
-            let w = [
-                r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + ta[0],
-                r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + ta[1],
-                r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + ta[2],
-            ];
+            let ab = ra * rb;
+            let (rt, rq): ([f64; 3], [f64; 4]) = (ab.translation.vector.into(), [ab.rotation.i, ab.rotation.j, ab.rotation.k, ab.rotation.w]);
+            prop_assert!(close(&t, &rt, 1e-9));
+            prop_assert!(close(&q, &rq, 1e-9) || close(&q, &rq.map(|v| -v), 1e-9));
+            let w: [f64; 3] = (ra * Point3::from(p)).coords.into();
             prop_assert!(close(&a.to_world(&p), &w, 1e-9));
             prop_assert!(close(&a.to_camera(&w), &p, 1e-9));
-            prop_assert!(close(&a.rotate(&p), &[w[0] - ta[0], w[1] - ta[1], w[2] - ta[2]], 1e-9));
-            prop_assert!((a.angle_to(&b) - old::angle_between(&unit(qa), &unit(qb))).abs() < 1e-6);
+            let turned: [f64; 3] = (ra.rotation * Vector3::from(p)).into();
+            prop_assert!(close(&a.rotate(&p), &turned, 1e-9));
+            prop_assert!((a.angle_to(&b) - ra.rotation.angle_to(&rb.rotation)).abs() < 1e-6);
         }
 
         #[test]
