@@ -38,7 +38,7 @@ use thiserror::Error;
 use tracing::{info, warn};
 
 use crate::codec::{CodecError, decode_jpeg, decode_png16, encode_jpeg, encode_png16};
-use crate::fusion::KeyframeGeometry;
+use crate::keyframe::SharedKeyframe;
 use ipc_types::geometry::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
 
@@ -401,7 +401,7 @@ pub struct ArchiveCounters {
 }
 
 struct Job {
-    geometry: Arc<KeyframeGeometry>,
+    geometry: SharedKeyframe,
     stream_id: u64,
     frame_id: u64,
     stamp_ns: u64,
@@ -463,13 +463,7 @@ impl ArchiveWriter {
     }
 
     /// Queues a keyframe; `false` when the queue is full (counted, the keyframe is not archived).
-    pub fn offer(
-        &self,
-        geometry: Arc<KeyframeGeometry>,
-        stream_id: u64,
-        frame_id: u64,
-        stamp_ns: u64,
-    ) -> bool {
+    pub fn offer(&self, geometry: SharedKeyframe, stream_id: u64, frame_id: u64, stamp_ns: u64) -> bool {
         self.enqueue(Job { geometry, stream_id, frame_id, stamp_ns }, false)
     }
 
@@ -478,7 +472,7 @@ impl ArchiveWriter {
     /// thread is gone.
     pub fn write_blocking(
         &self,
-        geometry: Arc<KeyframeGeometry>,
+        geometry: SharedKeyframe,
         stream_id: u64,
         frame_id: u64,
         stamp_ns: u64,
@@ -826,6 +820,7 @@ pub type SharedCache = Arc<Mutex<ImageCache>>;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::keyframe::KeyframeGeometry;
 
     fn geometry(index: u32) -> KeyframeGeometry {
         let (w, h) = (32u32, 24u32);

@@ -10,13 +10,21 @@
 //! Bound: at most `max_per_run` keyframes per run. At the bound a frame that would have been a
 //! keyframe is refused (counted in `refused_at_bound`, reported in status); kept keyframes are
 //! never dropped, since later stages refer to them.
+//!
+//! A selected keyframe is copied out of its shared-memory sample exactly once, into a
+//! [`SharedKeyframe`]: fusion's join, the view store, the archive, the recorder and
+//! registration all hold the same pixels (about 1.5 MB at 640×480), never a copy of them.
 
 use std::collections::HashMap;
 
 use kiddo::SquaredEuclidean;
 use serde::Deserialize;
 
-use ipc_types::geometry::{UnitQuaternion, WorldFromCamera, quaternion_angle};
+use std::sync::Arc;
+
+use ipc_types::geometry::{Intrinsics, UnitQuaternion, WorldFromCamera, quaternion_angle};
+
+use crate::ingest::ValidFrame;
 
 /// Keyframe selection (paper §3.1: 5 cm and 0.05 rad).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -150,6 +158,58 @@ impl KeyframeSelector {
     }
 }
 
+/// A selected keyframe: camera, pose and pixels. Its depth and colour are owned (the frame's
+/// shared-memory sample is released long before the detections arrive) and, once built, only
+/// shared as a [`SharedKeyframe`].
+#[derive(Debug, Clone)]
+pub struct KeyframeGeometry {
+    /// Index of the keyframe in its run.
+    pub keyframe_index: u32,
+    /// Image width, pixels.
+    pub width_px: u32,
+    /// Image height, pixels.
+    pub height_px: u32,
+    /// Camera model.
+    pub intrinsics: Intrinsics,
+    /// `world_from_camera` as the frame carried it (an unregistered run's own frame).
+    pub world_from_camera: WorldFromCamera,
+    /// Metres per depth unit.
+    pub depth_m_per_unit: f64,
+    /// Depth units, row-major (0 = none).
+    pub depth: Vec<u16>,
+    /// RGB8 color, row-major (`width × height × 3` bytes), or empty when not kept. The change
+    /// filter composes its evidence from it and the run archive stores it as JPEG.
+    pub color: Vec<u8>,
+}
+
+/// The one copy of a keyframe that every stage shares.
+pub type SharedKeyframe = Arc<KeyframeGeometry>;
+
+impl KeyframeGeometry {
+    /// Copies a validated frame's images out of its (shared-memory) payload: the one copy a
+    /// keyframe gets. A region outside the payload (validation prevents it) yields an empty
+    /// image, never a panic.
+    pub fn from_frame(frame: &ValidFrame, payload: &[u8], keyframe_index: u64) -> Self {
+        let depth = payload
+            .get(frame.depth.clone())
+            .unwrap_or_default()
+            .chunks_exact(2)
+            .map(|b| u16::from_le_bytes([b[0], b[1]]))
+            .collect();
+        let color = payload.get(frame.color.clone()).unwrap_or_default().to_vec();
+        Self {
+            keyframe_index: u32::try_from(keyframe_index).unwrap_or(u32::MAX),
+            width_px: frame.width_px,
+            height_px: frame.height_px,
+            intrinsics: frame.intrinsics,
+            world_from_camera: frame.world_from_camera,
+            depth_m_per_unit: frame.depth_m_per_unit,
+            depth,
+            color,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -171,6 +231,38 @@ mod tests {
             }
         }
         kept
+    }
+
+    /// The one copy out of the sample: little-endian depth, colour as is, the frame's camera.
+    #[test]
+    fn from_frame_copies_the_images_of_the_payload() {
+        let (w, h) = (4u32, 2u32);
+        let color: Vec<u8> = (0..w * h * 3).map(|i| i as u8).collect();
+        let depth: Vec<u16> = (0..w * h).map(|i| 1000 + 257 * i as u16).collect();
+        let mut payload = color.clone();
+        payload.extend(depth.iter().flat_map(|d| d.to_le_bytes()));
+        let frame = ValidFrame {
+            stream_id: 3,
+            frame_id: 9,
+            stamp_ns: 5,
+            width_px: w,
+            height_px: h,
+            color: 0..color.len(),
+            depth: color.len()..payload.len(),
+            depth_m_per_unit: 0.001,
+            intrinsics: Intrinsics { fx_px: 2.0, fy_px: 2.0, cx_px: 1.5, cy_px: 0.5 },
+            world_from_camera: WorldFromCamera::from_parts([1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0]),
+            payload_crc32: 0,
+        };
+        let k = KeyframeGeometry::from_frame(&frame, &payload, 7);
+        assert_eq!((k.keyframe_index, k.width_px, k.height_px), (7, w, h));
+        assert_eq!(k.depth, depth);
+        assert_eq!(k.color, color);
+        assert_eq!(k.world_from_camera.translation_m(), [1.0, 2.0, 3.0]);
+        // A region past the payload (validation prevents it) gives an empty image, no panic.
+        let short = KeyframeGeometry::from_frame(&frame, &payload[..10], u64::MAX);
+        assert!(short.depth.is_empty());
+        assert_eq!(short.keyframe_index, u32::MAX);
     }
 
     #[test]

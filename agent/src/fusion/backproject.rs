@@ -4,31 +4,9 @@
 //! Masks may be at a reduced resolution: each mask pixel is mapped to the frame pixel under
 //! its centre, so a half-resolution mask costs a quarter of the work.
 
-use ipc_types::geometry::Intrinsics;
-use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{Intrinsics, WorldFromCamera};
 
-/// What back-projection needs of a keyframe (its depth is owned: the frame's shared-memory
-/// sample is released long before the detections arrive).
-#[derive(Debug, Clone)]
-pub struct KeyframeGeometry {
-    /// Index of the keyframe in its run.
-    pub keyframe_index: u32,
-    /// Image width, pixels.
-    pub width_px: u32,
-    /// Image height, pixels.
-    pub height_px: u32,
-    /// Camera model.
-    pub intrinsics: Intrinsics,
-    /// `world_from_camera`.
-    pub world_from_camera: WorldFromCamera,
-    /// Metres per depth unit.
-    pub depth_m_per_unit: f64,
-    /// Depth units, row-major (0 = none).
-    pub depth: Vec<u16>,
-    /// RGB8 color, row-major (`width × height × 3` bytes), or empty when not kept. The change
-    /// filter composes its evidence from it and the run archive stores it as JPEG.
-    pub color: Vec<u8>,
-}
+pub use crate::keyframe::KeyframeGeometry;
 
 /// Back-projection limits.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -47,10 +25,26 @@ impl Default for BackprojectConfig {
     }
 }
 
-/// World points (with their likelihood) of one mask of `mask_w × mask_h` bytes.
-/// Returns nothing when the mask is larger than the frame or its length is wrong.
+/// World points (with their likelihood) of one mask of `mask_w × mask_h` bytes, at the
+/// keyframe's own pose. Returns nothing when the mask is larger than the frame or its length
+/// is wrong.
 pub fn backproject(
     kf: &KeyframeGeometry,
+    mask: &[u8],
+    mask_w: u32,
+    mask_h: u32,
+    cfg: &BackprojectConfig,
+    out: &mut Vec<([f64; 3], f32)>,
+) {
+    backproject_at(kf, &kf.world_from_camera, mask, mask_w, mask_h, cfg, out);
+}
+
+/// [`backproject`] with the camera at `world_from_camera` instead of the keyframe's own pose:
+/// an unregistered run's keyframe placed in the baseline's frame by its alignment, without
+/// copying its pixels.
+pub fn backproject_at(
+    kf: &KeyframeGeometry,
+    world_from_camera: &WorldFromCamera,
     mask: &[u8],
     mask_w: u32,
     mask_h: u32,
@@ -64,8 +58,8 @@ pub fn backproject(
     }
     // Likelihood byte b means b / 255; "above the threshold" as bytes.
     let threshold = (cfg.likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8;
-    let r = kf.world_from_camera.rotation_rows();
-    let t = kf.world_from_camera.translation_m();
+    let r = world_from_camera.rotation_rows();
+    let t = world_from_camera.translation_m();
     let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.intrinsics;
     // Per mask column: the frame column under its centre and its normalised x (the same
     // division as per pixel, done once per column).
@@ -169,6 +163,25 @@ mod tests {
             }
         }
         out
+    }
+
+    /// An unregistered run's keyframe is fused at its aligned pose without a copy: the same
+    /// points, bit for bit, as a copy of the keyframe moved to that pose.
+    #[test]
+    fn another_pose_equals_a_moved_copy() {
+        let k = kf(1500);
+        let pose = WorldFromCamera::from_parts_normalized([4.0, -1.0, 0.5], [0.2, 0.1, -0.4, 0.8]);
+        let mask = vec![200u8; 32 * 24];
+        let cfg = BackprojectConfig::default();
+        let (mut at, mut moved) = (Vec::new(), Vec::new());
+        backproject_at(&k, &pose, &mask, 32, 24, &cfg, &mut at);
+        let copy = KeyframeGeometry { world_from_camera: pose, ..k.clone() };
+        backproject(&copy, &mask, 32, 24, &cfg, &mut moved);
+        assert_eq!(at.len(), 32 * 24);
+        assert_eq!(at, moved);
+        let mut own = Vec::new();
+        backproject(&k, &mask, 32, 24, &cfg, &mut own);
+        assert_ne!(own, at, "the pose must matter");
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Join: pairs each keyframe with the detector's answer for it, by (stream id, frame id),
 //! with a bounded wait and a bounded buffer.
 //!
-//! The keyframe's geometry (pose, intrinsics, a copy of its depth) waits here until its
+//! The keyframe (pose, intrinsics, its shared depth and colour) waits here until its
 //! detection arrives. Policy at the bounds: a keyframe older than `max_wait` is dropped as
 //! `expired`; when `max_pending` keyframes wait, the oldest is dropped (`evicted`). A detection
 //! is fused only if it names a waiting keyframe, answers the active query set version with one
@@ -11,9 +11,10 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
+use ipc_types::geometry::WorldFromCamera;
 use ipc_types::{DetectionHeader, LAYOUT_VERSION, MASK_FORMAT_U8_LIKELIHOOD};
 
-use super::backproject::KeyframeGeometry;
+use crate::keyframe::SharedKeyframe;
 
 /// Join bounds.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -87,7 +88,7 @@ pub struct JoinCounters {
 struct Pending {
     key: (u64, u64),
     since: Instant,
-    geometry: KeyframeGeometry,
+    geometry: SharedKeyframe,
 }
 
 /// The join buffer.
@@ -101,8 +102,11 @@ pub struct Join {
 
 /// A detection that passed the checks, with its keyframe.
 pub struct Joined {
-    /// The keyframe's geometry.
-    pub keyframe: KeyframeGeometry,
+    /// The keyframe (shared, never copied).
+    pub keyframe: SharedKeyframe,
+    /// Where the keyframe's camera is fused: its own pose, or for an unregistered run the
+    /// pose its alignment puts into the baseline's frame.
+    pub world_from_camera: WorldFromCamera,
     /// (stream id, frame id).
     pub key: (u64, u64),
 }
@@ -129,7 +133,7 @@ impl Join {
     }
 
     /// A keyframe starts waiting for its detection.
-    pub fn add_keyframe(&mut self, stream_id: u64, frame_id: u64, geometry: KeyframeGeometry, now: Instant) {
+    pub fn add_keyframe(&mut self, stream_id: u64, frame_id: u64, geometry: SharedKeyframe, now: Instant) {
         self.expire(now);
         self.counters.keyframes += 1;
         if self.pending.len() >= self.cfg.max_pending {
@@ -205,18 +209,19 @@ impl Join {
         }
         self.joined.push_back(key);
         self.counters.joined += 1;
-        Ok(Joined { keyframe: p.geometry, key })
+        let world_from_camera = p.geometry.world_from_camera;
+        Ok(Joined { keyframe: p.geometry, world_from_camera, key })
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::keyframe::KeyframeGeometry;
     use ipc_types::geometry::Intrinsics;
-    use ipc_types::geometry::WorldFromCamera;
 
-    fn geom() -> KeyframeGeometry {
-        KeyframeGeometry {
+    fn geom() -> SharedKeyframe {
+        SharedKeyframe::new(KeyframeGeometry {
             keyframe_index: 0,
             width_px: 64,
             height_px: 48,
@@ -225,7 +230,7 @@ mod tests {
             depth_m_per_unit: 0.001,
             depth: vec![1000; 64 * 48],
             color: Vec::new(),
-        }
+        })
     }
 
     fn det(frame_id: u64) -> DetectionHeader {

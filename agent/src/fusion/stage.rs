@@ -3,8 +3,8 @@
 //! clusters that pass the filter (size, extent, mean likelihood) become object hypotheses.
 //!
 //! Memory: the configured byte budget is split evenly between the active queries' maps (each
-//! map's voxel bound derives from it); the join holds at most `max_pending` keyframe depth
-//! copies. Both fill levels are in status.
+//! map's voxel bound derives from it); the join holds at most `max_pending` keyframes (shared
+//! with the archive and the recorder, not copied). Both fill levels are in status.
 //!
 //! Threads: a keyframe's queries are fused in parallel on `fusion.threads` threads (scoped, the
 //! mission thread among them); each query's back-projection and map update touch only that
@@ -17,11 +17,12 @@ use ipc_types::{ClusterStatus, CounterEntry, DetectionHeader, QueryFill, QuerySe
 use tracing::debug;
 
 use super::FusionConfig;
-use super::backproject::{BackprojectConfig, KeyframeGeometry, backproject};
+use super::backproject::{BackprojectConfig, backproject_at};
 use super::join::{Join, JoinConfig, JoinReject, Joined};
 use super::views::{KeyframeStore, View};
 use super::voxel::{ClusterSummary, VoxelConfig, VoxelMap};
 use crate::cluster::DbscanParams;
+use crate::keyframe::SharedKeyframe;
 
 /// Most clusters listed in one status message (the control message is bounded); the rest are
 /// counted in `clusters_total`.
@@ -95,7 +96,7 @@ impl FusionStage {
 
     /// A keyframe waits for its detection (only while queries are active: otherwise no
     /// detector answers).
-    pub fn on_keyframe(&mut self, stream_id: u64, frame_id: u64, geometry: KeyframeGeometry, now: Instant) {
+    pub fn on_keyframe(&mut self, stream_id: u64, frame_id: u64, geometry: SharedKeyframe, now: Instant) {
         if !self.query_order.is_empty() {
             self.join.add_keyframe(stream_id, frame_id, geometry, now);
         }
@@ -138,7 +139,7 @@ impl FusionStage {
     }
 
     /// The fusion half of [`FusionStage::on_detection`]: back-projects a joined keyframe's
-    /// masks into the maps (the keyframe's pose as given); returns the points fused.
+    /// masks into the maps at `joined.world_from_camera`; returns the points fused.
     pub fn fuse_joined(&mut self, joined: &Joined, header: &DetectionHeader, payload: &[u8]) -> usize {
         let (mw, mh) = (header.mask_width_px, header.mask_height_px);
         let mask_len = mw as usize * mh as usize;
@@ -164,10 +165,10 @@ impl FusionStage {
             let Some(buf) = scratch.next() else { break };
             work.push((q.as_str(), mask, map, buf));
         }
-        let geometry = &joined.keyframe;
+        let (geometry, pose) = (&*joined.keyframe, &joined.world_from_camera);
         let fuse_one = |(text, mask, map, buf): Work<'_>| {
             buf.clear();
-            backproject(geometry, mask, mw, mh, &bp, buf);
+            backproject_at(geometry, pose, mask, mw, mh, &bp, buf);
             let touched = map.add_keyframe(kf, buf);
             debug!(query = %text, points = buf.len(), clusters_touched = touched.len(), "fused");
             buf.len()
@@ -191,7 +192,7 @@ impl FusionStage {
             })
         };
         // The keyframe observed something: keep what its views need.
-        self.store.add(&joined.keyframe);
+        self.store.add(&joined.keyframe, &joined.world_from_camera);
         self.detections_fused += 1;
         points
     }
@@ -345,11 +346,12 @@ impl FusionStage {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::keyframe::KeyframeGeometry;
     use ipc_types::geometry::Intrinsics;
     use ipc_types::geometry::WorldFromCamera;
 
-    fn keyframe(index: u32) -> KeyframeGeometry {
-        KeyframeGeometry {
+    fn keyframe(index: u32) -> SharedKeyframe {
+        SharedKeyframe::new(KeyframeGeometry {
             keyframe_index: index,
             width_px: 160,
             height_px: 120,
@@ -358,7 +360,7 @@ mod tests {
             depth_m_per_unit: 0.001,
             depth: vec![1500; 160 * 120],
             color: Vec::new(),
-        }
+        })
     }
 
     #[test]

@@ -10,7 +10,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use ipc_types::geometry::{PinholeCamera, PosedCamera};
+use ipc_types::geometry::{PinholeCamera, PosedCamera, WorldFromCamera};
 
 use super::backproject::KeyframeGeometry;
 use super::voxel::ClusterSummary;
@@ -29,8 +29,9 @@ pub struct StoredKeyframe {
 }
 
 impl StoredKeyframe {
-    /// Builds the stored form of a keyframe.
-    pub fn from_geometry(g: &KeyframeGeometry, decimation: u32) -> Self {
+    /// Builds the stored form of a keyframe whose camera is at `world_from_camera` (its own
+    /// pose, or where the run's alignment puts it in the baseline's frame).
+    pub fn from_geometry(g: &KeyframeGeometry, world_from_camera: &WorldFromCamera, decimation: u32) -> Self {
         let d = decimation.max(1) as usize;
         let (w, h) = (g.width_px as usize, g.height_px as usize);
         let (dw, dh) = (w.div_ceil(d), h.div_ceil(d));
@@ -55,7 +56,7 @@ impl StoredKeyframe {
             index: g.keyframe_index,
             camera: PosedCamera::new(
                 PinholeCamera { intrinsics: g.intrinsics, width_px: g.width_px, height_px: g.height_px },
-                g.world_from_camera,
+                *world_from_camera,
             ),
             decimation: decimation.max(1),
             depth_m,
@@ -125,8 +126,9 @@ impl KeyframeStore {
         self.max_keyframes
     }
 
-    /// Adds a keyframe (the oldest is forgotten at the bound).
-    pub fn add(&mut self, g: &KeyframeGeometry) {
+    /// Adds a keyframe with its camera at `world_from_camera` (the oldest is forgotten at the
+    /// bound).
+    pub fn add(&mut self, g: &KeyframeGeometry, world_from_camera: &WorldFromCamera) {
         if self.keyframes.len() >= self.max_keyframes
             && let Some(old) = self.order.pop_front()
         {
@@ -134,7 +136,8 @@ impl KeyframeStore {
             self.evicted += 1;
         }
         self.order.push_back(g.keyframe_index);
-        self.keyframes.insert(g.keyframe_index, StoredKeyframe::from_geometry(g, self.decimation));
+        self.keyframes
+            .insert(g.keyframe_index, StoredKeyframe::from_geometry(g, world_from_camera, self.decimation));
     }
 
     /// Forgets everything (new run).
@@ -237,7 +240,7 @@ mod tests {
             })
             .collect();
         let g = KeyframeGeometry { width_px: w as u32, height_px: h as u32, depth, ..kf(0, 0) };
-        let stored = StoredKeyframe::from_geometry(&g, d);
+        let stored = StoredKeyframe::from_geometry(&g, &g.world_from_camera, d);
         let (dw, dh) = (w.div_ceil(8), h.div_ceil(8));
         assert_eq!(stored.depth_m.len(), dw * dh);
         for cv in 0..dh {
@@ -258,7 +261,12 @@ mod tests {
         }
         // Every depth missing: nothing stored.
         let empty = KeyframeGeometry { depth: vec![0; w * h], ..g };
-        assert!(StoredKeyframe::from_geometry(&empty, d).depth_m.iter().all(|&z| z == 0.0));
+        assert!(
+            StoredKeyframe::from_geometry(&empty, &empty.world_from_camera, d)
+                .depth_m
+                .iter()
+                .all(|&z| z == 0.0)
+        );
     }
 
     fn cluster(keyframes: Vec<u32>) -> ClusterSummary {
@@ -278,8 +286,10 @@ mod tests {
     #[test]
     fn box_projection_and_occlusion() {
         let mut store = KeyframeStore::new(2, 4);
-        store.add(&kf(0, 2000)); // sees the object's surface
-        store.add(&kf(1, 1000)); // a wall in front of it
+        let k = kf(0, 2000);
+        store.add(&k, &k.world_from_camera); // sees the object's surface
+        let k = kf(1, 1000);
+        store.add(&k, &k.world_from_camera); // a wall in front of it
         let views = store.views(&cluster(vec![0, 1]), 0.1, 0.5);
         assert_eq!(views.len(), 1, "{views:?}");
         let v = &views[0];
@@ -288,7 +298,8 @@ mod tests {
         assert!(v.box_px[0] >= 71 && v.box_px[0] <= 74 && v.box_px[2] >= 85 && v.box_px[2] <= 88, "{v:?}");
         assert!((v.range_m - 2.0).abs() < 1e-9);
         // Bound: a third keyframe evicts the first.
-        store.add(&kf(2, 2000));
+        let k = kf(2, 2000);
+        store.add(&k, &k.world_from_camera);
         assert_eq!(store.evicted, 1);
         assert_eq!(store.views(&cluster(vec![0]), 0.1, 0.5).len(), 0);
         // Behind the camera: no view.

@@ -40,9 +40,9 @@ use crate::change::camera::RunFrame;
 use crate::change::worker::{Batch, ChangeWorker, ClusterJob};
 use crate::config::AgentConfig;
 use crate::control::{RunRegistry, next_query_set};
-use crate::fusion::{FusionStage, KeyframeGeometry};
+use crate::fusion::FusionStage;
 use crate::ingest::{RejectReason, Sequence, StreamTracker, ValidFrame, payload_crc, validate_frame};
-use crate::keyframe::{Decision, KeyframeSelector};
+use crate::keyframe::{Decision, KeyframeGeometry, KeyframeSelector, SharedKeyframe};
 use crate::ratelog::RateLimiter;
 use crate::record::{self, DetectionOutcome, DetectionRecord, KeyframeRecord, RecordItem, Recorder};
 use crate::registration::online::OnlineRegistration;
@@ -367,14 +367,12 @@ impl State {
             }
             return None;
         }
-        let notice = self.select(&frame, payload);
-        if let Some(n) = &notice {
-            self.record_keyframe(header, &frame, payload, n.keyframe_index);
-        }
-        notice
+        self.select(header, &frame, payload)
     }
 
-    fn select(&mut self, frame: &ValidFrame, payload: &[u8]) -> Option<KeyframeNotice> {
+    /// Keyframe selection; a keyframe is copied out of the sample once, into the
+    /// [`SharedKeyframe`] that registration, the archive, fusion and the recorder share.
+    fn select(&mut self, header: &FrameHeader, frame: &ValidFrame, payload: &[u8]) -> Option<KeyframeNotice> {
         match self.selector.offer(&frame.world_from_camera) {
             Decision::Redundant => None,
             Decision::RefusedAtBound => {
@@ -404,37 +402,33 @@ impl State {
                     payload_crc(frame, payload)
                 };
                 debug!(frame_id = frame.frame_id, index, "keyframe");
-                if !self.queries.is_empty() || self.archive.is_some() {
+                let used = !self.queries.is_empty() || self.archive.is_some();
+                let recording = self.recorder.recording();
+                if used || recording {
                     // The frame's sample is released right after this call; the keyframe's
-                    // depth waits for its detection as a copy (bounded by the join), and the
-                    // archive encodes its own copy on its thread (bounded queue).
-                    let depth = payload[frame.depth.clone()]
-                        .chunks_exact(2)
-                        .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                        .collect();
-                    let geometry = KeyframeGeometry {
-                        keyframe_index: u32::try_from(index).unwrap_or(u32::MAX),
-                        width_px: frame.width_px,
-                        height_px: frame.height_px,
-                        intrinsics: frame.intrinsics,
-                        world_from_camera: frame.world_from_camera,
-                        depth_m_per_unit: frame.depth_m_per_unit,
-                        depth,
-                        color: payload[frame.color.clone()].to_vec(),
-                    };
-                    if let Some(r) = &mut self.registration {
-                        r.offer(frame.world_from_camera, &geometry);
+                    // pixels wait for its detection in the join (bounded), the archive encodes
+                    // them on its thread (bounded queue), the recorder writes them (bounded
+                    // queue): all of them hold this one copy.
+                    let keyframe = SharedKeyframe::new(KeyframeGeometry::from_frame(frame, payload, index));
+                    if used {
+                        if let Some(r) = &mut self.registration {
+                            r.offer(frame.world_from_camera, &keyframe);
+                        }
+                        if let Some(archive) = &self.archive {
+                            archive.offer(
+                                SharedKeyframe::clone(&keyframe),
+                                frame.stream_id,
+                                frame.frame_id,
+                                frame.stamp_ns,
+                            );
+                        }
+                        if !self.queries.is_empty() {
+                            let k = SharedKeyframe::clone(&keyframe);
+                            self.fusion.on_keyframe(frame.stream_id, frame.frame_id, k, Instant::now());
+                        }
                     }
-                    if let Some(archive) = &self.archive {
-                        archive.offer(
-                            std::sync::Arc::new(geometry.clone()),
-                            frame.stream_id,
-                            frame.frame_id,
-                            frame.stamp_ns,
-                        );
-                    }
-                    if !self.queries.is_empty() {
-                        self.fusion.on_keyframe(frame.stream_id, frame.frame_id, geometry, Instant::now());
+                    if recording {
+                        self.record_keyframe(header, frame, keyframe);
                     }
                 }
                 Some(KeyframeNotice {
@@ -492,9 +486,9 @@ impl State {
             return self.fusion.on_detection(header, payload, &self.queries, now);
         };
         let mut joined = self.fusion.join_detection(header, payload, &self.queries, now)?;
-        match r.apply(&joined.keyframe.world_from_camera) {
+        match r.apply(&joined.world_from_camera) {
             Some(p) => {
-                joined.keyframe.world_from_camera = p;
+                joined.world_from_camera = p;
                 Ok(self.fusion.fuse_joined(&joined, header, payload))
             }
             None => {

@@ -27,15 +27,9 @@ impl State {
         }
     }
 
-    pub(super) fn record_keyframe(
-        &self,
-        header: &FrameHeader,
-        frame: &ValidFrame,
-        payload: &[u8],
-        index: u64,
-    ) {
+    pub(super) fn record_keyframe(&self, header: &FrameHeader, frame: &ValidFrame, keyframe: SharedKeyframe) {
         if self.recorder.recording() {
-            let mut kf = KeyframeRecord::from_frame(header, frame, payload, index);
+            let mut kf = KeyframeRecord::new(header, frame, keyframe);
             if self.registration.is_some() {
                 // An unregistered run's own poses: below `odom`, which its alignment places.
                 kf.parent_frame = record::RUN_FRAME;

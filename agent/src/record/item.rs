@@ -5,8 +5,8 @@
 use ipc_types::{AgentStatus, ChangeState, ClusterStatus, DetectionHeader, FrameHeader, RunStatus};
 use serde::Serialize;
 
-use crate::fusion::KeyframeGeometry;
 use crate::ingest::ValidFrame;
+use crate::keyframe::SharedKeyframe;
 
 /// Drop order at a bound: lower values go first. Items of equal priority are never evicted
 /// for one another; the newcomer is refused instead, so what was recorded stays a prefix.
@@ -31,8 +31,9 @@ pub struct KeyframeRecord {
     pub frame_id: u64,
     /// Capture time, ns since the Unix epoch.
     pub stamp_ns: u64,
-    /// Geometry and pixels (`color` may be empty: then no colour image is written).
-    pub geometry: KeyframeGeometry,
+    /// Geometry and pixels (`color` may be empty: then no colour image is written), shared
+    /// with the stages that use the same keyframe.
+    pub geometry: SharedKeyframe,
     /// The pose quaternion exactly as the frame header carried it (the geometry's is
     /// renormalised); recorded so that a replay feeds the agent bit-identical input.
     pub received_quat_xyzw: [f64; 4],
@@ -42,31 +43,16 @@ pub struct KeyframeRecord {
 }
 
 impl KeyframeRecord {
-    /// Copies a validated frame out of its (shared-memory) payload.
-    pub fn from_frame(header: &FrameHeader, frame: &ValidFrame, payload: &[u8], keyframe_index: u64) -> Self {
-        let depth = payload
-            .get(frame.depth.clone())
-            .unwrap_or_default()
-            .chunks_exact(2)
-            .map(|b| u16::from_le_bytes([b[0], b[1]]))
-            .collect();
-        let color = payload.get(frame.color.clone()).unwrap_or_default().to_vec();
+    /// The record of a selected keyframe: its identity from the validated frame, the pose as
+    /// the header carried it, and the keyframe's shared pixels (not copied).
+    pub fn new(header: &FrameHeader, frame: &ValidFrame, geometry: SharedKeyframe) -> Self {
         Self {
             stream_id: frame.stream_id,
             frame_id: frame.frame_id,
             stamp_ns: frame.stamp_ns,
             received_quat_xyzw: header.world_from_camera_quat_xyzw,
             parent_frame: "world",
-            geometry: KeyframeGeometry {
-                keyframe_index: u32::try_from(keyframe_index).unwrap_or(u32::MAX),
-                width_px: frame.width_px,
-                height_px: frame.height_px,
-                intrinsics: frame.intrinsics,
-                world_from_camera: frame.world_from_camera,
-                depth_m_per_unit: frame.depth_m_per_unit,
-                depth,
-                color,
-            },
+            geometry,
         }
     }
 }

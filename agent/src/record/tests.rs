@@ -53,7 +53,7 @@ fn keyframe(frame_id: u64) -> RecordItem {
         stamp_ns: 1_700_000_000_000_000_000 + frame_id,
         received_quat_xyzw: [0.0, 0.0, 0.0, 1.0],
         parent_frame: "world",
-        geometry: KeyframeGeometry {
+        geometry: std::sync::Arc::new(KeyframeGeometry {
             keyframe_index: frame_id as u32,
             width_px: w,
             height_px: h,
@@ -65,7 +65,7 @@ fn keyframe(frame_id: u64) -> RecordItem {
             depth_m_per_unit: 0.001,
             depth,
             color,
-        },
+        }),
     }))
 }
 

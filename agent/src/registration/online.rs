@@ -36,7 +36,8 @@ use super::math::Rigid;
 use super::vocab::Vocabulary;
 use super::{Estimate, Failure, RegistrationConfig};
 use crate::archive::{ArchivedRun, vocabulary_path};
-use crate::fusion::{Joined, KeyframeGeometry};
+use crate::fusion::Joined;
+use crate::keyframe::SharedKeyframe;
 use ipc_types::geometry::WorldFromCamera;
 
 /// Settings of online registration.
@@ -182,7 +183,7 @@ pub fn load_index(
 /// A keyframe of the run for the worker.
 struct Job {
     run_pose: WorldFromCamera,
-    geometry: Arc<KeyframeGeometry>,
+    geometry: SharedKeyframe,
 }
 
 /// What the worker reports.
@@ -293,7 +294,7 @@ impl OnlineRegistration {
 
     /// Offers one keyframe of the run (its header pose in the run's frame) for
     /// relocalisation; never waits (full queue: skipped and counted).
-    pub fn offer(&mut self, run_pose: WorldFromCamera, geometry: &KeyframeGeometry) {
+    pub fn offer(&mut self, run_pose: WorldFromCamera, geometry: &SharedKeyframe) {
         self.offers += 1;
         if self.phase == Phase::LoadFailed
             || !(self.offers - 1).is_multiple_of(u64::from(self.cfg.relocalise_every.max(1)))
@@ -305,7 +306,7 @@ impl OnlineRegistration {
             self.queue_full += 1;
             return;
         }
-        match tx.try_send(Job { run_pose, geometry: Arc::new(geometry.clone()) }) {
+        match tx.try_send(Job { run_pose, geometry: SharedKeyframe::clone(geometry) }) {
             Ok(()) => self.queued += 1,
             Err(TrySendError::Full(_)) => self.queue_full += 1,
             Err(TrySendError::Disconnected(_)) => self.phase = Phase::LoadFailed,
@@ -349,8 +350,8 @@ impl OnlineRegistration {
             .held
             .drain(..)
             .map(|mut h| {
-                h.joined.keyframe.world_from_camera =
-                    t.compose(&Rigid::from_pose(&h.joined.keyframe.world_from_camera)).to_pose();
+                h.joined.world_from_camera =
+                    t.compose(&Rigid::from_pose(&h.joined.world_from_camera)).to_pose();
                 (h.joined, h.header, h.masks)
             })
             .collect();

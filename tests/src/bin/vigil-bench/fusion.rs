@@ -252,10 +252,11 @@ fn fuse(args: &FusionArgs, work: &WorkDir) -> Result<(Measured, Vec<AgreementFil
             ..DetectionHeader::default()
         };
         let voxels_before = map_voxels(&stage);
+        let keyframe = std::sync::Arc::new(frame.geometry);
 
         let cpu0 = process_cpu_ns();
         let t0 = Instant::now();
-        stage.on_keyframe(STREAM_ID, header.frame_id, frame.geometry, t0);
+        stage.on_keyframe(STREAM_ID, header.frame_id, keyframe, t0);
         let fused = stage.on_detection(&header, &frame.masks, &queries, t0);
         let update_ns = t0.elapsed().as_nanos() as u64;
         let update_cpu_ns = process_cpu_ns().saturating_sub(cpu0);

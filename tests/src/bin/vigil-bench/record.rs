@@ -21,9 +21,9 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use agent::config::AgentConfig;
-use agent::fusion::{FusionStage, KeyframeGeometry};
+use agent::fusion::FusionStage;
 use agent::ingest::validate_frame;
-use agent::keyframe::{Decision, KeyframeSelector};
+use agent::keyframe::{Decision, KeyframeGeometry, KeyframeSelector, SharedKeyframe};
 use agent::record::{
     DetectionOutcome, DetectionRecord, KeyframeRecord, MapPointsRecord, RecordConfig, RecordItem, Recorder,
     RunInfo,
@@ -190,22 +190,12 @@ impl Pipeline {
         let Decision::Keyframe(index) = self.selector.offer(&frame.world_from_camera) else {
             return Ok(None);
         };
-        let depth =
-            payload[frame.depth.clone()].chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
-        let geometry = KeyframeGeometry {
-            keyframe_index: index as u32,
-            width_px: frame.width_px,
-            height_px: frame.height_px,
-            intrinsics: frame.intrinsics,
-            world_from_camera: frame.world_from_camera,
-            depth_m_per_unit: frame.depth_m_per_unit,
-            depth,
-            color: payload[frame.color.clone()].to_vec(),
-        };
-        self.fusion.on_keyframe(frame.stream_id, frame.frame_id, geometry, now);
+        // As the mission does: one copy out of the sample, shared by fusion and the recorder.
+        let keyframe = SharedKeyframe::new(KeyframeGeometry::from_frame(&frame, payload, index));
+        self.fusion.on_keyframe(frame.stream_id, frame.frame_id, SharedKeyframe::clone(&keyframe), now);
         if let Some(r) = recorder {
             hook.time(|| {
-                let kf = KeyframeRecord::from_frame(header, &frame, payload, index);
+                let kf = KeyframeRecord::new(header, &frame, keyframe);
                 r.try_record(RecordItem::Keyframe(Box::new(kf)))
             });
         }

@@ -200,6 +200,7 @@ fn run_once(
                 stamp_ns: u64,
                 fusion_s: &mut f64|
      -> Result<()> {
+        let geometry = Arc::new(geometry);
         if let Some((size, masks)) = masks {
             let t = Instant::now();
             let header = DetectionHeader {
@@ -211,13 +212,13 @@ fn run_once(
                 mask_count: queries.len() as u32,
                 ..DetectionHeader::default()
             };
-            fusion.on_keyframe(1, i + 1, geometry.clone(), t);
+            fusion.on_keyframe(1, i + 1, Arc::clone(&geometry), t);
             fusion
                 .on_detection(&header, &masks, queries, t)
                 .map_err(|e| anyhow!("detection refused: {}", e.name()))?;
             *fusion_s += t.elapsed().as_secs_f64();
         }
-        if !writer.write_blocking(Arc::new(geometry), 1, i + 1, stamp_ns) {
+        if !writer.write_blocking(geometry, 1, i + 1, stamp_ns) {
             return Err(anyhow!("archive writer stopped"));
         }
         Ok(())
