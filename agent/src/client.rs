@@ -1,9 +1,15 @@
 //! Client side of the agent's `control` service, used by the `vigil` CLI, the demo, tests and
 //! any local program (the patrol runtime) that wants to steer the agent.
+//!
+//! A request is followed by a `control/ready` wake-up, so the agent answers at once; the client
+//! then sleeps on `control/answered` (woken by every answer the agent sends, to any client)
+//! until its own answer is there or its deadline passes. Nothing spins.
 
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::client::Client;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use ipc_types::control::{CodecError, decode, encode};
 use ipc_types::services::{self, Ipc};
@@ -42,6 +48,8 @@ pub enum ClientError {
 pub struct ControlClient {
     // Field order matters: the port must drop before the node.
     client: Client<Ipc, [u8], (), [u8], ()>,
+    request_sent: Notifier<Ipc>,
+    answered: Listener<Ipc>,
     _node: Node<Ipc>,
     prefix: String,
 }
@@ -61,7 +69,16 @@ impl ControlClient {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
             .map_err(|e| ClientError::Iceoryx(format!("control client: {e:?}")))?;
-        Ok(Self { client, _node: node, prefix: names.prefix().to_owned() })
+        let request_sent = services::control_ready_service(&node, &names)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ClientError::Iceoryx(format!("control/ready notifier: {e:?}")))?;
+        // Created before any request is sent, so no answer's wake-up can be missed.
+        let answered = services::control_answered_service(&node, &names)?
+            .listener_builder()
+            .create()
+            .map_err(|e| ClientError::Iceoryx(format!("control/answered listener: {e:?}")))?;
+        Ok(Self { client, request_sent, answered, _node: node, prefix: names.prefix().to_owned() })
     }
 
     /// Sends one request and waits up to `timeout` for the answer.
@@ -82,16 +99,26 @@ impl ControlClient {
         if pending.number_of_server_connections() == 0 {
             return Err(ClientError::NoAgent(self.prefix.clone()));
         }
+        // Without the wake-up the agent still answers at its next tick.
+        let _ = self.request_sent.notify();
         loop {
             match pending.receive() {
                 Ok(Some(response)) => return Ok(decode::<ControlResponse>(response.payload())?),
                 Ok(None) => {}
                 Err(e) => return Err(ClientError::Iceoryx(format!("receive: {e:?}"))),
             }
-            if Instant::now() >= deadline {
+            let now = Instant::now();
+            if now >= deadline {
                 return Err(ClientError::Timeout(timeout));
             }
-            std::thread::sleep(Duration::from_millis(1));
+            // Woken by any answer (another client's too: then look and wait again); the cap
+            // bounds the wait should a wake-up be lost.
+            let wait = (deadline - now).min(services::IDLE_WAKE);
+            match self.answered.timed_wait(|_| {}, wait) {
+                // A signal (SIGWINCH, SIGCONT, ...) cut the wait short: look and wait again.
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(ClientError::Iceoryx(format!("wait for the answer: {e:?}"))),
+            }
         }
     }
 

@@ -90,7 +90,7 @@ class Layout(unittest.TestCase):
         v, texts = L.decode_queries(L.encode_queries(9, ["red things", " trash "]))
         self.assertEqual((v, texts), (9, ["red things", "trash"]))
         q = L.encode_queries(1, ["a"])
-        q.layout_version = 2
+        q.layout_version = L.LAYOUT_VERSION + 1
         self.assertEqual(L.decode_queries(q), ("layout_version", None))
         q = L.encode_queries(1, ["a"])
         q.count = L.MAX_QUERIES + 1

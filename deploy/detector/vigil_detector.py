@@ -9,6 +9,10 @@ the services under `--prefix` (layout in README.md and vigil_layout.py):
     keyframes  KeyframeNotice          in   (the agent kept this frame: answer it)
     detections [u8] + DetectionHeader  out  (one u8 likelihood mask per query, back to back)
 
+and the wake-up events beside them: it sleeps on `frames/ready` and `keyframes/ready` (at most
+`poll_ms` while a notice waits for its frame, else IDLE_WAKE_S) and notifies `detections/ready`
+after every answer, so the agent fuses it at once.
+
 Everything held is bounded: the last `frame_ring_frames` frames (a notice finds its frame there),
 at most `max_pending_keyframes` notices waiting up to `keyframe_wait_ms` for their frame (at the
 bound the oldest is dropped), one query set. Every reject and drop has a counter (see Counters)
@@ -46,6 +50,8 @@ log = logging.getLogger("vigil_detector")
 NODE_NAME = "vigil-py-detector"
 # Most messages taken from one input per loop turn, so no input starves the others.
 DRAIN_LIMIT = 64
+# Longest sleep when no notice waits (ipc_types::services::IDLE_WAKE): wake-ups end it earlier.
+IDLE_WAKE_S = 0.1
 
 # Every key of the configuration with its default. deploy/detector/detector.toml spells them out
 # with comments; test_vigil_detector.py checks the file parses to exactly these values.
@@ -460,6 +466,32 @@ class Ports:
         # Created on the first answer, sized for it; PowerOfTwo grows it for larger query sets.
         self.detections = None
 
+        def event(leaf, notifiers, listeners):
+            return (
+                self.node.service_builder(name(leaf))
+                .event()
+                .max_notifiers(notifiers)
+                .max_listeners(listeners)
+                .open_or_create()
+            )
+
+        self.detections_ready = event(
+            "detections/ready", L.DETECTIONS_READY_MAX_NOTIFIERS, L.DETECTIONS_READY_MAX_LISTENERS
+        ).notifier_builder().create()
+        self.listeners = [
+            event("keyframes/ready", L.KEYFRAMES_READY_MAX_NOTIFIERS, L.KEYFRAMES_READY_MAX_LISTENERS)
+            .listener_builder()
+            .create(),
+            event("frames/ready", L.FRAMES_READY_MAX_NOTIFIERS, L.FRAMES_READY_MAX_LISTENERS)
+            .listener_builder()
+            .create(),
+        ]
+        # Signals stay Python's (the stop flag); the timeout bounds every wait.
+        self.waitset = (
+            iox2.WaitSetBuilder.new().signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc)
+        )
+        self.guards = [self.waitset.attach_notification(x) for x in self.listeners]
+
     def _receive(self, sub, state, what):
         try:
             return sub.receive()
@@ -533,12 +565,22 @@ class Ports:
                 log.warning("detection for frame %d not sent (%d so far): %r", header.frame_id, k, e)
             return
         state.c.detections_published += 1
-
-    def wait(self, poll_s):
         try:
-            self.node.wait(self.iox2.Duration.from_secs_f64(poll_s))
-        except self.iox2.NodeWaitFailure:
-            pass  # interrupted by a signal: the loop looks at the stop flag next
+            self.detections_ready.notify()
+        except Exception as e:  # a wake-up carries no data: the agent's tick still drains
+            log.debug("detections/ready not notified: %r", e)
+
+    def wait(self, timeout_s):
+        """Sleeps until a frame or a notice is announced, or `timeout_s`; consumes the wake-ups."""
+        try:
+            self.waitset.wait_and_process_with_timeout(self.iox2.Duration.from_secs_f64(timeout_s))
+        except Exception as e:  # interrupted by a signal: the loop looks at the stop flag next
+            log.debug("wait cut short: %r", e)
+        for x in self.listeners:
+            try:
+                x.try_wait()
+            except Exception as e:
+                log.debug("wake-up not consumed: %r", e)
 
 
 def status_line(state, model):
@@ -603,7 +645,7 @@ def run(cfg, stop):
             status_line(state, model)
             last_status = time.monotonic()
         if not busy:
-            ports.wait(poll_s)
+            ports.wait(poll_s if state.pending else IDLE_WAKE_S)
     log.info("detector stopping (%s)", reason)
     status_line(state, model)
     summary = {
@@ -614,6 +656,10 @@ def run(cfg, stop):
     }
     # Release the ports before the node (iceoryx2 removes what this process created).
     ports.detections = None
+    # The WaitSet's guards go before the WaitSet, the WaitSet before its listeners.
+    ports.guards = None
+    ports.waitset = None
+    ports.listeners = None
     del ports
     return summary
 

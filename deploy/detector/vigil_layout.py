@@ -16,7 +16,7 @@ stable string, used as a counter name) or None; they never raise on bad input.
 import ctypes
 
 # ipc_types::LAYOUT_VERSION: every receiver rejects other versions.
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2
 # ipc_types::frame::COLOR_FORMAT_RGB8 / DEPTH_FORMAT_U16.
 COLOR_FORMAT_RGB8 = 1
 DEPTH_FORMAT_U16 = 1
@@ -52,6 +52,14 @@ QUERIES_MAX_SUBSCRIBERS = 4
 QUERIES_SUBSCRIBER_BUFFER = 4
 QUERIES_MAX_BORROWED = 2
 QUERIES_HISTORY = 1
+# Wake-up event services beside the data services (LAYOUT_VERSION 2): the detector listens on
+# `frames/ready` and `keyframes/ready` and notifies `detections/ready` after every answer.
+FRAMES_READY_MAX_NOTIFIERS = 4
+FRAMES_READY_MAX_LISTENERS = 4
+KEYFRAMES_READY_MAX_NOTIFIERS = 2
+KEYFRAMES_READY_MAX_LISTENERS = 4
+DETECTIONS_READY_MAX_NOTIFIERS = 2
+DETECTIONS_READY_MAX_LISTENERS = 3
 
 
 class FrameHeader(ctypes.Structure):

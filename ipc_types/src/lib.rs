@@ -34,6 +34,10 @@ pub use names::{MAX_NAME_LEN, NAME_PATTERN, NameError, validate_name};
 pub use queries::{MAX_QUERIES, MAX_QUERY_BYTES, QuerySet, QuerySetError};
 pub use services::{ServiceNameError, ServiceNames};
 
-/// Version of the shared-memory layout of every type in this crate. Bumped on any change to
-/// a field, its meaning or its order; every receiver rejects other versions.
-pub const LAYOUT_VERSION: u32 = 1;
+/// Version of the shared-memory layout of every type in this crate and of the set of services
+/// (with their wake-up events) that carry them. Bumped on any change to a field, its meaning
+/// or its order, or to who notifies what; every receiver rejects other versions.
+///
+/// 2: the `keyframes/ready`, `detections/ready`, `control/ready` and `control/answered` wake-up
+/// events (a version-1 detector would never wake the agent for its answers).
+pub const LAYOUT_VERSION: u32 = 2;

@@ -12,6 +12,14 @@
 //! 30 fps; safe overflow is on, so a lagging subscriber loses its *oldest* frames and always
 //! sees the newest, and the publisher never blocks. Receivers count the lost frames from gaps in
 //! `frame_id`.
+//!
+//! Wake-ups. A subscriber is not waitable in iceoryx2, so every data service that someone waits
+//! on has an event service beside it: `frames/ready` (sensor → agent, detector),
+//! `keyframes/ready` (agent → detector), `detections/ready` (detector → agent), `control/ready`
+//! (client → agent) and `control/answered` (agent → clients). Senders notify after sending;
+//! receivers wait on the listeners (the agent in its WaitSet) and then drain the data, so
+//! nothing spins. Wake-ups carry no data: a lost or coalesced one costs latency (the agent's
+//! tick and the waiters' timeouts still drain), never a message.
 
 use core::time::Duration;
 
@@ -42,6 +50,21 @@ pub const EVENTS_SUBSCRIBER_BUFFER: usize = 256;
 pub const CONTROL_MAX_MESSAGE_BYTES: usize = 64 * 1024;
 /// Event id a publisher of `frames` notifies after each frame.
 pub const FRAME_READY_EVENT: EventId = EventId::new(1);
+/// Notifiers of `frames/ready` at most: the sensor publishers and two spares.
+pub const FRAMES_READY_MAX_NOTIFIERS: usize = FRAMES_MAX_PUBLISHERS + 2;
+/// Listeners of `frames/ready` at most: the frame subscribers and one spare.
+pub const FRAMES_READY_MAX_LISTENERS: usize = FRAMES_MAX_SUBSCRIBERS + 1;
+/// Notifiers of `keyframes/ready` at most (the agent, one spare).
+pub const KEYFRAMES_READY_MAX_NOTIFIERS: usize = 2;
+/// Listeners of `keyframes/ready` at most (as many as `keyframes` has subscribers).
+pub const KEYFRAMES_READY_MAX_LISTENERS: usize = 4;
+/// Notifiers of `detections/ready` at most (as many as `detections` has publishers).
+pub const DETECTIONS_READY_MAX_NOTIFIERS: usize = 2;
+/// Listeners of `detections/ready` at most (as many as `detections` has subscribers).
+pub const DETECTIONS_READY_MAX_LISTENERS: usize = 3;
+/// Control clients at once (CLI, patrol runtime, tests); also the bound of `control/ready`'s
+/// notifiers and `control/answered`'s listeners.
+pub const CONTROL_MAX_CLIENTS: usize = 8;
 
 /// Why a service name cannot be built.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -145,6 +168,26 @@ impl ServiceNames {
     pub fn control(&self) -> Result<ServiceName, ServiceNameError> {
         self.name("control")
     }
+    /// Wake-up events that accompany `keyframes`: the agent notifies after each notice, so a
+    /// detector waits for work instead of polling.
+    pub fn keyframes_ready(&self) -> Result<ServiceName, ServiceNameError> {
+        self.name("keyframes/ready")
+    }
+    /// Wake-up events that accompany `detections`: a detector notifies after each answer, so
+    /// the agent fuses it at once instead of at its next tick.
+    pub fn detections_ready(&self) -> Result<ServiceName, ServiceNameError> {
+        self.name("detections/ready")
+    }
+    /// Wake-up events of `control` requests: a client notifies after sending one, so the agent
+    /// answers at once instead of at its next tick.
+    pub fn control_ready(&self) -> Result<ServiceName, ServiceNameError> {
+        self.name("control/ready")
+    }
+    /// Wake-up events of `control` responses: the agent notifies after answering, so a client
+    /// waits for its answer instead of polling.
+    pub fn control_answered(&self) -> Result<ServiceName, ServiceNameError> {
+        self.name("control/answered")
+    }
 }
 
 /// The iceoryx2 service type Vigil uses between processes.
@@ -185,15 +228,59 @@ pub fn frames_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<FramesSe
         .map_err(pubsub_err(&name))
 }
 
-/// Opens or creates the wake-up event service of `frames`.
-pub fn frames_ready_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<ReadyService, ServiceError> {
-    let name = names.frames_ready()?;
-    node.service_builder(&name)
+fn ready_service(
+    node: &Node<Ipc>,
+    name: &ServiceName,
+    max_notifiers: usize,
+    max_listeners: usize,
+) -> Result<ReadyService, ServiceError> {
+    node.service_builder(name)
         .event()
-        .max_notifiers(FRAMES_MAX_PUBLISHERS + 2)
-        .max_listeners(FRAMES_MAX_SUBSCRIBERS + 1)
+        .max_notifiers(max_notifiers)
+        .max_listeners(max_listeners)
         .open_or_create()
         .map_err(|source| ServiceError::Event { name: name.to_string(), source })
+}
+
+/// Opens or creates the wake-up event service of `frames`.
+pub fn frames_ready_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<ReadyService, ServiceError> {
+    ready_service(node, &names.frames_ready()?, FRAMES_READY_MAX_NOTIFIERS, FRAMES_READY_MAX_LISTENERS)
+}
+
+/// Opens or creates `keyframes/ready` (the agent notifies; detectors listen).
+pub fn keyframes_ready_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<ReadyService, ServiceError> {
+    ready_service(
+        node,
+        &names.keyframes_ready()?,
+        KEYFRAMES_READY_MAX_NOTIFIERS,
+        KEYFRAMES_READY_MAX_LISTENERS,
+    )
+}
+
+/// Opens or creates `detections/ready` (detectors notify; the agent listens).
+pub fn detections_ready_service(
+    node: &Node<Ipc>,
+    names: &ServiceNames,
+) -> Result<ReadyService, ServiceError> {
+    ready_service(
+        node,
+        &names.detections_ready()?,
+        DETECTIONS_READY_MAX_NOTIFIERS,
+        DETECTIONS_READY_MAX_LISTENERS,
+    )
+}
+
+/// Opens or creates `control/ready` (clients notify; the agent listens).
+pub fn control_ready_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<ReadyService, ServiceError> {
+    ready_service(node, &names.control_ready()?, CONTROL_MAX_CLIENTS, 2)
+}
+
+/// Opens or creates `control/answered` (the agent notifies; clients listen).
+pub fn control_answered_service(
+    node: &Node<Ipc>,
+    names: &ServiceNames,
+) -> Result<ReadyService, ServiceError> {
+    ready_service(node, &names.control_answered()?, 2, CONTROL_MAX_CLIENTS)
 }
 
 /// Opens or creates `detections`.
@@ -263,7 +350,7 @@ pub fn control_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<Control
     node.service_builder(&name)
         .request_response::<[u8], [u8]>()
         .max_servers(1)
-        .max_clients(8)
+        .max_clients(CONTROL_MAX_CLIENTS)
         .max_active_requests_per_client(2)
         .max_response_buffer_size(2)
         .max_loaned_requests(1)

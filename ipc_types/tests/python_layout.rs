@@ -233,4 +233,18 @@ fn python_service_settings_match_rust() {
     expect("DETECTIONS", services::detections_service(&node, &names).unwrap().static_config());
     expect("KEYFRAMES", services::keyframes_service(&node, &names).unwrap().static_config());
     expect("QUERIES", services::queries_service(&node, &names).unwrap().static_config());
+    let expect_event = |prefix: &str, cfg: &iceoryx2::service::static_config::event::StaticConfig| {
+        let k = |leaf: &str| constant(&c, &format!("{prefix}_{leaf}"));
+        assert_eq!(cfg.max_notifiers(), k("MAX_NOTIFIERS"), "{prefix} max notifiers");
+        assert_eq!(cfg.max_listeners(), k("MAX_LISTENERS"), "{prefix} max listeners");
+    };
+    expect_event("FRAMES_READY", services::frames_ready_service(&node, &names).unwrap().static_config());
+    expect_event(
+        "KEYFRAMES_READY",
+        services::keyframes_ready_service(&node, &names).unwrap().static_config(),
+    );
+    expect_event(
+        "DETECTIONS_READY",
+        services::detections_ready_service(&node, &names).unwrap().static_config(),
+    );
 }

@@ -218,3 +218,75 @@ fn a_restarted_agent_cleans_up_after_a_killed_one() {
     second.signal(libc::SIGTERM);
     assert!(second.wait_exit(Duration::from_secs(2)).is_some());
 }
+
+/// Control answers, keyframe notices and detections travel on wake-ups, not on the agent's
+/// tick. With the tick at its slowest (1 s), every request below must be answered, and every
+/// detection handled, within 600 ms; an agent that served them only on its tick would meet
+/// that by chance at most 60% of the time each (under 1% for the eight of each).
+#[test]
+fn wake_ups_not_the_tick_carry_requests_notices_and_detections() {
+    const WITHIN: Duration = Duration::from_millis(600);
+    let prefix = unique_prefix("wake");
+    let scratch = tests::Scratch::new("wake");
+    let cfg = scratch.join("agent.toml");
+    std::fs::write(&cfg, "[ipc]\ntick_ms = 1000\n").unwrap();
+    let (mut agent, client) = start_agent(&prefix, &["--config", cfg.to_str().unwrap()]);
+    for i in 0..8 {
+        client.status(WITHIN).unwrap_or_else(|e| panic!("request {i}: {e}"));
+    }
+    tests::start_baseline(&client, "lab");
+
+    // The detector's side: woken on keyframes/ready, answering with a wake-up on detections/ready.
+    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Ipc>().unwrap();
+    let names = ServiceNames::new(&prefix).unwrap();
+    let notices = services::keyframes_service(&node, &names).unwrap().subscriber_builder().create().unwrap();
+    let woken =
+        services::keyframes_ready_service(&node, &names).unwrap().listener_builder().create().unwrap();
+    let detections = services::detections_service(&node, &names)
+        .unwrap()
+        .publisher_builder()
+        .initial_max_slice_len(64)
+        .create()
+        .unwrap();
+    let wake_agent =
+        services::detections_ready_service(&node, &names).unwrap().notifier_builder().create().unwrap();
+    let mut sensor = Proc::spawn(
+        "vigil-sensor",
+        &["--prefix", &prefix, "--frames", "30", "--fps", "30", "--width", "160", "--height", "120"],
+    );
+    let mut wake_ups = 0;
+    let notice = tests::wait_for(Duration::from_secs(20), || {
+        wake_ups += woken.timed_wait(|_| {}, Duration::from_millis(200)).unwrap();
+        notices.receive().unwrap().map(|n| *n)
+    })
+    .expect("a keyframe notice");
+    assert!(wake_ups > 0, "the agent published a notice without waking the detector");
+    assert!(sensor.wait_exit(Duration::from_secs(20)).expect("sensor hangs").success());
+
+    // Answers for a query set the agent does not have: each is refused (counted), which is
+    // what shows that it was taken.
+    for i in 1..=8u64 {
+        let header = ipc_types::DetectionHeader {
+            frame_id: notice.frame_id,
+            stream_id: notice.stream_id,
+            run_id: notice.run_id,
+            query_set_version: 999,
+            mask_width_px: 1,
+            mask_height_px: 1,
+            mask_count: 1,
+            ..Default::default()
+        };
+        let mut sample = detections.loan_slice_uninit(1).unwrap();
+        *sample.user_header_mut() = header;
+        sample.write_from_fn(|_| 0).send().unwrap();
+        wake_agent.notify().unwrap();
+        let sent = std::time::Instant::now();
+        let handled = tests::wait_for(WITHIN, || {
+            let s = client.status(WITHIN).ok()?;
+            (s.counter("run_detections_refused") >= i).then_some(())
+        });
+        assert!(handled.is_some(), "detection {i} not handled within {WITHIN:?} ({:?})", sent.elapsed());
+    }
+    agent.signal(libc::SIGINT);
+    assert!(agent.wait_exit(Duration::from_secs(5)).is_some());
+}

@@ -1,5 +1,7 @@
-//! The mission's loop: ports opened, the WaitSet attached to frame-ready events and the tick,
-//! every wake-up turned into work on the state, and the shutdown ladder.
+//! The mission's loop: ports opened, the WaitSet attached to the frame, detection and control
+//! wake-up events and to the tick, every wake-up turned into work on the state, and the
+//! shutdown ladder. Data arrives at once; the tick does the timed work (expiry, the change
+//! worker, status, recording) and drains everything again, so a lost wake-up costs one tick.
 
 use super::*;
 
@@ -18,6 +20,9 @@ pub fn run(
     let ports = open_ports(&node, &names)?;
     let waitset = WaitSetBuilder::new().create::<Ipc>().map_err(iox("waitset"))?;
     let ready_guard = waitset.attach_notification(&ports.frames_ready).map_err(iox("waitset attach"))?;
+    let detections_guard =
+        waitset.attach_notification(&ports.detections_ready).map_err(iox("waitset attach"))?;
+    let control_guard = waitset.attach_notification(&ports.control_ready).map_err(iox("waitset attach"))?;
     let tick = Duration::from_millis(cfg.ipc.tick_ms);
     let tick_guard = waitset.attach_interval(tick).map_err(iox("waitset interval"))?;
 
@@ -42,6 +47,17 @@ pub fn run(
             // Consume the wake-ups, then the frames they announced.
             let _ = ports.frames_ready.try_wait(|_| {});
             ports.drain_frames(&mut state);
+        }
+        if id.has_event_from(&detections_guard) {
+            // Frames first: a detection's keyframe came before it.
+            let _ = ports.detections_ready.try_wait(|_| {});
+            ports.drain_frames(&mut state);
+            ports.drain_detections(&mut state);
+        }
+        if id.has_event_from(&control_guard) {
+            let _ = ports.control_ready.try_wait(|_| {});
+            ports.serve_control(&mut state);
+            ports.publish_events(&mut state);
         }
         if id.has_event_from(&tick_guard) {
             ports.drain_frames(&mut state);

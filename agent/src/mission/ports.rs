@@ -1,5 +1,8 @@
 //! The mission's iceoryx2 ports and the thin layer that moves bytes between them and the
-//! mission's state: frames in, detections in, events out, control requests answered.
+//! mission's state: frames in, detections in, events out, control requests answered, and the
+//! wake-up events beside them (the agent waits on `frames/ready`, `detections/ready` and
+//! `control/ready`; it notifies `keyframes/ready` after notices and `control/answered` after
+//! answers, so neither the detector nor a client polls).
 
 use super::*;
 
@@ -12,6 +15,10 @@ pub(super) struct Ports {
     pub(super) detections: Subscriber<Ipc, [u8], DetectionHeader>,
     pub(super) control: Server<Ipc, [u8], (), [u8], ()>,
     pub(super) events: Publisher<Ipc, ipc_types::ChangeEvent, ()>,
+    pub(super) detections_ready: Listener<Ipc>,
+    pub(super) control_ready: Listener<Ipc>,
+    pub(super) keyframes_ready: Notifier<Ipc>,
+    pub(super) control_answered: Notifier<Ipc>,
 }
 
 pub(super) fn cleanup_dead_nodes(node: &Node<Ipc>) {
@@ -54,7 +61,35 @@ pub(super) fn open_ports(node: &Node<Ipc>, names: &ServiceNames) -> Result<Ports
         .publisher_builder()
         .create()
         .map_err(iox("events publisher"))?;
-    Ok(Ports { frames, frames_ready, keyframes, queries, detections, control, events })
+    let detections_ready = services::detections_ready_service(node, names)?
+        .listener_builder()
+        .create()
+        .map_err(iox("detections listener"))?;
+    let control_ready = services::control_ready_service(node, names)?
+        .listener_builder()
+        .create()
+        .map_err(iox("control listener"))?;
+    let keyframes_ready = services::keyframes_ready_service(node, names)?
+        .notifier_builder()
+        .create()
+        .map_err(iox("keyframes notifier"))?;
+    let control_answered = services::control_answered_service(node, names)?
+        .notifier_builder()
+        .create()
+        .map_err(iox("control answered notifier"))?;
+    Ok(Ports {
+        frames,
+        frames_ready,
+        keyframes,
+        queries,
+        detections,
+        control,
+        events,
+        detections_ready,
+        control_ready,
+        keyframes_ready,
+        control_answered,
+    })
 }
 
 impl Ports {
@@ -66,11 +101,20 @@ impl Ports {
                     // Copy the header out of shared memory first: validation then works on
                     // values the producer can no longer change underneath us.
                     let header = *sample.user_header();
-                    if let Some(notice) = state.on_frame(&header, sample.payload())
-                        && let Err(e) = self.keyframes.send_copy(notice)
-                    {
-                        state.counters.notice_publish_failures += 1;
-                        warn!("keyframe notice not published: {e:?}");
+                    if let Some(notice) = state.on_frame(&header, sample.payload()) {
+                        match self.keyframes.send_copy(notice) {
+                            Ok(_) => {
+                                // A wake-up carries no data: a failed one only delays the
+                                // detector until its own timeout.
+                                if let Err(e) = self.keyframes_ready.notify() {
+                                    debug!("keyframes/ready not notified: {e:?}");
+                                }
+                            }
+                            Err(e) => {
+                                state.counters.notice_publish_failures += 1;
+                                warn!("keyframe notice not published: {e:?}");
+                            }
+                        }
                     }
                 }
                 Ok(None) => return,
@@ -126,16 +170,28 @@ impl Ports {
         }
     }
 
+    /// Answers every waiting control request, then wakes the clients once.
     pub(super) fn serve_control(&self, state: &mut State) {
+        if self.answer_control(state) > 0
+            && let Err(e) = self.control_answered.notify()
+        {
+            debug!("control/answered not notified: {e:?}");
+        }
+    }
+
+    /// Answers every waiting control request; returns how many were taken.
+    fn answer_control(&self, state: &mut State) -> usize {
+        let mut taken = 0;
         loop {
             let request = match self.control.receive() {
                 Ok(Some(r)) => r,
-                Ok(None) => return,
+                Ok(None) => return taken,
                 Err(e) => {
                     warn!("control receive failed: {e:?}");
-                    return;
+                    return taken;
                 }
             };
+            taken += 1;
             let (response, new_queries) = match decode::<ControlRequest>(request.payload()) {
                 Ok(req) => {
                     debug!(?req, "control request");

@@ -10,9 +10,12 @@
 //! Everything held is bounded (see [`State`]): a notice may arrive before its frame's truth and
 //! waits up to `keyframe_wait_ms` for it; every outcome is counted in [`Counters`].
 //!
-//! Loop: drain all inputs, answer the notices that are ready, sleep `poll_ms` in
-//! [`Node::wait`] (subscribers are not waitable in iceoryx2). Shutdown: SIGINT/SIGTERM or
-//! [`Shutdown::request`] → stop → log the summary → drop the ports → return.
+//! Loop: drain all inputs, answer the notices that are ready, then sleep in a WaitSet on the
+//! `keyframes/ready` and `frames/ready` wake-ups (subscribers are not waitable in iceoryx2):
+//! at most `poll_ms` while a notice waits for its frame's truth, else at most
+//! [`services::IDLE_WAKE`]. Every answer is followed by a `detections/ready` wake-up for the
+//! agent. Shutdown: SIGINT/SIGTERM or [`Shutdown::request`] → stop → log the summary → drop the
+//! ports → return.
 //!
 //! The matching logic lives in [`crate::detector::state`], which holds no ports.
 
@@ -21,9 +24,12 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use iceoryx2::node::NodeCreationFailure;
 
 use crate::driver::still_running;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
 use ipc_types::services::{self, DetectionsService, Ipc, KEYFRAMES_SUBSCRIBER_BUFFER, ServiceError};
 use ipc_types::{DetectionHeader, FrameHeader, KeyframeNotice, QuerySet, ServiceNameError, ServiceNames};
 use serde::Serialize;
@@ -100,9 +106,17 @@ struct Ports {
     detections_service: DetectionsService,
     /// Created on the first answer, when the mask size is known.
     detections: Option<Publisher<Ipc, [u8], DetectionHeader>>,
+    /// Wakes the agent after each answer.
+    detections_ready: Notifier<Ipc>,
 }
 
-fn open_ports(node: &Node<Ipc>, names: &ServiceNames) -> Result<Ports, ProcessError> {
+/// What the detector sleeps on: the agent's `keyframes/ready` and the sensor's `frames/ready`.
+struct Wakeups {
+    keyframes_ready: Listener<Ipc>,
+    frames_ready: Listener<Ipc>,
+}
+
+fn open_ports(node: &Node<Ipc>, names: &ServiceNames) -> Result<(Ports, Wakeups), ProcessError> {
     let frames = services::frames_service(node, names)?
         .subscriber_builder()
         .create()
@@ -118,11 +132,45 @@ fn open_ports(node: &Node<Ipc>, names: &ServiceNames) -> Result<Ports, ProcessEr
         .map_err(port_err("queries subscriber"))?;
     let truth = TruthSubscriber::new(node, names)?;
     let detections_service = services::detections_service(node, names)?;
-    Ok(Ports { frames, keyframes, queries, truth, detections_service, detections: None })
+    let detections_ready = services::detections_ready_service(node, names)?
+        .notifier_builder()
+        .create()
+        .map_err(port_err("detections/ready notifier"))?;
+    let keyframes_ready = services::keyframes_ready_service(node, names)?
+        .listener_builder()
+        .create()
+        .map_err(port_err("keyframes/ready listener"))?;
+    let frames_ready = services::frames_ready_service(node, names)?
+        .listener_builder()
+        .create()
+        .map_err(port_err("frames/ready listener"))?;
+    let ports =
+        Ports { frames, keyframes, queries, truth, detections_service, detections: None, detections_ready };
+    Ok((ports, Wakeups { keyframes_ready, frames_ready }))
 }
 
 fn now_ns() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+impl Wakeups {
+    /// Sleeps until a notice or a frame is announced, or `timeout`; consumes the wake-ups (the
+    /// data is drained next). `false` when a termination request arrived.
+    fn wait(&self, waitset: &WaitSet<Ipc>, timeout: Duration) -> bool {
+        let result = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
+        let _ = self.keyframes_ready.try_wait(|_| {});
+        let _ = self.frames_ready.try_wait(|_| {});
+        match result {
+            Ok(WaitSetRunResult::TerminationRequest) => false,
+            Ok(_) => true,
+            Err(e) => {
+                // A broken WaitSet must not turn into a spin: sleep the timeout instead.
+                debug!("waitset wait failed: {e:?}");
+                std::thread::sleep(timeout);
+                true
+            }
+        }
+    }
 }
 
 impl Ports {
@@ -234,6 +282,9 @@ impl Ports {
         match sample.send() {
             Ok(_) => {
                 state.counters.detections_published += 1;
+                if let Err(e) = self.detections_ready.notify() {
+                    debug!("detections/ready not notified: {e:?}");
+                }
                 debug!(
                     frame_id = job.header.frame_id,
                     masks = job.header.mask_count,
@@ -276,7 +327,7 @@ pub fn run_with(
     if cleaned > 0 || failed > 0 {
         info!(cleaned, failed, "cleaned up dead iceoryx2 nodes");
     }
-    let mut ports = open_ports(&node, &names)?;
+    let (mut ports, wakeups) = open_ports(&node, &names)?;
     info!(
         prefix = names.prefix(),
         seed = cfg.masks.seed,
@@ -287,6 +338,14 @@ pub fn run_with(
     );
     ready(&names);
 
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<Ipc>()
+        .map_err(port_err("waitset"))?;
+    let _keyframes_guard =
+        waitset.attach_notification(&wakeups.keyframes_ready).map_err(port_err("waitset attach"))?;
+    let _frames_guard =
+        waitset.attach_notification(&wakeups.frames_ready).map_err(port_err("waitset attach"))?;
     let start = Instant::now();
     let poll = Duration::from_millis(cfg.poll_ms);
     let status_every = Duration::from_secs_f64(cfg.status_interval_s);
@@ -306,7 +365,8 @@ pub fn run_with(
                 state.status_line();
                 last_status = Instant::now();
             }
-            if !still_running(&node, poll) {
+            let wait = if state.pending_len() > 0 { poll } else { services::IDLE_WAKE };
+            if !wakeups.wait(&waitset, wait) {
                 break "signal";
             }
         }
