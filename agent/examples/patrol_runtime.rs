@@ -84,6 +84,11 @@ fn main() -> anyhow::Result<()> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("events subscriber: {e:?}"))?;
+    // Woken when the agent publishes events, instead of polling the subscriber.
+    let events_ready = services::events_ready_service(&node, &names)?
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("events/ready listener: {e:?}"))?;
 
     let status = control.status(t).context("the agent does not answer")?;
     eprintln!("patrol-runtime: agent {} on {}", status.version, status.service_prefix);
@@ -155,10 +160,12 @@ fn main() -> anyhow::Result<()> {
         if kind == RunKind::Baseline || (open == 0 && !clusters.is_empty()) {
             break true;
         }
-        if Instant::now() >= deadline {
+        let now = Instant::now();
+        if now >= deadline {
             break false;
         }
-        std::thread::sleep(Duration::from_millis(200));
+        // Until the next events, at most a second (the cluster list is looked at again then).
+        let _ = events_ready.timed_wait(|_| {}, (deadline - now).min(Duration::from_secs(1)));
     };
     let mut by_state: BTreeMap<&str, u64> = BTreeMap::new();
     for s in latest.values() {

@@ -15,8 +15,9 @@
 //!
 //! Wake-ups. A subscriber is not waitable in iceoryx2, so every data service that someone waits
 //! on has an event service beside it: `frames/ready` (sensor → agent, detector),
-//! `keyframes/ready` (agent → detector), `detections/ready` (detector → agent), `control/ready`
-//! (client → agent) and `control/answered` (agent → clients). Senders notify after sending;
+//! `keyframes/ready` (agent → detector), `detections/ready` (detector → agent), `events/ready`
+//! (agent → patrol runtime), `control/ready` (client → agent) and `control/answered` (agent →
+//! clients). Senders notify after sending;
 //! receivers wait on the listeners (the agent in its WaitSet) and then drain the data, so
 //! nothing spins. Wake-ups carry no data: a lost or coalesced one costs latency (the agent's
 //! tick and the waiters' timeouts still drain), never a message.
@@ -44,6 +45,9 @@ pub const FRAMES_MAX_BORROWED: usize = 2;
 pub const DETECTIONS_SUBSCRIBER_BUFFER: usize = 16;
 /// Keyframe notices queued per subscriber.
 pub const KEYFRAMES_SUBSCRIBER_BUFFER: usize = 64;
+/// Subscribers of `events` at most (the patrol runtime, tools, tests); also the bound of
+/// `events/ready`'s listeners.
+pub const EVENTS_MAX_SUBSCRIBERS: usize = 4;
 /// Change events queued per subscriber (the patrol runtime may poll slowly).
 pub const EVENTS_SUBSCRIBER_BUFFER: usize = 256;
 /// Largest encoded control request or response, bytes.
@@ -178,6 +182,11 @@ impl ServiceNames {
     pub fn detections_ready(&self) -> Result<ServiceName, ServiceNameError> {
         self.name("detections/ready")
     }
+    /// Wake-up events that accompany `events`: the agent notifies after publishing change
+    /// events, so the patrol runtime waits for them instead of polling.
+    pub fn events_ready(&self) -> Result<ServiceName, ServiceNameError> {
+        self.name("events/ready")
+    }
     /// Wake-up events of `control` requests: a client notifies after sending one, so the agent
     /// answers at once instead of at its next tick.
     pub fn control_ready(&self) -> Result<ServiceName, ServiceNameError> {
@@ -270,6 +279,11 @@ pub fn detections_ready_service(
     )
 }
 
+/// Opens or creates `events/ready` (the agent notifies; the patrol runtime and tools listen).
+pub fn events_ready_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<ReadyService, ServiceError> {
+    ready_service(node, &names.events_ready()?, 2, EVENTS_MAX_SUBSCRIBERS)
+}
+
 /// Opens or creates `control/ready` (clients notify; the agent listens).
 pub fn control_ready_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<ReadyService, ServiceError> {
     ready_service(node, &names.control_ready()?, CONTROL_MAX_CLIENTS, 2)
@@ -335,7 +349,7 @@ pub fn events_service(node: &Node<Ipc>, names: &ServiceNames) -> Result<EventsSe
     node.service_builder(&name)
         .publish_subscribe::<ChangeEvent>()
         .max_publishers(2)
-        .max_subscribers(4)
+        .max_subscribers(EVENTS_MAX_SUBSCRIBERS)
         .subscriber_max_buffer_size(EVENTS_SUBSCRIBER_BUFFER)
         .subscriber_max_borrowed_samples(4)
         .history_size(0)

@@ -19,6 +19,7 @@ pub(super) struct Ports {
     pub(super) control_ready: Listener<Ipc>,
     pub(super) keyframes_ready: Notifier<Ipc>,
     pub(super) control_answered: Notifier<Ipc>,
+    pub(super) events_ready: Notifier<Ipc>,
 }
 
 pub(super) fn cleanup_dead_nodes(node: &Node<Ipc>) {
@@ -77,6 +78,10 @@ pub(super) fn open_ports(node: &Node<Ipc>, names: &ServiceNames) -> Result<Ports
         .notifier_builder()
         .create()
         .map_err(iox("control answered notifier"))?;
+    let events_ready = services::events_ready_service(node, names)?
+        .notifier_builder()
+        .create()
+        .map_err(iox("events notifier"))?;
     Ok(Ports {
         frames,
         frames_ready,
@@ -89,6 +94,7 @@ pub(super) fn open_ports(node: &Node<Ipc>, names: &ServiceNames) -> Result<Ports
         control_ready,
         keyframes_ready,
         control_answered,
+        events_ready,
     })
 }
 
@@ -155,11 +161,15 @@ impl Ports {
         }
     }
 
-    /// Publishes the change events the tick produced.
+    /// Publishes the change events the tick produced, then wakes their subscribers once.
     pub(super) fn publish_events(&self, state: &mut State) {
+        let mut sent = 0;
         for e in state.events_out.drain(..) {
             match self.events.send_copy(e) {
-                Ok(_) => state.events_published += 1,
+                Ok(_) => {
+                    state.events_published += 1;
+                    sent += 1;
+                }
                 Err(err) => {
                     state.events_failed += 1;
                     if state.events_failed.is_power_of_two() {
@@ -167,6 +177,11 @@ impl Ports {
                     }
                 }
             }
+        }
+        if sent > 0
+            && let Err(e) = self.events_ready.notify()
+        {
+            debug!("events/ready not notified: {e:?}");
         }
     }
 
