@@ -9,6 +9,7 @@ use serde_json::json;
 use super::*;
 use crate::record::channels::{ChannelEncoder, Encoded, JsonSchema, SchemaKind, encode_jpeg};
 use crate::record::file::{FileOptions, RunFile};
+use crate::record::topics;
 use crate::record::{EvidenceImage, RecordItem, RunInfo, Verdict};
 
 struct TmpDir(PathBuf);
