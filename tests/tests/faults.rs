@@ -15,114 +15,21 @@
 //!   (see each test's opening comment, and the README's reliability table).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::io::{Read, Write};
-use std::net::TcpStream;
+#[path = "faults/support.rs"]
+mod support;
+
 use std::time::Duration;
 
 use agent::client::ControlClient;
-use ipc_types::{AgentStatus, ChangeState, ClusterStatus, ControlRequest, RunKind};
+use ipc_types::{AgentStatus, ChangeState, ControlRequest, RunKind};
+use support::{
+    FPS, FRAMES, QUERIES, Tmpfs, all_decided, fill, http, manifests, publish, record_baseline, run_folder,
+    run_logs, set_queries, shut_down, start, view,
+};
 use tests::{
-    Proc, Scratch, bin, command, free_port, publish_frames, spawn_sensor, start_agent, status_when, stop_run,
+    Proc, Scratch, bin, free_port, publish_frames, spawn_sensor, start_agent, status_when, stop_run,
     unique_prefix, wait_for,
 };
-
-const QUERIES: [&str; 2] = ["small items", "electronics"];
-const FRAMES: u64 = 150;
-const FPS: &str = "30";
-
-fn set_queries(client: &ControlClient) {
-    command(client, ControlRequest::SetQueries { texts: QUERIES.iter().map(|q| q.to_string()).collect() });
-}
-
-fn start(client: &ControlClient, kind: RunKind) {
-    tests::start_run(client, kind, "office");
-}
-
-/// Publishes `FRAMES` frames of `source`; waits until the agent has taken them and, in a run,
-/// until (nearly) every keyframe's detection is joined or expired.
-fn publish(prefix: &str, client: &ControlClient, source: &str) -> AgentStatus {
-    tests::publish_and_join(prefix, client, source, FRAMES, FPS, &[])
-}
-
-/// Sets the queries and records a stopped baseline of the office (`FRAMES` frames).
-fn record_baseline(prefix: &str, client: &ControlClient) {
-    set_queries(client);
-    start(client, RunKind::Baseline);
-    publish(prefix, client, "world:office:baseline");
-    stop_run(client, false);
-}
-
-/// What the operator sees of clusters: id, query, size, verdict.
-fn view(c: &[ClusterStatus]) -> Vec<(u64, String, u64, ChangeState, String)> {
-    let mut v: Vec<_> =
-        c.iter().map(|k| (k.cluster_id, k.query.clone(), k.voxels, k.state, k.prefilter.clone())).collect();
-    v.sort_by(|a, b| (a.0, &a.1).cmp(&(b.0, &b.1)));
-    v
-}
-
-/// Stops the detector and the agent (SIGTERM) and checks both exit.
-fn shut_down(mut detector: Proc, mut agent: Proc) {
-    detector.signal(libc::SIGTERM);
-    assert!(detector.wait_exit(Duration::from_secs(3)).is_some(), "the detector did not stop");
-    agent.signal(libc::SIGTERM);
-    assert!(agent.wait_exit(Duration::from_secs(20)).is_some(), "the agent did not stop");
-}
-
-/// A raw HTTP/1.1 request; returns the status code and the body.
-fn http(port: u16, method: &str, path: &str, body: &str) -> (u16, String) {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    )
-    .unwrap();
-    let mut resp = Vec::new();
-    let _ = s.read_to_end(&mut resp);
-    let text = String::from_utf8_lossy(&resp).into_owned();
-    let code = text.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-    (code, text.split_once("\r\n\r\n").map_or(String::new(), |(_, b)| b.to_owned()))
-}
-
-/// A tmpfs of `mib` MiB mounted on `dir` (unmounted on drop); `None` where mounting is not
-/// allowed (not root). CI runs as root: there it must work.
-struct Tmpfs(std::path::PathBuf);
-
-impl Tmpfs {
-    fn mount(dir: &std::path::Path, mib: u32) -> Option<Self> {
-        std::fs::create_dir_all(dir).unwrap();
-        let ok = std::process::Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &format!("size={mib}m"), "tmpfs"])
-            .arg(dir)
-            .status()
-            .is_ok_and(|s| s.success());
-        if !ok {
-            assert!(std::env::var_os("CI").is_none(), "CI runs as root: mounting a tmpfs must work");
-            return None;
-        }
-        Some(Self(dir.to_owned()))
-    }
-}
-
-impl Drop for Tmpfs {
-    fn drop(&mut self) {
-        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).status();
-    }
-}
-
-/// Fills the file system holding `dir` until it refuses a byte more.
-fn fill(dir: &std::path::Path) -> std::path::PathBuf {
-    let path = dir.join("filler");
-    let mut f = std::fs::File::create(&path).unwrap();
-    let block = vec![0u8; 64 * 1024];
-    while f.write_all(&block).is_ok() {}
-    let small = [0u8; 512];
-    while f.write_all(&small).is_ok() {}
-    while f.write_all(&small[..1]).is_ok() {}
-    let _ = f.sync_all();
-    path
-}
 
 #[test]
 fn frames_between_runs_and_a_refused_start_change_no_run() {
@@ -316,27 +223,6 @@ fn a_detector_killed_and_started_mid_stream_gets_the_object_table() {
     );
     stop_run(&client, false);
     shut_down(detector, agent);
-}
-
-/// Every cluster of a settled patrol is decided, or unverified with its reason.
-fn all_decided(c: &[ClusterStatus]) {
-    assert!(!c.is_empty(), "no clusters");
-    for k in c {
-        let ok = matches!(k.state, ChangeState::Changed | ChangeState::Unchanged)
-            || (k.state == ChangeState::Unverified && !k.reason.is_empty());
-        assert!(ok, "undecided, or unverified without a reason: {k:?}");
-    }
-}
-
-/// The single run folder of `site` whose name contains `kind`.
-fn run_folder(data: &std::path::Path, kind: &str) -> std::path::PathBuf {
-    let mut dirs: Vec<_> = std::fs::read_dir(data.join("sites/office"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().contains(kind)))
-        .collect();
-    assert_eq!(dirs.len(), 1, "{dirs:?}");
-    dirs.pop().unwrap()
 }
 
 #[test]
@@ -533,18 +419,6 @@ fn frozen_peers_and_a_stepped_clock_cost_only_what_they_must() {
     shut_down(detector, agent);
 }
 
-/// Every run folder of `office`: name → its `run.json`.
-fn manifests(data: &std::path::Path) -> std::collections::BTreeMap<String, serde_json::Value> {
-    std::fs::read_dir(data.join("sites/office"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .map(|p| {
-            let m = serde_json::from_slice(&std::fs::read(p.join("run.json")).unwrap()).unwrap();
-            (p.file_name().unwrap().to_string_lossy().into_owned(), m)
-        })
-        .collect()
-}
-
 #[test]
 fn a_clock_stepped_back_reuses_no_run_and_outranks_no_baseline() {
     // The archive's runs were made while the wall clock was a day ahead (an RTC wrong at
@@ -637,25 +511,6 @@ fn a_clock_stepped_back_reuses_no_run_and_outranks_no_baseline() {
         "faults-clock: {} then {} after runs up to {log_only}; next patrol uses {cleared}",
         patrol.name, cleared
     );
-}
-
-/// The run logs (parts in order) of `run` in `logs`.
-fn run_logs(logs: &std::path::Path, run: &str) -> Vec<std::path::PathBuf> {
-    let part = |p: &std::path::Path| {
-        let n = p.file_name().unwrap().to_string_lossy().into_owned();
-        let stem = n.trim_end_matches(".mcap");
-        stem.rsplit_once('.').map_or(0, |(_, k)| k.parse::<u32>().unwrap_or(0))
-    };
-    let mut v: Vec<_> = std::fs::read_dir(logs)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| {
-            p.extension().is_some_and(|x| x == "mcap")
-                && p.file_name().unwrap().to_string_lossy().starts_with(&format!("{run}-"))
-        })
-        .collect();
-    v.sort_by_key(|p| part(p));
-    v
 }
 
 #[test]
