@@ -4,6 +4,7 @@
 //! Masks may be at a reduced resolution: each mask pixel is mapped to the frame pixel under
 //! its centre, so a half-resolution mask costs a quarter of the work.
 
+use glam::{DAffine3, DMat3, DVec3};
 use ipc_types::geometry::{Intrinsics, WorldFromCamera};
 
 pub use crate::keyframe::KeyframeGeometry;
@@ -58,8 +59,13 @@ pub fn backproject_at(
     }
     // Likelihood byte b means b / 255; "above the threshold" as bytes.
     let threshold = (cfg.likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8;
+    // glam's affine transform sums `((c0·x + c1·y) + c2·z) + t` per component: the same
+    // operations in the same order as the row-by-row formula (the tests check bit equality).
     let r = world_from_camera.rotation_rows();
-    let t = world_from_camera.translation_m();
+    let world_from_cam = DAffine3::from_mat3_translation(
+        DMat3::from_cols_array_2d(&r).transpose(),
+        DVec3::from_array(world_from_camera.translation_m()),
+    );
     let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.intrinsics;
     // Per mask column: the frame column under its centre and its normalised x (the same
     // division as per pixel, done once per column).
@@ -93,14 +99,8 @@ pub fn backproject_at(
                 if z < cfg.min_depth_m || z > cfg.max_depth_m {
                     continue;
                 }
-                let x = xn * z;
-                let y = yn * z;
-                let p = [
-                    r[0][0] * x + r[0][1] * y + r[0][2] * z + t[0],
-                    r[1][0] * x + r[1][1] * y + r[1][2] * z + t[1],
-                    r[2][0] * x + r[2][1] * y + r[2][2] * z + t[2],
-                ];
-                out.push((p, f32::from(l) / 255.0));
+                let p = world_from_cam.transform_point3(DVec3::new(xn * z, yn * z, z));
+                out.push((p.to_array(), f32::from(l) / 255.0));
             }
         }
     }
