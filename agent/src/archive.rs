@@ -39,8 +39,8 @@ use tracing::{info, warn};
 
 use crate::codec::{CodecError, decode_jpeg, decode_png16, encode_jpeg, encode_png16};
 use crate::keyframe::SharedKeyframe;
-use ipc_types::geometry::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{Intrinsics, PinholeCamera};
 
 /// Archive format version written into manifests.
 pub const ARCHIVE_VERSION: u32 = 1;
@@ -195,6 +195,11 @@ impl KeyframeRecord {
     pub fn intrinsics(&self) -> Intrinsics {
         let [fx_px, fy_px, cx_px, cy_px] = self.intrinsics;
         Intrinsics { fx_px, fy_px, cx_px, cy_px }
+    }
+
+    /// The camera model and image size (the file keeps the fields flat, as it always has).
+    pub fn camera(&self) -> PinholeCamera {
+        PinholeCamera { intrinsics: self.intrinsics(), width_px: self.width_px, height_px: self.height_px }
     }
 
     /// `world_from_camera`.
@@ -615,9 +620,9 @@ impl Worker {
         let name = format!("{:06}", g.keyframe_index);
         let jpg_path = self.dir.join("kf").join(format!("{name}.jpg"));
         let png_path = self.dir.join("kf").join(format!("{name}.png"));
-        let jpg = encode_jpeg(&g.color, g.width_px, g.height_px, self.cfg.jpeg_quality)
+        let jpg = encode_jpeg(&g.color, g.camera.width_px, g.camera.height_px, self.cfg.jpeg_quality)
             .map_err(|source| ArchiveError::Codec { path: jpg_path.clone(), source })?;
-        let png = encode_png16(&g.depth, g.width_px, g.height_px)
+        let png = encode_png16(&g.depth, g.camera.width_px, g.camera.height_px)
             .map_err(|source| ArchiveError::Codec { path: png_path.clone(), source })?;
         let bytes = (jpg.len() + png.len()) as u64;
         if !self.make_room(bytes + 512) {
@@ -638,9 +643,12 @@ impl Worker {
             stream_id: job.stream_id,
             frame_id: job.frame_id,
             stamp_ns: job.stamp_ns,
-            width_px: g.width_px,
-            height_px: g.height_px,
-            intrinsics: [g.intrinsics.fx_px, g.intrinsics.fy_px, g.intrinsics.cx_px, g.intrinsics.cy_px],
+            width_px: g.camera.width_px,
+            height_px: g.camera.height_px,
+            intrinsics: {
+                let k = g.camera.intrinsics;
+                [k.fx_px, k.fy_px, k.cx_px, k.cy_px]
+            },
             translation_m: g.world_from_camera.translation_m(),
             quat_xyzw: g.world_from_camera.quat_xyzw(),
             depth_m_per_unit: g.depth_m_per_unit,
@@ -826,9 +834,11 @@ mod tests {
         let (w, h) = (32u32, 24u32);
         KeyframeGeometry {
             keyframe_index: index,
-            width_px: w,
-            height_px: h,
-            intrinsics: Intrinsics { fx_px: 30.0, fy_px: 30.0, cx_px: 15.5, cy_px: 11.5 },
+            camera: PinholeCamera {
+                intrinsics: Intrinsics { fx_px: 30.0, fy_px: 30.0, cx_px: 15.5, cy_px: 11.5 },
+                width_px: w,
+                height_px: h,
+            },
             world_from_camera: WorldFromCamera::from_parts([index as f64, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0]),
             depth_m_per_unit: 0.001,
             depth: (0..w * h).map(|i| 1000 + i as u16).collect(),

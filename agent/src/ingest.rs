@@ -11,7 +11,7 @@ use std::ops::Range;
 use ipc_types::{COLOR_FORMAT_RGB8, DEPTH_FORMAT_U16, FrameHeader, LAYOUT_VERSION};
 use serde::Deserialize;
 
-use ipc_types::geometry::{Intrinsics, WorldFromCamera};
+use ipc_types::geometry::{Intrinsics, PinholeCamera, WorldFromCamera};
 
 /// Frame validation limits.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -176,18 +176,14 @@ pub struct ValidFrame {
     pub frame_id: u64,
     /// Capture time, ns since the Unix epoch.
     pub stamp_ns: u64,
-    /// Width, pixels.
-    pub width_px: u32,
-    /// Height, pixels.
-    pub height_px: u32,
+    /// Camera model and image size (checked: projects, has pixels).
+    pub camera: PinholeCamera,
     /// Byte range of the RGB8 color image in the payload.
     pub color: Range<usize>,
     /// Byte range of the u16 depth image in the payload.
     pub depth: Range<usize>,
     /// Metres per depth unit.
     pub depth_m_per_unit: f64,
-    /// Camera model.
-    pub intrinsics: Intrinsics,
     /// `world_from_camera` with the quaternion renormalised.
     pub world_from_camera: WorldFromCamera,
     /// Payload CRC-32 as stamped by the producer (0 = none).
@@ -254,12 +250,14 @@ pub fn validate_header(
         stream_id: h.stream_id,
         frame_id: h.frame_id,
         stamp_ns: h.stamp_ns,
-        width_px: h.width_px,
-        height_px: h.height_px,
+        camera: PinholeCamera {
+            intrinsics: Intrinsics { fx_px: h.fx_px, fy_px: h.fy_px, cx_px: h.cx_px, cy_px: h.cy_px },
+            width_px: h.width_px,
+            height_px: h.height_px,
+        },
         color,
         depth,
         depth_m_per_unit: h.depth_m_per_unit,
-        intrinsics: Intrinsics { fx_px: h.fx_px, fy_px: h.fy_px, cx_px: h.cx_px, cy_px: h.cy_px },
         world_from_camera: WorldFromCamera::from_parts_normalized(t, q),
         payload_crc32: h.payload_crc32,
     })

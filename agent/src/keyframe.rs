@@ -22,7 +22,7 @@ use serde::Deserialize;
 
 use std::sync::Arc;
 
-use ipc_types::geometry::{Intrinsics, UnitQuaternion, WorldFromCamera, quaternion_angle};
+use ipc_types::geometry::{PinholeCamera, UnitQuaternion, WorldFromCamera, quaternion_angle};
 
 use crate::ingest::ValidFrame;
 
@@ -165,12 +165,8 @@ impl KeyframeSelector {
 pub struct KeyframeGeometry {
     /// Index of the keyframe in its run.
     pub keyframe_index: u32,
-    /// Image width, pixels.
-    pub width_px: u32,
-    /// Image height, pixels.
-    pub height_px: u32,
-    /// Camera model.
-    pub intrinsics: Intrinsics,
+    /// Camera model and image size.
+    pub camera: PinholeCamera,
     /// `world_from_camera` as the frame carried it (an unregistered run's own frame).
     pub world_from_camera: WorldFromCamera,
     /// Metres per depth unit.
@@ -199,9 +195,7 @@ impl KeyframeGeometry {
         let color = payload.get(frame.color.clone()).unwrap_or_default().to_vec();
         Self {
             keyframe_index: u32::try_from(keyframe_index).unwrap_or(u32::MAX),
-            width_px: frame.width_px,
-            height_px: frame.height_px,
-            intrinsics: frame.intrinsics,
+            camera: frame.camera,
             world_from_camera: frame.world_from_camera,
             depth_m_per_unit: frame.depth_m_per_unit,
             depth,
@@ -213,6 +207,7 @@ impl KeyframeGeometry {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ipc_types::geometry::Intrinsics;
     use proptest::prelude::*;
 
     fn yaw(t: f64) -> [f64; 4] {
@@ -245,17 +240,19 @@ mod tests {
             stream_id: 3,
             frame_id: 9,
             stamp_ns: 5,
-            width_px: w,
-            height_px: h,
+            camera: PinholeCamera {
+                intrinsics: Intrinsics { fx_px: 2.0, fy_px: 2.0, cx_px: 1.5, cy_px: 0.5 },
+                width_px: w,
+                height_px: h,
+            },
             color: 0..color.len(),
             depth: color.len()..payload.len(),
             depth_m_per_unit: 0.001,
-            intrinsics: Intrinsics { fx_px: 2.0, fy_px: 2.0, cx_px: 1.5, cy_px: 0.5 },
             world_from_camera: WorldFromCamera::from_parts([1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0]),
             payload_crc32: 0,
         };
         let k = KeyframeGeometry::from_frame(&frame, &payload, 7);
-        assert_eq!((k.keyframe_index, k.width_px, k.height_px), (7, w, h));
+        assert_eq!((k.keyframe_index, k.camera.width_px, k.camera.height_px), (7, w, h));
         assert_eq!(k.depth, depth);
         assert_eq!(k.color, color);
         assert_eq!(k.world_from_camera.translation_m(), [1.0, 2.0, 3.0]);

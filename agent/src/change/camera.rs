@@ -1,7 +1,7 @@
 //! The change filter's cameras: an archived keyframe's model at its pose (geometry's
 //! [`PosedCamera`]), and the one place where a patrol's archived pose enters its baseline's frame.
 
-use ipc_types::geometry::{PinholeCamera, PosedCamera, WorldFromCamera};
+use ipc_types::geometry::{PosedCamera, WorldFromCamera};
 
 use crate::archive::KeyframeRecord;
 
@@ -15,8 +15,7 @@ pub fn of_record(r: &KeyframeRecord) -> Camera {
 
 /// An archived keyframe's camera model at `pose`.
 fn posed(r: &KeyframeRecord, pose: WorldFromCamera) -> Camera {
-    let camera = PinholeCamera { intrinsics: r.intrinsics(), width_px: r.width_px, height_px: r.height_px };
-    PosedCamera::new(camera, pose)
+    PosedCamera::new(r.camera(), pose)
 }
 
 /// The frame a run's archived keyframe poses are in, relative to its baseline's.
@@ -62,6 +61,7 @@ pub fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 mod tests {
     use super::*;
     use ipc_types::geometry::Intrinsics;
+    use ipc_types::geometry::PinholeCamera;
 
     #[test]
     fn an_unregistered_run_camera_is_put_into_the_baseline_frame() {

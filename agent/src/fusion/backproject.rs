@@ -52,7 +52,7 @@ pub fn backproject_at(
     cfg: &BackprojectConfig,
     out: &mut Vec<([f64; 3], f32)>,
 ) {
-    let (w, h) = (kf.width_px as usize, kf.height_px as usize);
+    let (w, h) = (kf.camera.width_px as usize, kf.camera.height_px as usize);
     let (mw, mh) = (mask_w as usize, mask_h as usize);
     if mw == 0 || mh == 0 || mw > w || mh > h || mask.len() != mw * mh || kf.depth.len() != w * h {
         return;
@@ -66,7 +66,7 @@ pub fn backproject_at(
         DMat3::from_cols_array_2d(&r).transpose(),
         DVec3::from_array(world_from_camera.translation_m()),
     );
-    let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.intrinsics;
+    let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.camera.intrinsics;
     // Per mask column: the frame column under its centre and its normalised x (the same
     // division as per pixel, done once per column).
     let cols: Vec<(usize, f64)> = (0..mw)
@@ -109,13 +109,16 @@ pub fn backproject_at(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ipc_types::geometry::PinholeCamera;
 
     fn kf(depth_mm: u16) -> KeyframeGeometry {
         KeyframeGeometry {
             keyframe_index: 0,
-            width_px: 64,
-            height_px: 48,
-            intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },
+            camera: PinholeCamera {
+                intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },
+                width_px: 64,
+                height_px: 48,
+            },
             // Camera at (1, 2, 1) looking along world +x: optical z → world x, x → -y, y → -z.
             world_from_camera: WorldFromCamera::from_parts([1.0, 2.0, 1.0], [-0.5, 0.5, -0.5, 0.5]),
             depth_m_per_unit: 0.001,
@@ -132,11 +135,12 @@ mod tests {
         mh: u32,
         cfg: &BackprojectConfig,
     ) -> Vec<([f64; 3], f32)> {
-        let (w, h, mw, mh) = (kf.width_px as usize, kf.height_px as usize, mw as usize, mh as usize);
+        let (w, h, mw, mh) =
+            (kf.camera.width_px as usize, kf.camera.height_px as usize, mw as usize, mh as usize);
         let threshold = (cfg.likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8;
         let r = kf.world_from_camera.rotation_rows();
         let t = kf.world_from_camera.translation_m();
-        let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.intrinsics;
+        let Intrinsics { fx_px, fy_px, cx_px, cy_px } = kf.camera.intrinsics;
         let mut out = Vec::new();
         for mv in 0..mh {
             for mu in 0..mw {

@@ -200,7 +200,7 @@ impl Join {
             return self.reject(JoinReject::Unmatched);
         };
         let g = &self.pending[i].geometry;
-        if h.mask_width_px > g.width_px || h.mask_height_px > g.height_px {
+        if h.mask_width_px > g.camera.width_px || h.mask_height_px > g.camera.height_px {
             return self.reject(JoinReject::Size);
         }
         let Some(p) = self.pending.remove(i) else { return self.reject(JoinReject::Unmatched) };
@@ -218,14 +218,16 @@ impl Join {
 mod tests {
     use super::*;
     use crate::keyframe::KeyframeGeometry;
-    use ipc_types::geometry::Intrinsics;
+    use ipc_types::geometry::{Intrinsics, PinholeCamera};
 
     fn geom() -> SharedKeyframe {
         SharedKeyframe::new(KeyframeGeometry {
             keyframe_index: 0,
-            width_px: 64,
-            height_px: 48,
-            intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },
+            camera: PinholeCamera {
+                intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },
+                width_px: 64,
+                height_px: 48,
+            },
             world_from_camera: WorldFromCamera::from_parts([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
             depth_m_per_unit: 0.001,
             depth: vec![1000; 64 * 48],

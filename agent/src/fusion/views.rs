@@ -10,7 +10,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use ipc_types::geometry::{PinholeCamera, PosedCamera, WorldFromCamera};
+use ipc_types::geometry::{PosedCamera, WorldFromCamera};
 
 use super::backproject::KeyframeGeometry;
 use super::voxel::ClusterSummary;
@@ -33,7 +33,7 @@ impl StoredKeyframe {
     /// pose, or where the run's alignment puts it in the baseline's frame).
     pub fn from_geometry(g: &KeyframeGeometry, world_from_camera: &WorldFromCamera, decimation: u32) -> Self {
         let d = decimation.max(1) as usize;
-        let (w, h) = (g.width_px as usize, g.height_px as usize);
+        let (w, h) = (g.camera.width_px as usize, g.camera.height_px as usize);
         let (dw, dh) = (w.div_ceil(d), h.div_ceil(d));
         // Block minimum of the raw units (0 = none), converted once per cell (the conversion
         // is monotonic, so this equals the minimum of the converted depths). Shifting by one
@@ -54,10 +54,7 @@ impl StoredKeyframe {
             .collect();
         Self {
             index: g.keyframe_index,
-            camera: PosedCamera::new(
-                PinholeCamera { intrinsics: g.intrinsics, width_px: g.width_px, height_px: g.height_px },
-                *world_from_camera,
-            ),
+            camera: PosedCamera::new(g.camera, *world_from_camera),
             decimation: decimation.max(1),
             depth_m,
         }
@@ -210,14 +207,17 @@ impl KeyframeStore {
 mod tests {
     use super::*;
     use ipc_types::geometry::Intrinsics;
+    use ipc_types::geometry::PinholeCamera;
     use ipc_types::geometry::WorldFromCamera;
 
     fn kf(index: u32, depth_mm: u16) -> KeyframeGeometry {
         KeyframeGeometry {
             keyframe_index: index,
-            width_px: 160,
-            height_px: 120,
-            intrinsics: Intrinsics { fx_px: 131.25, fy_px: 131.25, cx_px: 79.5, cy_px: 59.5 },
+            camera: PinholeCamera {
+                intrinsics: Intrinsics { fx_px: 131.25, fy_px: 131.25, cx_px: 79.5, cy_px: 59.5 },
+                width_px: 160,
+                height_px: 120,
+            },
             world_from_camera: WorldFromCamera::from_parts([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
             depth_m_per_unit: 0.001,
             depth: vec![depth_mm; 160 * 120],
@@ -239,7 +239,9 @@ mod tests {
                 }
             })
             .collect();
-        let g = KeyframeGeometry { width_px: w as u32, height_px: h as u32, depth, ..kf(0, 0) };
+        let base = kf(0, 0);
+        let camera = PinholeCamera { width_px: w as u32, height_px: h as u32, ..base.camera };
+        let g = KeyframeGeometry { camera, depth, ..base };
         let stored = StoredKeyframe::from_geometry(&g, &g.world_from_camera, d);
         let (dw, dh) = (w.div_ceil(8), h.div_ceil(8));
         assert_eq!(stored.depth_m.len(), dw * dh);

@@ -184,7 +184,7 @@ impl ChannelEncoder {
         let g = &k.geometry;
         let seq = k.frame_id as u32;
         let ts = timestamp(k.stamp_ns);
-        let (w, h) = (g.width_px, g.height_px);
+        let (w, h) = (g.camera.width_px, g.camera.height_px);
         let mut out = Vec::with_capacity(5);
         let meta = json!({
             "stream_id": k.stream_id, "frame_id": k.frame_id, "stamp_ns": k.stamp_ns,
@@ -192,8 +192,8 @@ impl ChannelEncoder {
             "depth_m_per_unit": g.depth_m_per_unit, "depth_decimation": self.depth_decimation,
             // Exact, for replay (JSON readers may round a decimal differently).
             "depth_m_per_unit_bits": g.depth_m_per_unit.to_bits(),
-            "intrinsics": {"fx_px": g.intrinsics.fx_px, "fy_px": g.intrinsics.fy_px,
-                           "cx_px": g.intrinsics.cx_px, "cy_px": g.intrinsics.cy_px},
+            "intrinsics": {"fx_px": g.camera.intrinsics.fx_px, "fy_px": g.camera.intrinsics.fy_px,
+                           "cx_px": g.camera.intrinsics.cx_px, "cy_px": g.camera.intrinsics.cy_px},
             "world_from_camera": {"translation_m": g.world_from_camera.translation_m(),
                                   "quat_xyzw": g.world_from_camera.quat_xyzw()},
             "has_color": !g.color.is_empty(),
@@ -216,7 +216,7 @@ impl ChannelEncoder {
             },
             seq,
         ));
-        let i = &g.intrinsics;
+        let i = &g.camera.intrinsics;
         let cal = fg::CameraCalibration {
             timestamp: ts,
             frame_id: "camera".into(),

@@ -7,8 +7,8 @@ use ipc_types::{ChangeState, ClusterStatus, DetectionHeader, RunKind, RunStatus}
 
 use super::*;
 use crate::fusion::KeyframeGeometry;
-use ipc_types::geometry::Intrinsics;
 use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{Intrinsics, PinholeCamera};
 
 fn tmp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("vigil-record-{tag}-{}", std::process::id()));
@@ -55,9 +55,11 @@ fn keyframe(frame_id: u64) -> RecordItem {
         parent_frame: "world",
         geometry: std::sync::Arc::new(KeyframeGeometry {
             keyframe_index: frame_id as u32,
-            width_px: w,
-            height_px: h,
-            intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },
+            camera: PinholeCamera {
+                intrinsics: Intrinsics { fx_px: 50.0, fy_px: 50.0, cx_px: 31.5, cy_px: 23.5 },
+                width_px: w,
+                height_px: h,
+            },
             world_from_camera: WorldFromCamera::from_parts(
                 [0.1 * frame_id as f64, 0.0, 1.0],
                 [0.0, 0.0, 0.0, 1.0],

@@ -591,12 +591,12 @@ fn worker(
         let g = &job.geometry;
         let depth: Vec<u8> = g.depth.iter().flat_map(|d| d.to_le_bytes()).collect();
         let img = FrameImage {
-            width_px: g.width_px,
-            height_px: g.height_px,
+            width_px: g.camera.width_px,
+            height_px: g.camera.height_px,
             color_rgb8: &g.color,
             depth_le: Some(&depth),
             depth_m_per_unit: g.depth_m_per_unit,
-            intrinsics: g.intrinsics,
+            intrinsics: g.camera.intrinsics,
         };
         let t = Instant::now();
         let result = index.relocalise(&img);

@@ -20,7 +20,7 @@ use agent::registration::online::load_index;
 use agent::registration::{AlignmentStatus, FrameImage, RegistrationConfig, RegistrationIndex, RunAligner};
 use agent::report::truth::TruthObject;
 use anyhow::{Context, Result, anyhow};
-use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{PinholeCamera, WorldFromCamera};
 use ipc_types::{DetectionHeader, QuerySet, RunKind};
 use sensors::classes::ObjectTable;
 use sensors::detector::{DetectorConfig, IdImage, MaskGenerator, QueryProfile};
@@ -243,9 +243,7 @@ fn run_once(
         counts.simulate_s += t.elapsed().as_secs_f64();
         let geometry = KeyframeGeometry {
             keyframe_index: index as u32,
-            width_px: w,
-            height_px: h,
-            intrinsics: meta.intrinsics,
+            camera: PinholeCamera { intrinsics: meta.intrinsics, width_px: w, height_px: h },
             world_from_camera: header_pose,
             depth_m_per_unit: meta.depth_m_per_unit,
             depth: depth.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect(),
@@ -259,7 +257,7 @@ fn run_once(
                     color_rgb8: &color,
                     depth_le: Some(&depth),
                     depth_m_per_unit: meta.depth_m_per_unit,
-                    intrinsics: geometry.intrinsics,
+                    intrinsics: geometry.camera.intrinsics,
                 };
                 offered += 1;
                 if let Ok(est) = index.relocalise(&query) {

@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use agent::fusion::{BackprojectConfig, KeyframeGeometry, backproject};
 use anyhow::Result;
-use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{PinholeCamera, WorldFromCamera};
 
 use super::masks::Detector;
 use super::reference::RawWriters;
@@ -67,9 +67,7 @@ impl<'a> Feed<'a> {
             masks.chunks(n_px).map(|m| m.iter().filter(|&&b| b > threshold).count() as u64).collect();
         let geometry = KeyframeGeometry {
             keyframe_index: k as u32,
-            width_px: WIDTH_PX,
-            height_px: HEIGHT_PX,
-            intrinsics: INTRINSICS,
+            camera: PinholeCamera { intrinsics: INTRINSICS, width_px: WIDTH_PX, height_px: HEIGHT_PX },
             world_from_camera: *pose,
             depth_m_per_unit: 0.001,
             depth: std::mem::take(&mut self.render.depth_mm),
