@@ -14,11 +14,9 @@ use iceoryx2::prelude::*;
 use ipc_types::services::{
     FRAME_READY_EVENT, FramesService, Ipc, ServiceError, frames_ready_service, frames_service,
 };
-use ipc_types::{
-    COLOR_FORMAT_RGB8, DEPTH_FORMAT_U16, FrameHeader, FrameLayout, LAYOUT_VERSION, ServiceNames,
-};
+use ipc_types::{FrameHeader, FrameLayout, ServiceNames};
 
-use crate::source::{FrameSource, SourceError};
+use crate::source::{FrameIds, FrameSource, SourceError};
 
 /// Why a frame could not be published.
 #[derive(thiserror::Error, Debug)]
@@ -175,26 +173,8 @@ impl FramePublisher {
 
         let frame_id = self.next_frame_id;
         self.next_frame_id += 1;
-        let mut header = FrameHeader {
-            layout_version: LAYOUT_VERSION,
-            color_format: COLOR_FORMAT_RGB8,
-            depth_format: DEPTH_FORMAT_U16,
-            frame_id,
-            stream_id: self.stream_id,
-            run_id: self.run_id,
-            stamp_ns: meta.stamp_ns,
-            payload_crc32,
-            depth_m_per_unit: meta.depth_m_per_unit,
-            fx_px: meta.intrinsics.fx_px,
-            fy_px: meta.intrinsics.fy_px,
-            cx_px: meta.intrinsics.cx_px,
-            cy_px: meta.intrinsics.cy_px,
-            world_from_camera_translation_m: meta.world_from_camera.translation_m(),
-            world_from_camera_quat_xyzw: meta.world_from_camera.quat_xyzw(),
-            ..FrameHeader::default()
-        };
-        self.layout.apply(&mut header);
-        *sample.user_header_mut() = header;
+        let ids = FrameIds { frame_id, stream_id: self.stream_id, run_id: self.run_id, payload_crc32 };
+        *sample.user_header_mut() = meta.header(&self.layout, ids);
         sample.send().map_err(PublishError::Send)?;
         self.notify()?;
         Ok(Some(Published { frame_id, payload_crc32, stamp_ns: meta.stamp_ns }))

@@ -22,12 +22,7 @@ use crate::source::{FrameMeta, FrameSource, Intrinsics, SourceError, WorldFromCa
 
 pub use trajectory::{Phase, lap_len as trajectory_len};
 
-/// Smallest accepted image side, pixels.
-pub const MIN_SIDE_PX: u32 = 8;
-/// Largest accepted image side, pixels.
-pub const MAX_SIDE_PX: u32 = 4096;
-/// Largest accepted image, pixels (4096 × 3072): bounds the shared-memory segment.
-pub const MAX_PIXELS: u64 = 4096 * 3072;
+pub use crate::source::{MAX_PIXELS, MAX_SIDE_PX, MIN_SIDE_PX};
 /// Depth unit of this source: millimetres.
 pub const DEPTH_M_PER_UNIT: f64 = 0.001;
 
@@ -71,22 +66,7 @@ impl SimpleConfig {
     }
 
     fn validate(&self) -> Result<(), SourceError> {
-        let side_ok = |v: u32| (MIN_SIDE_PX..=MAX_SIDE_PX).contains(&v);
-        if !side_ok(self.width_px) || !side_ok(self.height_px) {
-            return Err(SourceError::InvalidConfig(format!(
-                "image size {}x{}: each side must be within {MIN_SIDE_PX}..={MAX_SIDE_PX} px",
-                self.width_px, self.height_px
-            )));
-        }
-        if u64::from(self.width_px) * u64::from(self.height_px) > MAX_PIXELS {
-            return Err(SourceError::InvalidConfig(format!(
-                "image size {}x{} exceeds {MAX_PIXELS} pixels",
-                self.width_px, self.height_px
-            )));
-        }
-        if !(self.fps.is_finite() && self.fps > 0.0) {
-            return Err(SourceError::InvalidConfig(format!("nominal fps {} must be positive", self.fps)));
-        }
+        crate::source::check_size_and_rate(self.width_px, self.height_px, self.fps)?;
         Ok(())
     }
 }

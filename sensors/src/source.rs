@@ -5,8 +5,8 @@
 //! A source renders or decodes straight into the caller's buffers, which in `vigil-sensor` are
 //! the loaned shared-memory slices: a frame is never copied between production and delivery.
 
-use ipc_types::FrameLayout;
 pub use ipc_types::geometry::{Intrinsics, WorldFromCamera};
+use ipc_types::{COLOR_FORMAT_RGB8, DEPTH_FORMAT_U16, FrameHeader, FrameLayout, LAYOUT_VERSION};
 
 /// Everything about one frame except its pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -19,6 +19,46 @@ pub struct FrameMeta {
     pub depth_m_per_unit: f64,
     /// Camera pose at capture time.
     pub world_from_camera: WorldFromCamera,
+}
+
+impl FrameMeta {
+    /// The header of the frame this meta describes: formats, camera, pose and size from the
+    /// source, identity and checksum from the publisher.
+    pub fn header(&self, layout: &FrameLayout, ids: FrameIds) -> FrameHeader {
+        let mut header = FrameHeader {
+            layout_version: LAYOUT_VERSION,
+            color_format: COLOR_FORMAT_RGB8,
+            depth_format: DEPTH_FORMAT_U16,
+            frame_id: ids.frame_id,
+            stream_id: ids.stream_id,
+            run_id: ids.run_id,
+            stamp_ns: self.stamp_ns,
+            payload_crc32: ids.payload_crc32,
+            depth_m_per_unit: self.depth_m_per_unit,
+            fx_px: self.intrinsics.fx_px,
+            fy_px: self.intrinsics.fy_px,
+            cx_px: self.intrinsics.cx_px,
+            cy_px: self.intrinsics.cy_px,
+            world_from_camera_translation_m: self.world_from_camera.translation_m(),
+            world_from_camera_quat_xyzw: self.world_from_camera.quat_xyzw(),
+            ..FrameHeader::default()
+        };
+        layout.apply(&mut header);
+        header
+    }
+}
+
+/// What the publisher adds to a frame's header: who sent it and its checksum.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameIds {
+    /// Frame id within the stream.
+    pub frame_id: u64,
+    /// Sensor session id.
+    pub stream_id: u64,
+    /// Run id stamped by the sensor.
+    pub run_id: u64,
+    /// CRC-32 of the payload (0 = none).
+    pub payload_crc32: u32,
 }
 
 /// Why a source could not produce a frame.
@@ -72,6 +112,32 @@ pub struct FrameTruth<'a> {
     pub object_ids: &'a [u16],
     /// The camera's true pose.
     pub world_from_camera: WorldFromCamera,
+}
+
+/// Smallest accepted image side, pixels.
+pub const MIN_SIDE_PX: u32 = 8;
+/// Largest accepted image side, pixels.
+pub const MAX_SIDE_PX: u32 = 4096;
+/// Largest accepted image, pixels (4096 × 3072): bounds the shared-memory segment.
+pub const MAX_PIXELS: u64 = 4096 * 3072;
+
+/// Checks a configured image size and nominal frame rate; shared by the rendering sources.
+pub fn check_size_and_rate(width_px: u32, height_px: u32, fps: f64) -> Result<(), SourceError> {
+    let side_ok = |v: u32| (MIN_SIDE_PX..=MAX_SIDE_PX).contains(&v);
+    if !side_ok(width_px) || !side_ok(height_px) {
+        return Err(SourceError::InvalidConfig(format!(
+            "image size {width_px}x{height_px}: each side must be within {MIN_SIDE_PX}..={MAX_SIDE_PX} px"
+        )));
+    }
+    if u64::from(width_px) * u64::from(height_px) > MAX_PIXELS {
+        return Err(SourceError::InvalidConfig(format!(
+            "image size {width_px}x{height_px} exceeds {MAX_PIXELS} pixels"
+        )));
+    }
+    if !(fps.is_finite() && fps > 0.0) {
+        return Err(SourceError::InvalidConfig(format!("nominal fps {fps} must be positive")));
+    }
+    Ok(())
 }
 
 /// Checks the caller's buffers against a layout; shared by every source.

@@ -12,12 +12,7 @@ use serde::{Deserialize, Serialize};
 use super::route::Route;
 use crate::source::{Intrinsics, SourceError};
 
-/// Smallest accepted image side, pixels.
-pub const MIN_SIDE_PX: u32 = 8;
-/// Largest accepted image side, pixels.
-pub const MAX_SIDE_PX: u32 = 4096;
-/// Largest accepted image, pixels (4096 × 3072): bounds the shared-memory segment.
-pub const MAX_PIXELS: u64 = 4096 * 3072;
+pub use crate::source::{MAX_PIXELS, MAX_SIDE_PX, MIN_SIDE_PX};
 /// Highest change-run number accepted (`change1` ..= `change99`).
 pub const MAX_CHANGE_RUN: u32 = 99;
 
@@ -349,22 +344,7 @@ impl WorldConfig {
 
     /// Checks sizes, rate, run number and camera model.
     pub fn validate(&self) -> Result<(), SourceError> {
-        let side_ok = |v: u32| (MIN_SIDE_PX..=MAX_SIDE_PX).contains(&v);
-        if !side_ok(self.width_px) || !side_ok(self.height_px) {
-            return Err(SourceError::InvalidConfig(format!(
-                "image size {}x{}: each side must be within {MIN_SIDE_PX}..={MAX_SIDE_PX} px",
-                self.width_px, self.height_px
-            )));
-        }
-        if u64::from(self.width_px) * u64::from(self.height_px) > MAX_PIXELS {
-            return Err(SourceError::InvalidConfig(format!(
-                "image size {}x{} exceeds {MAX_PIXELS} pixels",
-                self.width_px, self.height_px
-            )));
-        }
-        if !(self.fps.is_finite() && self.fps > 0.0) {
-            return Err(SourceError::InvalidConfig(format!("nominal fps {} must be positive", self.fps)));
-        }
+        crate::source::check_size_and_rate(self.width_px, self.height_px, self.fps)?;
         if let RunSpec::Change(n) = self.run
             && !(1..=MAX_CHANGE_RUN).contains(&n)
         {

@@ -30,11 +30,9 @@ use agent::record::{
 };
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use ipc_types::{
-    COLOR_FORMAT_RGB8, DEPTH_FORMAT_U16, DetectionHeader, FrameHeader, LAYOUT_VERSION, QuerySet, RunKind,
-    RunStatus,
-};
+use ipc_types::{DetectionHeader, FrameHeader, QuerySet, RunKind, RunStatus};
 use sensors::detector::{DetectorConfig, IdImage, MaskGenerator, PaperQuery, QueryProfile};
+use sensors::source::FrameIds;
 use sensors::world::{Environment, RunSpec, World, WorldConfig};
 use serde::Serialize;
 
@@ -283,25 +281,7 @@ pub fn run(args: &RecordArgs) -> Result<()> {
     for i in 0..frames {
         let (color, depth) = payload.split_at_mut(l.color_len());
         let meta = world.render(i, color, depth, &mut ids)?;
-        let mut header = FrameHeader {
-            layout_version: LAYOUT_VERSION,
-            color_format: COLOR_FORMAT_RGB8,
-            depth_format: DEPTH_FORMAT_U16,
-            frame_id: i,
-            stream_id: 7,
-            run_id: 1,
-            stamp_ns: meta.stamp_ns,
-            payload_crc32: 0,
-            depth_m_per_unit: meta.depth_m_per_unit,
-            fx_px: meta.intrinsics.fx_px,
-            fy_px: meta.intrinsics.fy_px,
-            cx_px: meta.intrinsics.cx_px,
-            cy_px: meta.intrinsics.cy_px,
-            world_from_camera_translation_m: meta.world_from_camera.translation_m(),
-            world_from_camera_quat_xyzw: meta.world_from_camera.quat_xyzw(),
-            ..FrameHeader::default()
-        };
-        l.apply(&mut header);
+        let header = meta.header(&l, FrameIds { frame_id: i, stream_id: 7, run_id: 1, payload_crc32: 0 });
         // Masks are computed once per keyframe, outside both timings.
         let mut cached: Option<(u32, u32, Vec<u8>)> = None;
         let mut masks = || {
