@@ -9,7 +9,7 @@
 //! baseline objects keep their names and order in every run, so ids and names line up.
 
 use super::config::RunSpec;
-use super::geometry::Part;
+use super::geometry::{Part, V3};
 use super::models::fits_on;
 use super::people::{Activity, Person};
 use super::scene::{ObjectSpec, Resting, SupportKind, wrap_angle};
@@ -87,7 +87,7 @@ pub fn apply(site: &Site, run: RunSpec, seed: u64) -> RunScene {
             let Some((z, min, max)) = objects[seat].world_support(0) else {
                 continue;
             };
-            let centre = [(min[0] + max[0]) * 0.5, (min[1] + max[1]) * 0.5, z];
+            let centre = V3::new((min[0] + max[0]) * 0.5, (min[1] + max[1]) * 0.5, z);
             let name = format!("person-{}", people.len() + 1);
             people.push(Person::new(
                 name,
@@ -111,20 +111,20 @@ pub fn apply(site: &Site, run: RunSpec, seed: u64) -> RunScene {
     let n_shift = 1 + (r.next_u64() % 3) as usize;
     for k in choose(&mut r, free, n_shift) {
         let (lo, hi) = objects[k].footprint();
-        let at_wall = lo[0] < 0.05 || lo[1] < 0.05 || hi[0] > room[0] - 0.05 || hi[1] > room[1] - 0.05;
+        let at_wall = lo[0] < 0.05 || lo[1] < 0.05 || hi[0] > room.x - 0.05 || hi[1] > room.y - 0.05;
         let a = uniform(&mut r, 0.0, std::f64::consts::TAU);
         let d = uniform(&mut r, 0.01, 0.03);
         let mut delta = [d * a.cos(), d * a.sin()];
         // Never into a wall: flip the component that would cross it.
-        if lo[0] + delta[0] < 0.0 || hi[0] + delta[0] > room[0] {
+        if lo[0] + delta[0] < 0.0 || hi[0] + delta[0] > room.x {
             delta[0] = -delta[0];
         }
-        if lo[1] + delta[1] < 0.0 || hi[1] + delta[1] > room[1] {
+        if lo[1] + delta[1] < 0.0 || hi[1] + delta[1] > room.y {
             delta[1] = -delta[1];
         }
         let o = &mut objects[k];
-        o.origin[0] += delta[0];
-        o.origin[1] += delta[1];
+        o.origin.x += delta[0];
+        o.origin.y += delta[1];
         if !at_wall {
             o.yaw = wrap_angle(o.yaw + uniform(&mut r, -0.02, 0.02));
         }
@@ -147,8 +147,8 @@ pub fn apply(site: &Site, run: RunSpec, seed: u64) -> RunScene {
             let mut moved = objects[k].clone();
             let a = uniform(&mut r, 0.0, std::f64::consts::TAU);
             let d = uniform(&mut r, 0.02, 0.06);
-            moved.origin[0] += d * a.cos();
-            moved.origin[1] += d * a.sin();
+            moved.origin.x += d * a.cos();
+            moved.origin.y += d * a.sin();
             let on_shelf = matches!(moved.resting, Resting::On { object, support }
                 if objects[object].supports.get(support).is_some_and(|s| s.kind == SupportKind::Shelf));
             let turn = if on_shelf { 0.05 } else { 0.25 };
@@ -233,7 +233,7 @@ mod tests {
                 // Moved things moved a few centimetres, shifted furniture at most 3.
                 for (k, kind) in run.kinds.iter().enumerate().take(base.objects.len()) {
                     let (a, b) = (base.objects[k].origin, run.objects[k].origin);
-                    let d = (a[0] - b[0]).hypot(a[1] - b[1]);
+                    let d = (a.x - b.x).hypot(a.y - b.y);
                     match kind {
                         ChangeKind::MovedSlightly => assert!((0.019..=0.061).contains(&d), "{d}"),
                         ChangeKind::Shifted => assert!((0.009..=0.031).contains(&d), "{d}"),

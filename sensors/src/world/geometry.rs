@@ -6,41 +6,29 @@
 //! rooms are a few metres across, where `f32` resolves ~0.5 µm, far below the depth noise.
 //! Intersections work in the part's local frame (origin at the part's centre, axes turned by
 //! the yaw), where a box is an axis-aligned slab test and a cylinder a 2-D quadratic.
+//!
+//! Vectors are glam's scalar [`glam::Vec3`] ([`V3`]; not the SIMD `Vec3A`, whose sums may
+//! be reordered) and camera rotations [`glam::Mat3`]: `+`, `-` and `* k` work per component
+//! and [`glam::Vec3::dot`] sums `x, y, z` left to right, exactly as the hand-written maths
+//! they replaced, so every rendered frame is the same to the last bit. Of those helpers only
+//! [`normalize`] stays, for its zero case.
 
 use super::texture::Material;
 
 /// A 3-vector of metres or a direction.
-pub type V3 = [f32; 3];
+pub type V3 = glam::Vec3;
 
-/// `a + b`.
-#[inline]
-pub fn add(a: V3, b: V3) -> V3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+/// A row-major `f64` rotation (as [`crate::source::WorldFromCamera::rotation_rows`] gives it)
+/// in `f32`: its columns are the rotated frame's axes.
+pub fn mat3_from_rows(rows: [[f64; 3]; 3]) -> glam::Mat3 {
+    glam::Mat3::from_cols_array_2d(&rows.map(|r| r.map(|v| v as f32))).transpose()
 }
 
-/// `a - b`.
-#[inline]
-pub fn sub(a: V3, b: V3) -> V3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-/// `a * k`.
-#[inline]
-pub fn scale(a: V3, k: f32) -> V3 {
-    [a[0] * k, a[1] * k, a[2] * k]
-}
-
-/// Dot product.
-#[inline]
-pub fn dot(a: V3, b: V3) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-/// `a` scaled to unit length (zero stays zero).
+/// `a` scaled to unit length (zero stays zero, where glam's `normalize` would divide by it).
 #[inline]
 pub fn normalize(a: V3) -> V3 {
-    let n = dot(a, a).sqrt();
-    if n > 0.0 { scale(a, 1.0 / n) } else { a }
+    let n = a.length();
+    if n > 0.0 { a * (1.0 / n) } else { a }
 }
 
 /// Directions closer to zero than this are nudged, so slab tests never divide by zero.
@@ -57,7 +45,7 @@ pub fn nudge(v: f32) -> f32 {
 pub enum Shape {
     /// A box with half extents `half` along its local axes.
     Box,
-    /// A vertical cylinder of radius `half[0]` (`half[1]` equal) and half height `half[2]`.
+    /// A vertical cylinder of radius `half.x` (`half.y` equal) and half height `half.z`.
     Cylinder,
 }
 
@@ -84,10 +72,10 @@ impl Part {
         let yaw = if self.shape == Shape::Cylinder { 0.0 } else { self.yaw };
         let (c, s) = (yaw.cos().abs(), yaw.sin().abs());
         let h = self.half;
-        let hx = c * h[0] + s * h[1];
-        let hy = s * h[0] + c * h[1];
-        let e = [hx, hy, h[2]];
-        (sub(self.centre, e), add(self.centre, e))
+        let hx = c * h.x + s * h.y;
+        let hy = s * h.x + c * h.y;
+        let e = V3::new(hx, hy, h.z);
+        (self.centre - e, self.centre + e)
     }
 
     /// The eight corners of the part's local box (a cylinder's axis-aligned bounding box) in
@@ -95,12 +83,13 @@ impl Part {
     pub fn corners(&self) -> [V3; 8] {
         let (s, c) = if self.shape == Shape::Cylinder { (0.0, 1.0) } else { self.yaw.sin_cos() };
         let h = self.half;
-        let mut out = [[0.0; 3]; 8];
+        let mut out = [V3::ZERO; 8];
         for (k, o) in out.iter_mut().enumerate() {
-            let lx = if k & 1 == 0 { -h[0] } else { h[0] };
-            let ly = if k & 2 == 0 { -h[1] } else { h[1] };
-            let lz = if k & 4 == 0 { -h[2] } else { h[2] };
-            *o = [self.centre[0] + c * lx - s * ly, self.centre[1] + s * lx + c * ly, self.centre[2] + lz];
+            let lx = if k & 1 == 0 { -h.x } else { h.x };
+            let ly = if k & 2 == 0 { -h.y } else { h.y };
+            let lz = if k & 4 == 0 { -h.z } else { h.z };
+            let ctr = self.centre;
+            *o = V3::new(ctr.x + c * lx - s * ly, ctr.y + s * lx + c * ly, ctr.z + lz);
         }
         out
     }
@@ -129,13 +118,13 @@ impl Prepared {
         let (s, c) = part.yaw.sin_cos();
         let axis_aligned = part.yaw == 0.0;
         let (s, c) = if axis_aligned { (0.0, 1.0) } else { (s, c) };
-        let w = sub(camera, part.centre);
+        let w = camera - part.centre;
         Self {
             index,
             shape: part.shape,
             cs: [c, s],
             axis_aligned,
-            origin: [c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]],
+            origin: V3::new(c * w.x + s * w.y, -s * w.x + c * w.y, w.z),
             half: part.half,
         }
     }
@@ -147,7 +136,7 @@ impl Prepared {
             d
         } else {
             let [c, s] = self.cs;
-            [c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]]
+            V3::new(c * d.x + s * d.y, -s * d.x + c * d.y, d.z)
         }
     }
 
@@ -158,7 +147,7 @@ impl Prepared {
             n
         } else {
             let [c, s] = self.cs;
-            [c * n[0] - s * n[1], s * n[0] + c * n[1], n[2]]
+            V3::new(c * n.x - s * n.y, s * n.x + c * n.y, n.z)
         }
     }
 
@@ -173,7 +162,7 @@ impl Prepared {
                     inv
                 } else {
                     let dl = self.to_local(d);
-                    [1.0 / nudge(dl[0]), 1.0 / nudge(dl[1]), inv[2]]
+                    V3::new(1.0 / nudge(dl.x), 1.0 / nudge(dl.y), inv.z)
                 };
                 box_entry(self.origin, il, self.half)
             }
@@ -188,8 +177,7 @@ impl Prepared {
         let h = self.half;
         match self.shape {
             Shape::Box => {
-                let r =
-                    [q[0].abs() / h[0].max(1e-6), q[1].abs() / h[1].max(1e-6), q[2].abs() / h[2].max(1e-6)];
+                let r = [q.x.abs() / h.x.max(1e-6), q.y.abs() / h.y.max(1e-6), q.z.abs() / h.z.max(1e-6)];
                 let a = if r[0] >= r[1] && r[0] >= r[2] {
                     0
                 } else if r[1] >= r[2] {
@@ -198,25 +186,25 @@ impl Prepared {
                     2
                 };
                 let sign = if q[a] < 0.0 { -1.0 } else { 1.0 };
-                let mut n = [0.0; 3];
+                let mut n = V3::ZERO;
                 n[a] = sign;
                 let (u, v) = match a {
-                    0 => (q[1] + h[1], q[2] + h[2]),
-                    1 => (q[0] + h[0], q[2] + h[2]),
-                    _ => (q[0] + h[0], q[1] + h[1]),
+                    0 => (q.y + h.y, q.z + h.z),
+                    1 => (q.x + h.x, q.z + h.z),
+                    _ => (q.x + h.x, q.y + h.y),
                 };
                 let face = (2 * a + usize::from(sign > 0.0)) as u8;
                 (n, [u, v], face)
             }
             Shape::Cylinder => {
-                if q[2].abs() >= h[2] * 0.9999 && (q[0] * q[0] + q[1] * q[1]) < h[0] * h[0] * 0.9999 {
-                    let sign = if q[2] < 0.0 { -1.0 } else { 1.0 };
+                if q.z.abs() >= h.z * 0.9999 && (q.x * q.x + q.y * q.y) < h.x * h.x * 0.9999 {
+                    let sign = if q.z < 0.0 { -1.0 } else { 1.0 };
                     let face = if sign > 0.0 { 5 } else { 4 };
-                    ([0.0, 0.0, sign], [q[0] + h[0], q[1] + h[1]], face)
+                    (V3::new(0.0, 0.0, sign), [q.x + h.x, q.y + h.y], face)
                 } else {
-                    let n = normalize([q[0], q[1], 0.0]);
-                    let angle = q[1].atan2(q[0]);
-                    ([n[0], n[1], 0.0], [(angle + std::f32::consts::PI) * h[0], q[2] + h[2]], 0)
+                    let n = normalize(V3::new(q.x, q.y, 0.0));
+                    let angle = q.y.atan2(q.x);
+                    (V3::new(n.x, n.y, 0.0), [(angle + std::f32::consts::PI) * h.x, q.z + h.z], 0)
                 }
             }
         }
@@ -227,12 +215,12 @@ impl Prepared {
 /// `|x| <= h`, or infinity.
 #[inline]
 fn box_entry(o: V3, inv: V3, h: V3) -> f32 {
-    let tx0 = (-h[0] - o[0]) * inv[0];
-    let tx1 = (h[0] - o[0]) * inv[0];
-    let ty0 = (-h[1] - o[1]) * inv[1];
-    let ty1 = (h[1] - o[1]) * inv[1];
-    let tz0 = (-h[2] - o[2]) * inv[2];
-    let tz1 = (h[2] - o[2]) * inv[2];
+    let tx0 = (-h.x - o.x) * inv.x;
+    let tx1 = (h.x - o.x) * inv.x;
+    let ty0 = (-h.y - o.y) * inv.y;
+    let ty1 = (h.y - o.y) * inv.y;
+    let tz0 = (-h.z - o.z) * inv.z;
+    let tz1 = (h.z - o.z) * inv.z;
     let near = tx0.min(tx1).max(ty0.min(ty1)).max(tz0.min(tz1));
     let far = tx0.max(tx1).min(ty0.max(ty1)).min(tz0.max(tz1));
     if near <= far && near > 0.0 { near } else { f32::INFINITY }
@@ -241,33 +229,33 @@ fn box_entry(o: V3, inv: V3, h: V3) -> f32 {
 /// Entry parameter into the vertical cylinder `x² + y² <= r², |z| <= hz`, or infinity.
 #[inline]
 fn cylinder_entry(o: V3, d: V3, inv_dz: f32, h: V3) -> f32 {
-    let r = h[0];
+    let r = h.x;
     let mut best = f32::INFINITY;
     // Side.
-    let a = d[0] * d[0] + d[1] * d[1];
+    let a = d.x * d.x + d.y * d.y;
     if a > 1e-12 {
-        let b = o[0] * d[0] + o[1] * d[1];
-        let c = o[0] * o[0] + o[1] * o[1] - r * r;
+        let b = o.x * d.x + o.y * d.y;
+        let c = o.x * o.x + o.y * o.y - r * r;
         let disc = b * b - a * c;
         if disc >= 0.0 && c > 0.0 {
             let t = (-b - disc.sqrt()) / a;
-            if t > 0.0 && (o[2] + t * d[2]).abs() <= h[2] {
+            if t > 0.0 && (o.z + t * d.z).abs() <= h.z {
                 best = t;
             }
         }
     }
     // Caps: the one facing the ray.
-    let zc = if o[2] > h[2] {
-        h[2]
-    } else if o[2] < -h[2] {
-        -h[2]
+    let zc = if o.z > h.z {
+        h.z
+    } else if o.z < -h.z {
+        -h.z
     } else {
         return best;
     };
-    let t = (zc - o[2]) * inv_dz;
+    let t = (zc - o.z) * inv_dz;
     if t > 0.0 && t < best {
-        let x = o[0] + t * d[0];
-        let y = o[1] + t * d[1];
+        let x = o.x + t * d.x;
+        let y = o.y + t * d.y;
         if x * x + y * y <= r * r {
             best = t;
         }
@@ -280,14 +268,14 @@ mod tests {
     use super::*;
     use crate::world::texture::Material;
 
-    fn part(shape: Shape, centre: V3, half: V3, yaw: f32) -> Part {
+    fn part(shape: Shape, centre: [f32; 3], half: [f32; 3], yaw: f32) -> Part {
+        let (centre, half) = (V3::from(centre), V3::from(half));
         Part { shape, centre, half, yaw, material: Material::plain([1.0, 1.0, 1.0]), object: 1 }
     }
 
-    fn cast(p: &Part, o: V3, d: V3) -> f32 {
-        let d = [nudge(d[0]), nudge(d[1]), nudge(d[2])];
-        let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
-        Prepared::new(0, p, o).hit(d, inv)
+    fn cast(p: &Part, o: [f32; 3], d: [f32; 3]) -> f32 {
+        let d = V3::from(d).map(nudge);
+        Prepared::new(0, p, V3::from(o)).hit(d, d.recip())
     }
 
     #[test]
@@ -306,15 +294,15 @@ mod tests {
         let b = part(Shape::Box, [3.0, 0.0, 0.0], [0.5, 0.5, 0.5], std::f32::consts::FRAC_PI_4);
         let t = cast(&b, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]);
         assert!((t - (3.0 - 0.5 * 2f32.sqrt())).abs() < 1e-5, "{t}");
-        let p = Prepared::new(0, &b, [0.0, 0.1, 0.0]);
-        let d = [1.0, 0.0, 0.0];
-        let t = cast(&b, [0.0, 0.1, 0.0], d);
-        let q = add(p.origin, scale(p.to_local(d), t));
+        let p = Prepared::new(0, &b, V3::new(0.0, 0.1, 0.0));
+        let d = V3::X;
+        let t = cast(&b, [0.0, 0.1, 0.0], d.to_array());
+        let q = p.origin + p.to_local(d) * t;
         let (n, _, _) = p.surface(q);
         let nw = p.to_world(n);
-        assert!(nw[0] < -0.7 && nw[1] > 0.7, "{nw:?}");
+        assert!(nw.x < -0.7 && nw.y > 0.7, "{nw:?}");
         let (lo, hi) = b.aabb();
-        assert!((hi[0] - lo[0] - 2f32.sqrt()).abs() < 1e-5);
+        assert!((hi.x - lo.x - 2f32.sqrt()).abs() < 1e-5);
     }
 
     #[test]

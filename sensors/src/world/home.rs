@@ -5,6 +5,7 @@
 use std::f32::consts::PI;
 
 use super::config::Environment;
+use super::geometry::V3;
 use super::models;
 use super::scene::Resting;
 use super::site::{Site, SiteBuilder, Stop, Wall, lamp_grid};
@@ -12,7 +13,7 @@ use super::texture::{Material, Pattern};
 use crate::classes::ObjectClass as C;
 
 /// Room size, metres.
-pub const ROOM: [f32; 3] = [5.0, 4.0, 2.6];
+pub const ROOM: V3 = V3::new(5.0, 4.0, 2.6);
 
 /// Builds the home for `seed`.
 pub fn build(seed: u64) -> Site {
@@ -90,7 +91,7 @@ pub fn build(seed: u64) -> Site {
     b.scatter(&[C::Clothing, C::Dish, C::Mug, C::Toy, C::Cable, C::Book, C::Blanket, C::Paper, C::Bottle], 8);
 
     b.site.lamps = lamp_grid(ROOM, 2, 1);
-    b.site.window_towards = Some([0.3, -1.0, 0.7]);
+    b.site.window_towards = Some(V3::new(0.3, -1.0, 0.7));
     let hold = 18;
     b.site.patrol = vec![
         Stop { at: [1.2, 1.15], look: Some([0.2, 2.0]), hold },

@@ -10,7 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::config::RunSpec;
-use super::geometry::{V3, dot, normalize, sub};
+use super::geometry::{V3, normalize};
 use super::shadow::ShadowMaps;
 use crate::rng::{self, SplitMix64};
 
@@ -102,12 +102,12 @@ impl Shader {
         let mut e = self.ambient;
         for (k, l) in self.lights.iter().enumerate() {
             let (cos, atten) = if l.point {
-                let d = sub(l.v, p);
-                let d2 = dot(d, d);
+                let d = l.v - p;
+                let d2 = d.dot(d);
                 let inv = 1.0 / d2.sqrt();
-                (dot(n, d) * inv, l.falloff / (l.falloff + d2))
+                (n.dot(d) * inv, l.falloff / (l.falloff + d2))
             } else {
-                (dot(n, l.v), 1.0)
+                (n.dot(l.v), 1.0)
             };
             if cos > 0.0 {
                 let lit = match &self.shadows {
@@ -118,7 +118,9 @@ impl Shader {
                     continue;
                 }
                 let k = cos * atten * lit;
-                e = [e[0] + k * l.colour[0], e[1] + k * l.colour[1], e[2] + k * l.colour[2]];
+                // Spelled out: `e += l.colour * k` (the same sums) cost the caster's pixel loop
+                // (`Renderer::band`, where this is inlined) ~9% more instructions: spills.
+                e = V3::new(e.x + k * l.colour.x, e.y + k * l.colour.y, e.z + k * l.colour.z);
             }
         }
         e
@@ -135,20 +137,20 @@ impl Lighting {
                 Light::Point { position_m, colour, intensity, falloff_m2 } => {
                     (intensity > 0.0).then(|| Flat {
                         point: true,
-                        v: position_m,
-                        colour: colour.map(|c| c * intensity),
+                        v: V3::from(position_m),
+                        colour: V3::from(colour) * intensity,
                         falloff: falloff_m2,
                     })
                 }
                 Light::Directional { towards, colour, intensity } => (intensity > 0.0).then(|| Flat {
                     point: false,
-                    v: normalize(towards),
-                    colour: colour.map(|c| c * intensity),
+                    v: normalize(V3::from(towards)),
+                    colour: V3::from(colour) * intensity,
                     falloff: 0.0,
                 }),
             })
             .collect();
-        Shader { ambient: self.ambient, lights, shadows: None }
+        Shader { ambient: V3::from(self.ambient), lights, shadows: None }
     }
 
     /// The lighting of `run` in a room lit by ceiling lamps at `lamps` and, when
@@ -157,12 +159,17 @@ impl Lighting {
         let neutral = [1.0, 0.97, 0.92];
         let mut lights: Vec<Light> = lamps
             .iter()
-            .map(|&p| Light::Point { position_m: p, colour: neutral, intensity: 0.75, falloff_m2: 6.0 })
+            .map(|&p| Light::Point {
+                position_m: p.to_array(),
+                colour: neutral,
+                intensity: 0.75,
+                falloff_m2: 6.0,
+            })
             .collect();
         let mut ambient = [0.33, 0.33, 0.34];
         if let Some(w) = window_towards {
             lights.push(Light::Directional {
-                towards: normalize(w),
+                towards: normalize(w).to_array(),
                 colour: [0.95, 0.97, 1.0],
                 intensity: 0.25,
             });
@@ -192,11 +199,12 @@ impl Lighting {
                     // Another time of day: the sun turns and changes strength.
                     let a = uniform(-0.6, 0.6);
                     let (s, c) = a.sin_cos();
-                    *towards = normalize([
+                    *towards = normalize(V3::new(
                         c * towards[0] - s * towards[1],
                         s * towards[0] + c * towards[1],
                         towards[2],
-                    ]);
+                    ))
+                    .to_array();
                     *intensity = uniform(0.0, 0.5);
                     sun = format!(", daylight {:.2}", *intensity);
                 }
@@ -218,19 +226,21 @@ mod tests {
 
     #[test]
     fn lambert_and_run_variation() {
-        let lamps = [[1.0, 1.0, 2.5], [3.0, 1.0, 2.5]];
-        let base = Lighting::for_run(&lamps, Some([1.0, 0.0, 0.5]), 1, RunSpec::Baseline);
+        let lamps = [V3::new(1.0, 1.0, 2.5), V3::new(3.0, 1.0, 2.5)];
+        let window = Some(V3::new(1.0, 0.0, 0.5));
+        let base = Lighting::for_run(&lamps, window, 1, RunSpec::Baseline);
         let s = base.shader();
         // A floor point under a lamp is lit more than one facing away.
-        let up = s.irradiance([1.0, 1.0, 0.0], [0.0, 0.0, 1.0]);
-        let down = s.irradiance([1.0, 1.0, 0.0], [0.0, 0.0, -1.0]);
-        assert!(up[0] > down[0] + 0.3, "{up:?} {down:?}");
-        assert_eq!(down, base.ambient);
-        let c1 = Lighting::for_run(&lamps, Some([1.0, 0.0, 0.5]), 1, RunSpec::Change(1));
-        let c2 = Lighting::for_run(&lamps, Some([1.0, 0.0, 0.5]), 1, RunSpec::Change(2));
+        let floor = V3::new(1.0, 1.0, 0.0);
+        let up = s.irradiance(floor, V3::Z);
+        let down = s.irradiance(floor, V3::NEG_Z);
+        assert!(up.x > down.x + 0.3, "{up:?} {down:?}");
+        assert_eq!(down.to_array(), base.ambient);
+        let c1 = Lighting::for_run(&lamps, window, 1, RunSpec::Change(1));
+        let c2 = Lighting::for_run(&lamps, window, 1, RunSpec::Change(2));
         assert_ne!(c1, base);
         assert_ne!(c1, c2);
-        assert_eq!(c1, Lighting::for_run(&lamps, Some([1.0, 0.0, 0.5]), 1, RunSpec::Change(1)));
+        assert_eq!(c1, Lighting::for_run(&lamps, window, 1, RunSpec::Change(1)));
         assert!(c1.summary.contains("brightness"));
     }
 }

@@ -132,9 +132,9 @@ pub const ROOM_FACE_IDS: u16 = 6;
 fn room_face_info(face: usize, room: V3) -> ObjectInfo {
     let (name, class) = ROOM_FACES[face];
     let axis = face / 2;
-    let mut centre = room.map(|v| f64::from(v) * 0.5);
+    let mut centre = room.to_array().map(|v| f64::from(v) * 0.5);
     centre[axis] = if face % 2 == 1 { f64::from(room[axis]) } else { 0.0 };
-    let mut extent = room.map(f64::from);
+    let mut extent = room.to_array().map(f64::from);
     extent[axis] = 0.0;
     ObjectInfo {
         id: face as u16 + 1,
@@ -207,8 +207,8 @@ impl World {
                 name: p.name.clone(),
                 class: ObjectClass::Person,
                 depicts: None,
-                centre_world_m: centre.map(f64::from),
-                extent_m: extent.map(f64::from),
+                centre_world_m: centre.to_array().map(f64::from),
+                extent_m: extent.to_array().map(f64::from),
                 yaw_rad: 0.0,
                 change: ChangeKind::Transient,
             });
@@ -275,7 +275,7 @@ impl World {
 
     /// Room size x, y, z, metres (world origin in the south-west floor corner, z up).
     pub fn room_m(&self) -> [f64; 3] {
-        self.room.map(f64::from)
+        self.room.to_array().map(f64::from)
     }
 
     /// This run's lighting.
@@ -295,14 +295,18 @@ impl World {
 
     /// Each lamp with the lit fraction of the point `p` (unit normal `n`) by its shadow map.
     pub fn lamp_visibility(&self, p: [f64; 3], n: [f64; 3]) -> Vec<([f64; 3], f32)> {
-        let (p, n) = (p.map(|v| v as f32), n.map(|v| v as f32));
-        self.renderer.lamp_visibility(p, n).into_iter().map(|(o, v)| (o.map(f64::from), v)).collect()
+        let (p, n) = (V3::from(p.map(|v| v as f32)), V3::from(n.map(|v| v as f32)));
+        self.renderer
+            .lamp_visibility(p, n)
+            .into_iter()
+            .map(|(o, v)| (o.to_array().map(f64::from), v))
+            .collect()
     }
 
     /// What the ray `o + t d` (world, `t` in units of `d`) hits first among the static parts
     /// and the room, by brute force.
     pub fn cast_ray(&self, o: [f64; 3], d: [f64; 3]) -> Hit {
-        self.renderer.cast_brute(o.map(|v| v as f32), d.map(|v| v as f32), &[])
+        self.renderer.cast_brute(V3::from(o.map(|v| v as f32)), V3::from(d.map(|v| v as f32)), &[])
     }
 
     /// The stops this run's route visits (after any offset and its clamping) and its pace.
@@ -358,7 +362,7 @@ impl World {
     /// The people's parts at frame `i` with the camera at `camera`.
     fn dynamic_parts(&self, i: u64, camera: &WorldFromCamera) -> Vec<Part> {
         let t = self.time_s(i) as f32;
-        let c = camera.translation_m().map(|v| v as f32);
+        let c = V3::from(camera.translation_m().map(|v| v as f32));
         let mut out = Vec::new();
         for (p, id) in &self.people {
             p.parts(t, c, *id, &mut out);
@@ -419,8 +423,8 @@ impl World {
         let k = self.intrinsics();
         let p = pose.to_world(&[(u - k.cx_px) / k.fx_px, (v - k.cy_px) / k.fy_px, 1.0]);
         let o = pose.translation_m();
-        let d = [p[0] - o[0], p[1] - o[1], p[2] - o[2]].map(|x| x as f32);
-        self.renderer.cast_brute(o.map(|x| x as f32), d, &self.dynamic_parts(i, pose))
+        let d = V3::from([p[0] - o[0], p[1] - o[1], p[2] - o[2]].map(|x| x as f32));
+        self.renderer.cast_brute(V3::from(o.map(|x| x as f32)), d, &self.dynamic_parts(i, pose))
     }
 }
 

@@ -6,6 +6,7 @@
 use std::f32::consts::PI;
 
 use super::config::Environment;
+use super::geometry::V3;
 use super::models;
 use super::scene::Resting;
 use super::site::{Site, SiteBuilder, Stop, Wall, lamp_grid};
@@ -13,7 +14,7 @@ use super::texture::{Material, Pattern};
 use crate::classes::ObjectClass as C;
 
 /// Room size, metres.
-pub const ROOM: [f32; 3] = [6.5, 2.5, 2.7];
+pub const ROOM: V3 = V3::new(6.5, 2.5, 2.7);
 
 /// Desk centres along x.
 const DESKS_X: [f32; 3] = [1.0, 2.6, 4.2];
@@ -105,7 +106,7 @@ pub fn build(seed: u64) -> Site {
     );
 
     b.site.lamps = lamp_grid(ROOM, 3, 1);
-    b.site.window_towards = Some([0.2, 1.0, 0.8]);
+    b.site.window_towards = Some(V3::new(0.2, 1.0, 0.8));
     let hold = 15;
     b.site.patrol = vec![
         Stop { at: [0.7, 0.8], look: Some([1.0, 2.3]), hold },

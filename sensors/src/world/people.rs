@@ -84,7 +84,7 @@ impl Person {
                 let len = d[0].hypot(d[1]).max(1e-3);
                 let s = (t_s * WALK_SPEED_M_S + offset_m).rem_euclid(2.0 * len);
                 let (k, dir) = if s < len { (s / len, 1.0) } else { (2.0 - s / len, -1.0) };
-                let p = [a[0] + k * d[0], a[1] + k * d[1], 0.0];
+                let p = V3::new(a[0] + k * d[0], a[1] + k * d[1], 0.0);
                 // Facing the direction of travel: the front (−y local) points along it.
                 let f = [dir * d[0] / len, dir * d[1] / len];
                 let yaw = f[0].atan2(-f[1]);
@@ -100,7 +100,7 @@ impl Person {
         let mut m = Model::new();
         match self.activity {
             Activity::Walking { a, b, .. } => {
-                let v = [p[0] - camera[0], p[1] - camera[1]];
+                let v = [p.x - camera.x, p.y - camera.y];
                 let dist = v[0].hypot(v[1]);
                 if dist < CLEARANCE_M {
                     // Step aside, perpendicular to the walk if the camera is right on the line.
@@ -111,11 +111,11 @@ impl Person {
                         let l = d[0].hypot(d[1]).max(1e-3);
                         [-d[1] / l, d[0] / l]
                     };
-                    p = [camera[0] + dir[0] * CLEARANCE_M, camera[1] + dir[1] * CLEARANCE_M, 0.0];
+                    p = V3::new(camera.x + dir[0] * CLEARANCE_M, camera.y + dir[1] * CLEARANCE_M, 0.0);
                 }
                 self.walker(&mut m, stride);
             }
-            Activity::Sitting { seat, .. } => self.sitter(&mut m, t_s, seat[2]),
+            Activity::Sitting { seat, .. } => self.sitter(&mut m, t_s, seat.z),
         }
         let mut o: ObjectSpec = m.into_object(String::new(), ObjectClass::Person);
         o.origin = p;
@@ -167,11 +167,12 @@ impl Person {
             Activity::Walking { a, b, .. } => {
                 let lo = [a[0].min(b[0]) - 0.35, a[1].min(b[1]) - 0.35];
                 let hi = [a[0].max(b[0]) + 0.35, a[1].max(b[1]) + 0.35];
-                ([(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, 0.86], [hi[0] - lo[0], hi[1] - lo[1], 1.72])
+                let centre = V3::new((lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, 0.86);
+                (centre, V3::new(hi[0] - lo[0], hi[1] - lo[1], 1.72))
             }
             Activity::Sitting { seat, .. } => {
-                let top = seat[2] + 1.0;
-                ([seat[0], seat[1], top * 0.5], [0.8, 0.8, top])
+                let top = seat.z + 1.0;
+                (V3::new(seat.x, seat.y, top * 0.5), V3::new(0.8, 0.8, top))
             }
         }
     }
@@ -189,7 +190,7 @@ mod tests {
             Activity::Walking { a: [0.0, 1.0], b: [4.0, 1.0], offset_m: 0.0 },
             &mut r,
         );
-        let far = [10.0, 10.0, 1.0];
+        let far = V3::new(10.0, 10.0, 1.0);
         let (mut a, mut b) = (Vec::new(), Vec::new());
         w.parts(0.0, far, 9, &mut a);
         w.parts(1.0 / 30.0, far, 9, &mut b);
@@ -198,24 +199,25 @@ mod tests {
         assert_ne!(a, b);
         // Half-way along the walk at t = 2.0/0.9 s: the camera stands right there.
         let t = 2.0 / WALK_SPEED_M_S;
-        let cam = [2.0, 1.0, 0.9];
+        let cam = V3::new(2.0, 1.0, 0.9);
         let mut c = Vec::new();
         w.parts(t, cam, 9, &mut c);
-        let torso = c.iter().find(|p| (p.half[0] - 0.19).abs() < 1e-4).unwrap();
-        let d = (torso.centre[0] - cam[0]).hypot(torso.centre[1] - cam[1]);
+        let torso = c.iter().find(|p| (p.half.x - 0.19).abs() < 1e-4).unwrap();
+        let d = (torso.centre.x - cam.x).hypot(torso.centre.y - cam.y);
         assert!(d >= CLEARANCE_M - 0.05, "{d}");
         let (centre, extent) = w.bounds();
-        assert!((centre[0] - 2.0).abs() < 1e-5 && extent[0] > 4.0);
+        assert!((centre.x - 2.0).abs() < 1e-5 && extent.x > 4.0);
     }
 
     #[test]
     fn sitters_fidget() {
         let mut r = SplitMix64::new(2);
-        let s = Person::new("person-2".into(), Activity::Sitting { seat: [1.0, 1.5, 0.5], yaw: 0.0 }, &mut r);
+        let seat = V3::new(1.0, 1.5, 0.5);
+        let s = Person::new("person-2".into(), Activity::Sitting { seat, yaw: 0.0 }, &mut r);
         let (mut a, mut b) = (Vec::new(), Vec::new());
-        s.parts(0.0, [0.0; 3], 3, &mut a);
-        s.parts(0.5, [0.0; 3], 3, &mut b);
+        s.parts(0.0, V3::ZERO, 3, &mut a);
+        s.parts(0.5, V3::ZERO, 3, &mut b);
         assert_ne!(a, b);
-        assert!(a.iter().all(|p| p.centre[2] - p.half[2] >= -1e-4), "no part below the floor");
+        assert!(a.iter().all(|p| p.centre.z - p.half.z >= -1e-4), "no part below the floor");
     }
 }

@@ -7,6 +7,7 @@
 use std::f32::consts::PI;
 
 use super::config::Environment;
+use super::geometry::V3;
 use super::models;
 use super::scene::Resting;
 use super::site::{Site, SiteBuilder, Stop, Wall, lamp_grid};
@@ -14,7 +15,7 @@ use super::texture::{Material, Pattern};
 use crate::classes::ObjectClass as C;
 
 /// Room size, metres.
-pub const ROOM: [f32; 3] = [4.0, 4.0, 3.0];
+pub const ROOM: V3 = V3::new(4.0, 4.0, 3.0);
 
 /// What the posters show, wall by wall (`None`: text and shapes only).
 const DEPICTS: [Option<C>; 11] = [

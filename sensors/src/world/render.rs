@@ -22,7 +22,9 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::config::DepthSensor;
-use super::geometry::{Part, Prepared, Shape, V3, add, dot, nudge, scale};
+use glam::Mat3;
+
+use super::geometry::{Part, Prepared, Shape, V3, mat3_from_rows, nudge};
 use super::lighting::Shader;
 use super::shadow::{CubeMap, Face, SHADOW_MAP_PX, ShadowMaps};
 use super::stereo::{StereoModel, hole_probability};
@@ -106,10 +108,11 @@ struct View {
     k: [f32; 4],
 }
 
-/// One frame's camera in `f32`: rotation (world_from_camera, row-major) and centre.
+/// One frame's camera in `f32`: rotation (world_from_camera: its columns are the camera's x,
+/// y, z axes in the world) and centre.
 #[derive(Debug, Clone, Copy)]
 struct Cam {
-    r: [[f32; 3]; 3],
+    r: Mat3,
     o: V3,
 }
 
@@ -312,8 +315,7 @@ impl Renderer {
     }
 
     fn cam(pose: &WorldFromCamera) -> Cam {
-        let m = pose.rotation_rows();
-        Cam { r: m.map(|row| row.map(|v| v as f32)), o: pose.translation_m().map(|v| v as f32) }
+        Cam { r: mat3_from_rows(pose.rotation_rows()), o: V3::from(pose.translation_m().map(|v| v as f32)) }
     }
 
     /// Renders the view from `pose` with the static parts plus `dynamic` ones (people);
@@ -372,18 +374,18 @@ impl Renderer {
     #[inline]
     fn room_exit(&self, o: V3, d: V3) -> (f32, usize) {
         let room = self.room;
-        let (gx, ax) = if d[0] > 0.0 { (room[0] - o[0], d[0]) } else { (o[0], -d[0]) };
-        let (gy, ay) = if d[1] > 0.0 { (room[1] - o[1], d[1]) } else { (o[1], -d[1]) };
-        let (gz, az) = if d[2] > 0.0 { (room[2] - o[2], d[2]) } else { (o[2], -d[2]) };
+        let (gx, ax) = if d.x > 0.0 { (room.x - o.x, d.x) } else { (o.x, -d.x) };
+        let (gy, ay) = if d.y > 0.0 { (room.y - o.y, d.y) } else { (o.y, -d.y) };
+        let (gz, az) = if d.z > 0.0 { (room.z - o.z, d.z) } else { (o.z, -d.z) };
         // Distances along each axis are gap / |d|: compare cross-multiplied, divide once.
-        let (mut axis, mut gap, mut ad) = (0usize, gx, ax);
+        let (mut face, mut gap, mut ad) = (usize::from(d.x > 0.0), gx, ax);
         if gy * ad < gap * ay {
-            (axis, gap, ad) = (1, gy, ay);
+            (face, gap, ad) = (2 + usize::from(d.y > 0.0), gy, ay);
         }
         if gz * ad < gap * az {
-            (axis, gap, ad) = (2, gz, az);
+            (face, gap, ad) = (4 + usize::from(d.z > 0.0), gz, az);
         }
-        (gap / ad, 2 * axis + usize::from(d[axis] > 0.0))
+        (gap / ad, face)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -416,14 +418,14 @@ impl Renderer {
                     let (d, inv) = ray(r, base, (u as f32 - cx) / fx);
                     let (room_t, face) = self.room_exit(cam.o, d);
                     let (best_t, best) = nearest(list, prepared, d, inv, room_t);
-                    let p = add(cam.o, scale(d, best_t));
+                    let p = cam.o + d * best_t;
                     let (n, albedo, id, shiny) = if best == u32::MAX {
                         let (n, albedo, id) = self.room_surface(face, p);
                         (n, albedo, id, false)
                     } else {
                         let pr = &prepared[best as usize];
                         let part = part_at(&self.parts, dynamic, pr.index);
-                        let q = add(pr.origin, scale(pr.to_local(d), best_t));
+                        let q = pr.origin + pr.to_local(d) * best_t;
                         let (nl, uv, f) = pr.surface(q);
                         let size = face_size(part, f);
                         let shiny = matches!(part.material.pattern, Pattern::Screen | Pattern::Window);
@@ -431,12 +433,12 @@ impl Renderer {
                     };
                     let e = self.shader.irradiance(p, n);
                     let i = row * w + u;
-                    color[3 * i] = (albedo[0] * e[0] * EXPOSURE * 255.0) as u8;
-                    color[3 * i + 1] = (albedo[1] * e[1] * EXPOSURE * 255.0) as u8;
-                    color[3 * i + 2] = (albedo[2] * e[2] * EXPOSURE * 255.0) as u8;
+                    color[3 * i] = (albedo[0] * e.x * EXPOSURE * 255.0) as u8;
+                    color[3 * i + 1] = (albedo[1] * e.y * EXPOSURE * 255.0) as u8;
+                    color[3 * i + 2] = (albedo[2] * e.z * EXPOSURE * 255.0) as u8;
                     ids[i] = id;
-                    let dn = dot(d, n);
-                    let grazing = dn * dn < cos2_max * dot(d, d);
+                    let dn = d.dot(n);
+                    let grazing = dn * dn < cos2_max * d.dot(d);
                     if let Some((zs, hs)) = stereo.as_mut() {
                         zs[i] = if grazing { 0.0 } else { best_t };
                         hs[i] = hole_probability(albedo, shiny);
@@ -465,13 +467,13 @@ impl Renderer {
     #[inline]
     fn room_surface(&self, face: usize, p: V3) -> (V3, [f32; 3], u16) {
         let axis = face / 2;
-        let mut n = [0.0; 3];
+        let mut n = V3::ZERO;
         n[axis] = if face % 2 == 1 { -1.0 } else { 1.0 };
         let room = self.room;
         let (uv, size) = match axis {
-            0 => ([p[1], p[2]], [room[1], room[2]]),
-            1 => ([p[0], p[2]], [room[0], room[2]]),
-            _ => ([p[0], p[1]], [room[0], room[1]]),
+            0 => ([p.y, p.z], [room.y, room.z]),
+            1 => ([p.x, p.z], [room.x, room.z]),
+            _ => ([p.x, p.y], [room.x, room.y]),
         };
         let albedo = self.bank.albedo(&self.room_materials[face], FACE_FRONT, uv, size);
         (n, albedo, face as u16 + 1)
@@ -480,8 +482,8 @@ impl Renderer {
     /// The first hit along `o + t d` by testing every part (no acceleration): the reference
     /// the binned caster is tested against.
     pub fn cast_brute(&self, o: V3, d: V3, dynamic: &[Part]) -> Hit {
-        let d = [nudge(d[0]), nudge(d[1]), nudge(d[2])];
-        let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
+        let d = d.map(nudge);
+        let inv = d.recip();
         let (mut t, face) = self.room_exit(o, d);
         let mut id = face as u16 + 1;
         for (i, p) in self.parts.iter().chain(dynamic).enumerate() {
@@ -495,17 +497,19 @@ impl Renderer {
     }
 }
 
-/// Direction = R · (xn, yn, 1): the part not depending on xn, once per image row.
+/// Direction = R · (xn, yn, 1): the part not depending on xn (`R_y · yn + R_z`, columns of
+/// `R`), once per image row.
 #[inline]
-fn row_base(r: &[[f32; 3]; 3], yn: f32) -> V3 {
-    [r[0][1] * yn + r[0][2], r[1][1] * yn + r[1][2], r[2][1] * yn + r[2][2]]
+fn row_base(r: &Mat3, yn: f32) -> V3 {
+    r.y_axis * yn + r.z_axis
 }
 
-/// The ray through normalised column `xn` of a row with [`row_base`] `base`, and its inverse.
+/// The ray through normalised column `xn` of a row with [`row_base`] `base` (`R_x · xn +
+/// base`), and its inverse.
 #[inline]
-fn ray(r: &[[f32; 3]; 3], base: V3, xn: f32) -> (V3, V3) {
-    let d = [nudge(r[0][0] * xn + base[0]), nudge(r[1][0] * xn + base[1]), nudge(r[2][0] * xn + base[2])];
-    (d, [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]])
+fn ray(r: &Mat3, base: V3, xn: f32) -> (V3, V3) {
+    let d = (r.x_axis * xn + base).map(nudge);
+    (d, d.recip())
 }
 
 /// The nearest hit along `d` of a tile's parts (sorted by nearest depth), starting from the

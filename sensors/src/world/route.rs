@@ -177,7 +177,7 @@ pub struct Floor {
 impl Floor {
     /// The floor of a room of size `room` with `obstacles`.
     pub fn new(room: V3, obstacles: Vec<([f32; 2], [f32; 2])>) -> Self {
-        Self { room: [room[0], room[1]], obstacles }
+        Self { room: [room.x, room.y], obstacles }
     }
 
     /// Distance from `p` to the nearest footprint (infinite with none), metres.
@@ -380,7 +380,7 @@ mod tests {
 
     #[test]
     fn offset_moves_stops_sideways_and_clamps_at_obstacles() {
-        let open = Floor::new([4.0, 4.0, 2.5], Vec::new());
+        let open = Floor::new(V3::new(4.0, 4.0, 2.5), Vec::new());
         let r = stops_for(Route::Offset { mm: 500 }, &square(), &open);
         // A counter-clockwise square: left of travel is inwards, every corner 0.5 m along its
         // bisector normal.
@@ -392,7 +392,7 @@ mod tests {
         }
         assert!(r.offsets_m.iter().all(|m| (*m - 0.5).abs() < 1e-6));
         // A box inside the square blocks the inside lane: stops go outwards, or as far as free.
-        let blocked = Floor::new([4.0, 4.0, 2.5], vec![([1.2, 1.2], [2.8, 2.8])]);
+        let blocked = Floor::new(V3::new(4.0, 4.0, 2.5), vec![([1.2, 1.2], [2.8, 2.8])]);
         let r = stops_for(Route::Offset { mm: 500 }, &square(), &blocked);
         for (s, m) in r.stops.iter().zip(&r.offsets_m) {
             assert!(blocked.free(s.at), "{s:?}");
@@ -402,7 +402,7 @@ mod tests {
             assert!(blocked.free_leg(r.stops[i].at, r.stops[(i + 1) % 4].at), "leg {i}");
         }
         // Nowhere to go at all: the baseline stops.
-        let walls = Floor::new([1.4, 1.4, 2.5], Vec::new());
+        let walls = Floor::new(V3::new(1.4, 1.4, 2.5), Vec::new());
         let tight = vec![
             Stop { at: [0.6, 0.6], look: None, hold: 0 },
             Stop { at: [0.8, 0.6], look: None, hold: 0 },
@@ -414,7 +414,7 @@ mod tests {
 
     #[test]
     fn reversed_and_brisk_stops() {
-        let open = Floor::new([4.0, 4.0, 2.5], Vec::new());
+        let open = Floor::new(V3::new(4.0, 4.0, 2.5), Vec::new());
         let r = stops_for(Route::Reversed, &square(), &open);
         let at: Vec<[f32; 2]> = r.stops.iter().map(|s| s.at).collect();
         assert_eq!(at, [[1.0, 1.0], [1.0, 3.0], [3.0, 3.0], [3.0, 1.0]]);

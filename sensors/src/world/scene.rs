@@ -99,7 +99,7 @@ impl ObjectSpec {
             name,
             class,
             depicts: None,
-            origin: [0.0; 3],
+            origin: V3::ZERO,
             yaw: 0.0,
             parts,
             supports,
@@ -110,7 +110,8 @@ impl ObjectSpec {
     /// Object frame → world.
     pub fn to_world(&self, p: V3) -> V3 {
         let (s, c) = self.yaw.sin_cos();
-        [self.origin[0] + c * p[0] - s * p[1], self.origin[1] + s * p[0] + c * p[1], self.origin[2] + p[2]]
+        let o = self.origin;
+        V3::new(o.x + c * p.x - s * p.y, o.y + s * p.x + c * p.y, o.z + p.z)
     }
 
     /// The parts in world coordinates, tagged with `object` id.
@@ -127,19 +128,20 @@ impl ObjectSpec {
 
     /// Bounds `(min, max)` of all parts in the object frame.
     pub fn local_bounds(&self) -> (V3, V3) {
-        let mut lo = [f32::INFINITY; 3];
-        let mut hi = [f32::NEG_INFINITY; 3];
+        let mut lo = V3::INFINITY;
+        let mut hi = V3::NEG_INFINITY;
         for p in &self.parts {
             let (s, c) = p.yaw.sin_cos();
             let (s, c) = (s.abs(), c.abs());
-            let e = [c * p.half[0] + s * p.half[1], s * p.half[0] + c * p.half[1], p.half[2]];
+            let h = p.half;
+            let e = V3::new(c * h.x + s * h.y, s * h.x + c * h.y, h.z);
             for a in 0..3 {
                 lo[a] = lo[a].min(p.centre[a] - e[a]);
                 hi[a] = hi[a].max(p.centre[a] + e[a]);
             }
         }
         if self.parts.is_empty() {
-            return ([0.0; 3], [0.0; 3]);
+            return (V3::ZERO, V3::ZERO);
         }
         (lo, hi)
     }
@@ -147,27 +149,27 @@ impl ObjectSpec {
     /// World-space rectangle `(min, max)` in x, y covered by the object (its footprint).
     pub fn footprint(&self) -> ([f32; 2], [f32; 2]) {
         let (lo, hi) = self.local_bounds();
-        rect_to_world(self, [lo[0], lo[1]], [hi[0], hi[1]])
+        rect_to_world(self, [lo.x, lo.y], [hi.x, hi.y])
     }
 
     /// Support `k` in world coordinates: `(z, min, max)`.
     pub fn world_support(&self, k: usize) -> Option<(f32, [f32; 2], [f32; 2])> {
         let s = self.supports.get(k)?;
         let (min, max) = rect_to_world(self, s.min, s.max);
-        Some((self.origin[2] + s.z, min, max))
+        Some((self.origin.z + s.z, min, max))
     }
 
     /// The ground-truth record of this object with `id` and `change`: the box of its parts
     /// (centre in the world, extent along the object's own axes, its yaw).
     pub fn info(&self, id: u16, change: ChangeKind) -> ObjectInfo {
         let (lo, hi) = self.local_bounds();
-        let c = self.to_world([(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, (lo[2] + hi[2]) * 0.5]);
+        let c = self.to_world((lo + hi) * 0.5);
         ObjectInfo {
             id,
             name: self.name.clone(),
             class: self.class,
             depicts: self.depicts,
-            centre_world_m: c.map(f64::from),
+            centre_world_m: c.to_array().map(f64::from),
             extent_m: [0, 1, 2].map(|a| f64::from(hi[a] - lo[a])),
             yaw_rad: f64::from(self.yaw),
             change,
@@ -180,7 +182,7 @@ fn rect_to_world(o: &ObjectSpec, min: [f32; 2], max: [f32; 2]) -> ([f32; 2], [f3
     let mut lo = [f32::INFINITY; 2];
     let mut hi = [f32::NEG_INFINITY; 2];
     for (x, y) in [(min[0], min[1]), (max[0], min[1]), (min[0], max[1]), (max[0], max[1])] {
-        let p = o.to_world([x, y, 0.0]);
+        let p = o.to_world(V3::new(x, y, 0.0));
         lo = [lo[0].min(p[0]), lo[1].min(p[1])];
         hi = [hi[0].max(p[0]), hi[1].max(p[1])];
     }
@@ -220,11 +222,12 @@ impl Model {
     }
 
     /// Adds a box from its minimum to its maximum corner.
-    pub fn bx(&mut self, min: V3, max: V3, material: Material) -> &mut Self {
+    pub fn bx(&mut self, min: impl Into<V3>, max: impl Into<V3>, material: Material) -> &mut Self {
+        let (min, max) = (min.into(), max.into());
         self.parts.push(LocalPart {
             shape: Shape::Box,
-            centre: [0, 1, 2].map(|a| 0.5 * (min[a] + max[a])),
-            half: [0, 1, 2].map(|a| 0.5 * (max[a] - min[a]).abs()),
+            centre: (min + max) * 0.5,
+            half: (max - min).abs() * 0.5,
             yaw: 0.0,
             material,
         });
@@ -232,8 +235,15 @@ impl Model {
     }
 
     /// Adds a box by centre, size and relative yaw.
-    pub fn bx_at(&mut self, centre: V3, size: V3, yaw: f32, material: Material) -> &mut Self {
-        self.parts.push(LocalPart { shape: Shape::Box, centre, half: size.map(|s| 0.5 * s), yaw, material });
+    pub fn bx_at(
+        &mut self,
+        centre: impl Into<V3>,
+        size: impl Into<V3>,
+        yaw: f32,
+        material: Material,
+    ) -> &mut Self {
+        let (centre, half) = (centre.into(), size.into() * 0.5);
+        self.parts.push(LocalPart { shape: Shape::Box, centre, half, yaw, material });
         self
     }
 
@@ -241,8 +251,8 @@ impl Model {
     pub fn cyl(&mut self, x: f32, y: f32, z0: f32, z1: f32, radius: f32, material: Material) -> &mut Self {
         self.parts.push(LocalPart {
             shape: Shape::Cylinder,
-            centre: [x, y, 0.5 * (z0 + z1)],
-            half: [radius, radius, 0.5 * (z1 - z0)],
+            centre: V3::new(x, y, 0.5 * (z0 + z1)),
+            half: V3::new(radius, radius, 0.5 * (z1 - z0)),
             yaw: 0.0,
             material,
         });
@@ -278,7 +288,7 @@ mod tests {
         m.bx([-0.5, -0.25, 0.7], [0.5, 0.25, 0.75], Material::plain([0.5; 3]));
         m.support(SupportKind::Top, 0.75, [-0.45, -0.2], [0.45, 0.2], 1.0);
         let mut o = m.into_object("table-1".into(), ObjectClass::Table);
-        o.origin = [2.0, 1.0, 0.0];
+        o.origin = V3::new(2.0, 1.0, 0.0);
         o.yaw = std::f32::consts::FRAC_PI_2;
         let (lo, hi) = o.footprint();
         assert!((lo[0] - 1.75).abs() < 1e-5 && (hi[1] - 1.5).abs() < 1e-5, "{lo:?} {hi:?}");

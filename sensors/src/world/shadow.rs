@@ -13,7 +13,9 @@
 //! Not modelled: shadows of people (they move, the maps are per run), shadows of daylight
 //! (the window's light stays unshadowed), light bouncing between surfaces.
 
-use super::geometry::{V3, dot, sub};
+use glam::Mat3;
+
+use super::geometry::V3;
 
 /// Side of one face of a lamp's cube map, texels.
 pub const SHADOW_MAP_PX: usize = 256;
@@ -32,19 +34,19 @@ impl Face {
     pub fn new(f: usize) -> Self {
         let a = f / 2;
         let s = if f.is_multiple_of(2) { 1.0 } else { -1.0 };
-        let mut z = [0.0; 3];
+        let mut z = V3::ZERO;
         z[a] = s;
-        let mut x = [0.0; 3];
+        let mut x = V3::ZERO;
         x[(a + 1) % 3] = 1.0;
         // y = z × x keeps the frame right-handed.
-        let y = [z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]];
+        let y = z.cross(x);
         Self { axes: [x, y, z] }
     }
 
-    /// `world_from_camera` as the caster's row-major rotation: column `j` is axis `j`.
-    pub fn rotation(&self) -> [[f32; 3]; 3] {
+    /// `world_from_camera` as the caster's rotation: column `j` is axis `j`.
+    pub fn rotation(&self) -> Mat3 {
         let [x, y, z] = self.axes;
-        [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]]
+        Mat3::from_cols(x, y, z)
     }
 }
 
@@ -61,23 +63,23 @@ impl CubeMap {
     /// Lit fraction (0 = in shadow, 1 = lit) of the point `p` with unit normal `n`.
     pub fn visibility(&self, p: V3, n: V3) -> f32 {
         let n_px = SHADOW_MAP_PX as f32;
-        let w = sub(p, self.origin);
+        let w = p - self.origin;
         let (a, m) = dominant(w);
         if m <= 1e-4 {
             return 1.0;
         }
         // A texel's footprint at this distance: a 90° face spans 2 z over N texels.
         let texel = 2.0 * m / n_px;
-        let q = [w[0] + 1.5 * texel * n[0], w[1] + 1.5 * texel * n[1], w[2] + 1.5 * texel * n[2]];
+        let q = w + n * (1.5 * texel);
         let f = 2 * a + usize::from(w[a] < 0.0);
         let face = Face::new(f);
-        let z = dot(q, face.axes[2]);
+        let z = q.dot(face.axes[2]);
         if z <= 1e-4 {
             return 1.0;
         }
         let half = n_px / 2.0;
-        let u = half * dot(q, face.axes[0]) / z + half - 0.5;
-        let v = half * dot(q, face.axes[1]) / z + half - 0.5;
+        let u = half * q.dot(face.axes[0]) / z + half - 0.5;
+        let v = half * q.dot(face.axes[1]) / z + half - 0.5;
         let (u0, v0) = (u.floor(), v.floor());
         let (fu, fv) = (u - u0, v - v0);
         let map = &self.faces[f];
@@ -95,13 +97,13 @@ impl CubeMap {
 
 /// The axis of `w`'s largest component and its magnitude.
 fn dominant(w: V3) -> (usize, f32) {
-    let m = w.map(f32::abs);
-    if m[0] >= m[1] && m[0] >= m[2] {
-        (0, m[0])
-    } else if m[1] >= m[2] {
-        (1, m[1])
+    let m = w.abs();
+    if m.x >= m.y && m.x >= m.z {
+        (0, m.x)
+    } else if m.y >= m.z {
+        (1, m.y)
     } else {
-        (2, m[2])
+        (2, m.z)
     }
 }
 
@@ -132,8 +134,7 @@ mod tests {
     fn faces_are_right_handed_and_look_along_their_axis() {
         for f in 0..6 {
             let [x, y, z] = Face::new(f).axes;
-            let cross = [x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]];
-            assert_eq!(cross, z, "face {f}");
+            assert_eq!(x.cross(y), z, "face {f}");
             assert_eq!(z[f / 2], if f.is_multiple_of(2) { 1.0 } else { -1.0 });
         }
     }
@@ -142,17 +143,18 @@ mod tests {
     fn a_point_behind_a_nearer_surface_is_in_shadow() {
         // A lamp at the origin; every texel of every face sees a surface 1 m away (z-depth).
         let n = SHADOW_MAP_PX * SHADOW_MAP_PX;
-        let cube = CubeMap { origin: [0.0; 3], faces: vec![vec![1.0; n]; 6] };
-        let up = [0.0, 0.0, 1.0];
+        let cube = CubeMap { origin: V3::ZERO, faces: vec![vec![1.0; n]; 6] };
+        let up = V3::Z;
         // 2 m below the lamp, facing it: behind the 1 m surface.
-        assert_eq!(cube.visibility([0.1, 0.2, -2.0], up), 0.0);
+        assert_eq!(cube.visibility(V3::new(0.1, 0.2, -2.0), up), 0.0);
         // 0.5 m below: in front of it, lit.
-        assert_eq!(cube.visibility([0.1, 0.2, -0.5], up), 1.0);
+        assert_eq!(cube.visibility(V3::new(0.1, 0.2, -0.5), up), 1.0);
         // On the surface itself: lit (the bias keeps surfaces from shadowing themselves).
-        assert_eq!(cube.visibility([0.3, -0.2, -1.0], up), 1.0);
+        assert_eq!(cube.visibility(V3::new(0.3, -0.2, -1.0), up), 1.0);
         let maps = ShadowMaps { lights: vec![None, Some(cube)] };
-        assert_eq!(maps.visibility(0, [0.0, 0.0, -2.0], up), 1.0, "no map: lit");
-        assert_eq!(maps.visibility(1, [0.0, 0.0, -2.0], up), 0.0);
-        assert_eq!(maps.visibility(7, [0.0, 0.0, -2.0], up), 1.0, "no such light: lit");
+        let below = V3::new(0.0, 0.0, -2.0);
+        assert_eq!(maps.visibility(0, below, up), 1.0, "no map: lit");
+        assert_eq!(maps.visibility(1, below, up), 0.0);
+        assert_eq!(maps.visibility(7, below, up), 1.0, "no such light: lit");
     }
 }

@@ -112,10 +112,17 @@ impl SiteBuilder {
     }
 
     /// Adds `model` as a new object standing at `(x, y)` on height `z`, turned by `yaw`.
-    pub fn add(&mut self, model: Model, class: ObjectClass, at: V3, yaw: f32, resting: Resting) -> usize {
+    pub fn add(
+        &mut self,
+        model: Model,
+        class: ObjectClass,
+        at: impl Into<V3>,
+        yaw: f32,
+        resting: Resting,
+    ) -> usize {
         let name = self.name(class);
         let mut o = model.into_object(name, class);
-        o.origin = at;
+        o.origin = at.into();
         o.yaw = yaw;
         o.resting = resting;
         self.site.objects.push(o);
@@ -126,7 +133,7 @@ impl SiteBuilder {
     /// centred at `along` (x for north/south walls, y for east/west walls), front into the room.
     pub fn against(&self, wall: Wall, along: f32, depth: f32) -> ([f32; 2], f32) {
         use std::f32::consts::{FRAC_PI_2, PI};
-        let [x, y, _] = self.site.room;
+        let [x, y, _] = self.site.room.to_array();
         let h = depth * 0.5;
         match wall {
             Wall::North => ([along, y - h], 0.0),
@@ -261,7 +268,7 @@ pub fn fits(site: &Site, objects: &[ObjectSpec], o: &ObjectSpec, skip: Option<us
         return false;
     };
     let (lo, hi) = o.local_bounds();
-    if hi[2] - lo[2] > headroom {
+    if hi.z - lo.z > headroom {
         return false;
     }
     let fp = o.footprint();
@@ -310,12 +317,12 @@ pub fn place_thing(
         };
         let fx = r.next_f64() as f32;
         let fy = r.next_f64() as f32;
-        o.origin = [min[0] + fx * (max[0] - min[0]), min[1] + fy * (max[1] - min[1]), z];
+        o.origin = V3::new(min[0] + fx * (max[0] - min[0]), min[1] + fy * (max[1] - min[1]), z);
         // Re-centre the footprint on the sampled point (models need not be centred).
         let (lo, hi) = o.footprint();
         let c = [(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5];
-        o.origin[0] += o.origin[0] - c[0];
-        o.origin[1] += o.origin[1] - c[1];
+        o.origin.x += o.origin.x - c[0];
+        o.origin.y += o.origin.y - c[1];
         if fits(site, objects, &o, None) {
             return Some(o);
         }
@@ -328,11 +335,11 @@ pub fn lamp_grid(room: V3, nx: usize, ny: usize) -> Vec<V3> {
     let mut out = Vec::with_capacity(nx * ny);
     for j in 0..ny {
         for i in 0..nx {
-            out.push([
-                room[0] * (i as f32 + 0.5) / nx as f32,
-                room[1] * (j as f32 + 0.5) / ny as f32,
-                room[2] - 0.15,
-            ]);
+            out.push(V3::new(
+                room.x * (i as f32 + 0.5) / nx as f32,
+                room.y * (j as f32 + 0.5) / ny as f32,
+                room.z - 0.15,
+            ));
         }
     }
     out

@@ -7,7 +7,9 @@
 //! the configured image size or camera carrier.
 
 use super::config::PathKind;
-use super::geometry::{Part, Prepared, V3, nudge};
+use glam::Mat3;
+
+use super::geometry::{Part, Prepared, V3, mat3_from_rows, nudge};
 use super::site::Site;
 use super::trajectory::Trajectory;
 
@@ -22,8 +24,8 @@ const RANGE_M: (f32, f32) = (0.45, 5.5);
 /// Sampled camera poses of a site's robot lap.
 #[derive(Debug, Clone)]
 pub struct Views {
-    /// Camera centre and world_from_camera rotation (row-major) per sampled frame.
-    poses: Vec<(V3, [[f32; 3]; 3])>,
+    /// Camera centre and world_from_camera rotation per sampled frame.
+    poses: Vec<(V3, Mat3)>,
 }
 
 impl Views {
@@ -34,7 +36,7 @@ impl Views {
             .step_by(STEP as usize)
             .map(|i| {
                 let p = t.pose(i);
-                (p.translation_m().map(|v| v as f32), p.rotation_rows().map(|r| r.map(|v| v as f32)))
+                (V3::from(p.translation_m().map(|v| v as f32)), mat3_from_rows(p.rotation_rows()))
             })
             .collect();
         Self { poses }
@@ -46,18 +48,19 @@ impl Views {
         self.poses
             .iter()
             .filter(|(o, r)| {
-                let w = [target[0] - o[0], target[1] - o[1], target[2] - o[2]];
-                let z = r[0][2] * w[0] + r[1][2] * w[1] + r[2][2] * w[2];
+                let w = target - *o;
+                // Camera coordinates: each camera axis (a column of `r`) dotted with w.
+                let z = r.z_axis.dot(w);
                 if !(RANGE_M.0..RANGE_M.1).contains(&z) {
                     return false;
                 }
-                let x = (r[0][0] * w[0] + r[1][0] * w[1] + r[2][0] * w[2]) / z;
-                let y = (r[0][1] * w[0] + r[1][1] * w[1] + r[2][1] * w[2]) / z;
+                let x = r.x_axis.dot(w) / z;
+                let y = r.y_axis.dot(w) / z;
                 if x.abs() > HALF_FOV[0] || y.abs() > HALF_FOV[1] {
                     return false;
                 }
-                let d = [nudge(w[0]), nudge(w[1]), nudge(w[2])];
-                let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
+                let d = w.map(nudge);
+                let inv = d.recip();
                 let mut best = (f32::INFINITY, 0u16);
                 for (i, p) in parts.iter().enumerate() {
                     let t = Prepared::new(i as u32, p, *o).hit(d, inv);
@@ -73,8 +76,8 @@ impl Views {
     /// In how many sampled views any of a few points of the object (`object` id, its parts
     /// `own`) is visible past `parts`: its top centre and its box centre.
     pub fn object_views(&self, parts: &[Part], own: &[Part], object: u16) -> usize {
-        let mut lo = [f32::INFINITY; 3];
-        let mut hi = [f32::NEG_INFINITY; 3];
+        let mut lo = V3::INFINITY;
+        let mut hi = V3::NEG_INFINITY;
         for p in own {
             let (a, b) = p.aabb();
             for k in 0..3 {
@@ -82,9 +85,9 @@ impl Views {
                 hi[k] = hi[k].max(b[k]);
             }
         }
-        let c = [(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, (lo[2] + hi[2]) * 0.5];
+        let c = (lo + hi) * 0.5;
         // Just inside the top, so the ray ends on the object rather than short of it.
-        let top = [c[0], c[1], hi[2] - 0.002];
+        let top = V3::new(c.x, c.y, hi.z - 0.002);
         let all: Vec<Part> = parts.iter().chain(own).copied().collect();
         self.count(&all, object, top).max(self.count(&all, object, c))
     }

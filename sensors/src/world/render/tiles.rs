@@ -3,7 +3,7 @@
 //! each tile's list sorted by nearest depth (see the [parent module](super)).
 
 use super::{Bins, Cam, NEAR_M, Renderer, TILE, View};
-use crate::world::geometry::Part;
+use crate::world::geometry::{Part, V3};
 
 impl Renderer {
     /// Screen rectangle `[u0, v0, u1, v1]` (pixels, inclusive) and nearest camera depth of a
@@ -13,27 +13,23 @@ impl Renderer {
         let r = &cam.r;
         let mut zmin = f32::INFINITY;
         let mut behind = 0;
-        let mut camera = [[0.0f32; 3]; 8];
-        for (k, c) in part.corners().iter().enumerate() {
-            let w = [c[0] - cam.o[0], c[1] - cam.o[1], c[2] - cam.o[2]];
-            let p = [
-                r[0][0] * w[0] + r[1][0] * w[1] + r[2][0] * w[2],
-                r[0][1] * w[0] + r[1][1] * w[1] + r[2][1] * w[2],
-                r[0][2] * w[0] + r[1][2] * w[1] + r[2][2] * w[2],
-            ];
-            zmin = zmin.min(p[2]);
-            behind += usize::from(p[2] <= NEAR_M);
+        let mut camera = [V3::ZERO; 8];
+        for (k, &c) in part.corners().iter().enumerate() {
+            // camera_from_world = Rᵀ: each coordinate is an axis (a column of R) dotted with w.
+            let p = r.mul_transpose_vec3(c - cam.o);
+            zmin = zmin.min(p.z);
+            behind += usize::from(p.z <= NEAR_M);
             camera[k] = p;
         }
         if behind == 8 {
             return None;
         }
         let mut box2 = [f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
-        let mut include = |p: [f32; 3]| {
-            let (u, v) = (fx * p[0] / p[2] + cx, fy * p[1] / p[2] + cy);
+        let mut include = |p: V3| {
+            let (u, v) = (fx * p.x / p.z + cx, fy * p.y / p.z + cy);
             box2 = [box2[0].min(u), box2[1].min(v), box2[2].max(u), box2[3].max(v)];
         };
-        for p in camera.iter().filter(|p| p[2] > NEAR_M) {
+        for p in camera.iter().filter(|p| p.z > NEAR_M) {
             include(*p);
         }
         if behind > 0 {
@@ -46,9 +42,9 @@ impl Renderer {
                         continue;
                     }
                     let (pa, pb) = (camera[a], camera[b]);
-                    if (pa[2] > NEAR_M) != (pb[2] > NEAR_M) {
-                        let t = (NEAR_M - pa[2]) / (pb[2] - pa[2]);
-                        include([pa[0] + t * (pb[0] - pa[0]), pa[1] + t * (pb[1] - pa[1]), NEAR_M]);
+                    if (pa.z > NEAR_M) != (pb.z > NEAR_M) {
+                        let t = (NEAR_M - pa.z) / (pb.z - pa.z);
+                        include(V3::new(pa.x + t * (pb.x - pa.x), pa.y + t * (pb.y - pa.y), NEAR_M));
                     }
                 }
             }
