@@ -49,7 +49,7 @@ fn each_kind_of_lie_is_rejected_and_counted() {
         frames.push((h, p, reason));
     };
     next(&|_, _| {}, None);
-    next(&|h, _| h.layout_version = 2, Some("layout_version"));
+    next(&|h, _| h.layout_version = ipc_types::LAYOUT_VERSION + 1, Some("layout_version"));
     next(&|h, _| h.color_format = 9, Some("color_format"));
     next(&|h, _| h.depth_format = 9, Some("depth_format"));
     next(&|h, _| h.height_px = 0, Some("dimensions"));
