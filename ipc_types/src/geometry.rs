@@ -7,8 +7,13 @@
 //! the only crossings between that wire form and the maths. Conventions: the camera frame is
 //! the optical frame (x right, y down, z forward); pixel centres are at integer coordinates.
 
+mod rigid;
+
 pub use nalgebra::{
     Isometry3, Matrix3, Point3, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
+pub use rigid::{
+    Rigid, absolute_orientation, angle_between, exp_so3, rigid, rigid_is_finite, rotation_angle,
 };
 
 /// A rigid `world_from_camera` transform: maps points of the camera's optical frame into the
@@ -103,12 +108,7 @@ impl WorldFromCamera {
     pub fn rotation_rows(&self) -> [[f64; 3]; 3] {
         let [x, y, z, w] = self.quat_xyzw();
         let n = (x * x + y * y + z * z + w * w).sqrt();
-        let (x, y, z, w) = if n > 0.0 { (x / n, y / n, z / n, w / n) } else { (0.0, 0.0, 0.0, 1.0) };
-        [
-            [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
-            [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
-            [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
-        ]
+        quaternion_rows(if n > 0.0 { [x / n, y / n, z / n, w / n] } else { [0.0, 0.0, 0.0, 1.0] })
     }
 
     /// `self ∘ other`: with `self = a_from_b` and `other = b_from_c`, the transform `a_from_c`
@@ -175,6 +175,15 @@ impl WorldFromCamera {
     pub fn is_unit(&self) -> bool {
         self.is_finite() && (self.0.rotation.quaternion().norm() - 1.0).abs() < 1e-3
     }
+}
+
+/// The rows of the rotation matrix of the quaternion `x, y, z, w`, taken as it is.
+fn quaternion_rows([x, y, z, w]: [f64; 4]) -> [[f64; 3]; 3] {
+    [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+    ]
 }
 
 /// Geodesic angle between two orientations, radians in `[0, pi]`: `2 acos |⟨a, b⟩|`, the dot

@@ -3,13 +3,12 @@
 //! brings its poses back onto the true ones; the vocabulary survives a save/load round trip.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use agent::registration::math::{self, Rigid};
 use agent::registration::{
     AlignmentStatus, FrameImage, RegistrationConfig, RegistrationIndex, RunAligner, RunAlignerConfig,
     Vocabulary,
 };
 use ipc_types::geometry::Intrinsics;
-use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{Vector3, WorldFromCamera, exp_so3, rigid};
 use sensors::world::{DEPTH_M_PER_UNIT, Environment, RunSpec, World, WorldConfig};
 
 fn render(w: &World, i: u64) -> (Vec<u8>, Vec<u8>) {
@@ -59,7 +58,8 @@ fn offset_run_is_relocalised_and_aligned_back() {
     std::fs::remove_dir_all(&dir).unwrap();
 
     // The change run's odometry: rotated 100° about z and shifted by metres.
-    let offset = Rigid { r: math::exp_so3([0.05, -0.03, 100f64.to_radians()]), t: [3.0, -7.5, 0.4] };
+    let offset =
+        rigid(exp_so3(&Vector3::new(0.05, -0.03, 100f64.to_radians())), Vector3::new(3.0, -7.5, 0.4));
     // On the baseline's route: this test is about an offset *frame*; relocalising from other
     // routes is measured by the evaluation matrix (issue 17), not asserted here.
     let qcfg =
@@ -71,7 +71,7 @@ fn offset_run_is_relocalised_and_aligned_back() {
     for &i in &frames {
         let img = render(&q, i);
         let truth = q.true_pose(i);
-        let header = offset.compose(&Rigid::from_pose(&truth)).to_pose();
+        let header = truth.transformed_by(&offset);
         let r = index.relocalise(&frame(&qcfg, k, &img));
         assert_eq!(r, index2.relocalise(&frame(&qcfg, k, &img)), "frame {i}: same vocabulary, same answer");
         if let Ok(e) = r {
@@ -87,7 +87,7 @@ fn offset_run_is_relocalised_and_aligned_back() {
     };
     for &i in &frames {
         let truth = q.true_pose(i);
-        let header = offset.compose(&Rigid::from_pose(&truth)).to_pose();
+        let header = truth.transformed_by(&offset);
         let (d, a) = error(&al.apply(&header), &truth);
         assert!(d <= 0.03 && a <= 1.0, "frame {i}: aligned pose {d} m, {a} deg off");
     }

@@ -14,7 +14,7 @@ impl State {
         let frame = match &self.registration {
             None => RunFrame::default(),
             Some(r) => match r.transform() {
-                Some(t) => RunFrame { baseline_from_run: Some(t.to_pose()) },
+                Some(t) => RunFrame { baseline_from_run: Some(WorldFromCamera::from_rigid(&t)) },
                 None => {
                     debug!(run = %run.name, "unaligned run: nothing to compare with the baseline yet");
                     return 0;

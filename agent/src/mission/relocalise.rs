@@ -123,7 +123,7 @@ impl State {
         let Some(r) = &mut self.registration else { return };
         r.poll();
         // The analyst's view: `world → odom` whenever the alignment is found or refined.
-        let now_t = r.transform().map(|t| t.to_pose());
+        let now_t = r.transform().map(|t| WorldFromCamera::from_rigid(&t));
         if now_t.is_some() && now_t != self.alignment_recorded {
             self.alignment_recorded = now_t;
             if let Some(t) = now_t {

@@ -13,9 +13,11 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
-use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{
+    Rigid, Vector3, WorldFromCamera, absolute_orientation, angle_between, rigid_is_finite,
+};
 
-use super::math::{self, Rigid, V3};
+use super::pnp::apply;
 
 /// Settings of the aligner.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -72,7 +74,7 @@ pub struct Alignment {
 impl Alignment {
     /// `baseline_from_run · run_pose`: a run pose in the baseline's frame.
     pub fn apply(&self, run_pose: &WorldFromCamera) -> WorldFromCamera {
-        Rigid::from_pose(&self.baseline_from_run).compose(&Rigid::from_pose(run_pose)).to_pose()
+        run_pose.transformed_by(&self.baseline_from_run.to_rigid())
     }
 }
 
@@ -107,9 +109,9 @@ pub struct RunAligner {
 }
 
 fn residual(t: &Rigid, run: &Rigid, base: &Rigid) -> (f64, f64) {
-    let p = t.compose(run);
-    let d = math::norm(math::sub(p.t, base.t));
-    let a = math::rotation_angle(&math::mul_mm(&math::transpose(&p.r), &base.r)).to_degrees();
+    let p = t * run;
+    let d = (p.translation.vector - base.translation.vector).norm();
+    let a = angle_between(&p, base).to_degrees();
     (d, a)
 }
 
@@ -140,9 +142,9 @@ impl RunAligner {
     /// Adds one keyframe: its pose in the run's frame and its relocalised pose in the
     /// baseline's. Non-finite poses are ignored (returns false).
     pub fn add(&mut self, run_pose: &WorldFromCamera, baseline_pose: &WorldFromCamera) -> bool {
-        let r = Rigid::from_pose(run_pose);
-        let b = Rigid::from_pose(baseline_pose);
-        if !r.is_finite() || !b.is_finite() {
+        let r = run_pose.to_rigid();
+        let b = baseline_pose.to_rigid();
+        if !rigid_is_finite(&r) || !rigid_is_finite(&b) {
             return false;
         }
         if self.pairs.len() >= self.cfg.max_pairs.max(1) {
@@ -167,7 +169,7 @@ impl RunAligner {
         let step = n.div_ceil(200).max(1);
         let mut best: Option<(usize, Rigid)> = None;
         for (r, b) in self.pairs.iter().step_by(step) {
-            let h = b.compose(&r.inverse());
+            let h = b * r.inverse();
             let c = self.pairs.iter().filter(|p| agrees(&h, p)).count();
             if best.as_ref().is_none_or(|(bc, _)| c > *bc) {
                 best = Some((c, h));
@@ -194,7 +196,7 @@ impl RunAligner {
         }
         let k = inl.len() as f64;
         Some(Alignment {
-            baseline_from_run: t.to_pose(),
+            baseline_from_run: WorldFromCamera::from_rigid(&t),
             inliers: inl.len(),
             pairs: n,
             rms_m: (sd / k).sqrt(),
@@ -206,25 +208,25 @@ impl RunAligner {
     /// `axis_arm_m` along its three axes.
     fn fit(&self, inl: &[&(Rigid, Rigid)]) -> Option<Rigid> {
         let arm = self.cfg.axis_arm_m;
-        let mut src: Vec<V3> = Vec::with_capacity(inl.len() * 4);
-        let mut dst: Vec<V3> = Vec::with_capacity(inl.len() * 4);
+        let mut src: Vec<Vector3<f64>> = Vec::with_capacity(inl.len() * 4);
+        let mut dst: Vec<Vector3<f64>> = Vec::with_capacity(inl.len() * 4);
         for (r, b) in inl {
-            src.push(r.t);
-            dst.push(b.t);
+            src.push(r.translation.vector);
+            dst.push(b.translation.vector);
             for axis in 0..3 {
-                let mut e = [0.0; 3];
+                let mut e = Vector3::zeros();
                 e[axis] = arm;
-                src.push(r.apply(e));
-                dst.push(b.apply(e));
+                src.push(apply(r, &e));
+                dst.push(apply(b, &e));
             }
         }
-        math::absolute_orientation(&src, &dst, None)
+        absolute_orientation(&src, &dst, None)
     }
 
     /// Median residual (metres, degrees) of the newest `stale_window` pairs under
     /// `alignment`: what the stale check compares with its limits.
     pub fn recent_residual(&self, alignment: &Alignment) -> (f64, f64) {
-        let t = Rigid::from_pose(&alignment.baseline_from_run);
+        let t = alignment.baseline_from_run.to_rigid();
         let w = self.cfg.stale_window.max(1).min(self.pairs.len());
         let (mut ds, mut as_): (Vec<f64>, Vec<f64>) =
             self.pairs.iter().rev().take(w).map(|(r, b)| residual(&t, r, b)).unzip();
@@ -251,8 +253,8 @@ mod tests {
     use ipc_types::rng;
     use proptest::prelude::*;
 
-    fn rigid(w: V3, t: V3) -> Rigid {
-        Rigid { r: math::exp_so3(w), t }
+    fn rigid(w: [f64; 3], t: [f64; 3]) -> Rigid {
+        ipc_types::geometry::rigid(ipc_types::geometry::exp_so3(&Vector3::from(w)), Vector3::from(t))
     }
 
     fn path(i: usize) -> Rigid {
@@ -273,22 +275,22 @@ mod tests {
             let mut r = || (rng::step(&mut s) as f64 / u64::MAX as f64) * 2.0 - 1.0;
             for i in 0..60 {
                 let base = path(i);
-                let mut run = truth.inverse().compose(&base);
+                let mut run = truth.inverse() * base;
                 if i % 4 == 0 {
                     // A wrong relocalisation: metres off.
-                    run.t = math::add(run.t, [2.0 * r(), 2.0 * r(), r()]);
+                    run.translation.vector += Vector3::new(2.0 * r(), 2.0 * r(), r());
                 } else {
-                    run.t = math::add(run.t, [0.005 * r(), 0.005 * r(), 0.005 * r()]);
+                    run.translation.vector += Vector3::new(0.005 * r(), 0.005 * r(), 0.005 * r());
                 }
-                prop_assert!(al.add(&run.to_pose(), &base.to_pose()));
+                prop_assert!(al.add(&WorldFromCamera::from_rigid(&run), &WorldFromCamera::from_rigid(&base)));
             }
             let a = al.estimate().unwrap();
-            let est = Rigid::from_pose(&a.baseline_from_run);
+            let est = a.baseline_from_run.to_rigid();
             // Errors where the cameras are (not at the run frame's origin, metres away).
             for i in 0..60 {
                 let base = path(i);
-                let got = est.compose(&truth.inverse().compose(&base));
-                let (d, deg) = residual(&Rigid::IDENTITY, &got, &base);
+                let got = est * truth.inverse() * base;
+                let (d, deg) = residual(&Rigid::identity(), &got, &base);
                 prop_assert!(d < 0.01, "{d} m");
                 prop_assert!(deg < 0.3, "{deg} deg");
             }
@@ -307,9 +309,9 @@ mod tests {
             let base = path(i);
             // Drift: after keyframe 100 the run frame slides 2 mm per keyframe.
             let drift = if i > 100 { (i - 100) as f64 * 0.002 } else { 0.0 };
-            let mut run = truth.inverse().compose(&base);
-            run.t = math::add(run.t, [drift, 0.0, 0.0]);
-            al.add(&run.to_pose(), &base.to_pose());
+            let mut run = truth.inverse() * base;
+            run.translation.vector.x += drift;
+            al.add(&WorldFromCamera::from_rigid(&run), &WorldFromCamera::from_rigid(&base));
         }
         assert_eq!(al.len(), 100);
         assert_eq!(al.dropped, 50);

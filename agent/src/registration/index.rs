@@ -15,7 +15,12 @@ use ipc_types::geometry::WorldFromCamera;
 
 use super::RegistrationConfig;
 use super::features::{self, Descriptor, FeatureError, Features, Keypoint, Match};
-use super::math::{self, Rigid, V3};
+use ipc_types::geometry::Vector3;
+
+use super::pnp;
+
+/// A 3-vector, metres.
+type V3 = Vector3<f64>;
 use super::vocab::{self, BowVector, Vocabulary, VocabularyError};
 
 mod outcome;
@@ -180,7 +185,11 @@ fn point_from_depth(
     // (the edge test above) the window's mean is its centre's depth.
     let z = sum / 9.0 * img.depth_m_per_unit;
     let k = &img.intrinsics;
-    Some([(f64::from(kp.x) - k.cx_px) / k.fx_px * z, (f64::from(kp.y) - k.cy_px) / k.fy_px * z, z])
+    Some(Vector3::new(
+        (f64::from(kp.x) - k.cx_px) / k.fx_px * z,
+        (f64::from(kp.y) - k.cy_px) / k.fy_px * z,
+        z,
+    ))
 }
 
 fn image_features(img: &FrameImage<'_>, cfg: &RegistrationConfig) -> Result<Features, FeatureError> {
@@ -297,15 +306,15 @@ impl RegistrationIndex {
             return Err(IndexError::BadPose(index));
         }
         let f = image_features(img, cfg).map_err(|source| IndexError::Image { index, source })?;
-        let wfc = Rigid::from_pose(pose);
+        let wfc = pose.to_rigid();
         let mut kept = Features::default();
         let mut points = Vec::new();
         for (kp, d) in f.keypoints.iter().zip(&f.descriptors) {
             if let Some(p) = point_from_depth(img, depth, kp, cfg) {
-                let w = wfc.apply(p);
+                let w = pnp::apply(&wfc, &p);
                 kept.keypoints.push(*kp);
                 kept.descriptors.push(*d);
-                points.push(w.map(|v| v as f32));
+                points.push([w.x as f32, w.y as f32, w.z as f32]);
             }
         }
         Ok(PreparedKeyframe { features: kept, points, pose: *pose })
@@ -338,10 +347,10 @@ impl RegistrationIndex {
                     list.push((i as u32, *x));
                 }
             }
-            let wfc = Rigid::from_pose(&p.pose);
+            let wfc = p.pose.to_rigid();
             kfs.push(IndexedKeyframe {
-                centre: wfc.t,
-                axis: math::mul_mv(&wfc.r, [0.0, 0.0, 1.0]),
+                centre: wfc.translation.vector,
+                axis: wfc.rotation * Vector3::z(),
                 keypoints: p.features.keypoints,
                 descriptors: p.features.descriptors,
                 points: p.points,
@@ -350,8 +359,8 @@ impl RegistrationIndex {
                 direct_offsets,
             });
         }
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
+        let mut lo = Vector3::repeat(f64::INFINITY);
+        let mut hi = Vector3::repeat(f64::NEG_INFINITY);
         for kf in &kfs {
             for a in 0..3 {
                 lo[a] = lo[a].min(kf.centre[a]);

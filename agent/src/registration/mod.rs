@@ -10,7 +10,8 @@
 //! RANSAC with an iteration count from a confidence level, Levenberg-Marquardt on all
 //! inliers) → sanity checks that turn every doubtful pose into a [`Failure`] with its
 //! reason → [`align`] (RANSAC over per-frame estimates, least squares, staleness check).
-//! [`math`] holds the small linear algebra. [`online`] runs all this for the mission: the
+//! The linear algebra is nalgebra's, through `ipc_types::geometry` (rigid transforms on rotation
+//! matrices, the exponential map, the absolute orientation). [`online`] runs all this for the mission: the
 //! vocabulary trained when a baseline ends, and an unregistered run relocalised on a worker
 //! thread while its keyframes wait for the alignment.
 
@@ -20,7 +21,6 @@
 pub mod align;
 pub mod features;
 pub mod index;
-pub mod math;
 pub mod online;
 pub mod pnp;
 pub mod vocab;

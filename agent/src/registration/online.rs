@@ -32,11 +32,10 @@ use tracing::{debug, info, warn};
 
 use super::align::{AlignmentStatus, RunAligner};
 use super::index::FrameImage;
-use super::math::Rigid;
 use super::{Estimate, Failure, RegistrationConfig};
 use crate::fusion::Joined;
 use crate::keyframe::SharedKeyframe;
-use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{Rigid, WorldFromCamera};
 
 mod baseline;
 
@@ -231,7 +230,7 @@ impl OnlineRegistration {
     pub fn apply(&mut self, run_pose: &WorldFromCamera) -> Option<WorldFromCamera> {
         let t = self.transform?;
         self.transformed += 1;
-        Some(t.compose(&Rigid::from_pose(run_pose)).to_pose())
+        Some(run_pose.transformed_by(&t))
     }
 
     /// Holds a joined keyframe until the alignment is found (bounded; oldest dropped).
@@ -258,8 +257,7 @@ impl OnlineRegistration {
             .held
             .drain(..)
             .map(|mut h| {
-                h.joined.world_from_camera =
-                    t.compose(&Rigid::from_pose(&h.joined.world_from_camera)).to_pose();
+                h.joined.world_from_camera = h.joined.world_from_camera.transformed_by(&t);
                 (h.joined, h.header, h.masks)
             })
             .collect();
@@ -329,13 +327,13 @@ impl OnlineRegistration {
         match self.aligner.status() {
             AlignmentStatus::Unaligned { .. } => {}
             AlignmentStatus::Aligned(a) => {
-                self.transform = Some(Rigid::from_pose(&a.baseline_from_run));
+                self.transform = Some(a.baseline_from_run.to_rigid());
                 self.recent = Some(self.aligner.recent_residual(&a));
                 self.alignment = Some(a);
                 self.phase = Phase::Aligned;
             }
             AlignmentStatus::Stale { alignment, recent_m, recent_deg } => {
-                self.transform = Some(Rigid::from_pose(&alignment.baseline_from_run));
+                self.transform = Some(alignment.baseline_from_run.to_rigid());
                 self.alignment = Some(alignment);
                 self.recent = Some((recent_m, recent_deg));
                 self.phase = Phase::Stale;

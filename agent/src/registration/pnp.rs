@@ -8,9 +8,11 @@
 
 use ipc_types::rng;
 
-use ipc_types::geometry::Intrinsics;
+use ipc_types::geometry::{Intrinsics, Matrix3, Rigid, Vector3, exp_so3, rigid, rigid_is_finite};
+use nalgebra::{Complex, Point3, SMatrix, SVector};
 
-use super::math::{self, M3, Rigid, V3};
+/// A 3-vector (metres, or a unit bearing).
+type V3 = Vector3<f64>;
 
 /// One 2D-3D correspondence.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -55,62 +57,41 @@ pub struct PnpResult {
     pub rotation_sigma_rad: f64,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct C64 {
-    re: f64,
-    im: f64,
-}
-
-impl C64 {
-    fn mul(self, o: C64) -> C64 {
-        C64 { re: self.re * o.re - self.im * o.im, im: self.re * o.im + self.im * o.re }
-    }
-    fn sub(self, o: C64) -> C64 {
-        C64 { re: self.re - o.re, im: self.im - o.im }
-    }
-    fn div(self, o: C64) -> C64 {
-        let d = o.re * o.re + o.im * o.im;
-        C64 { re: (self.re * o.re + self.im * o.im) / d, im: (self.im * o.re - self.re * o.im) / d }
-    }
-    fn abs(self) -> f64 {
-        self.re.hypot(self.im)
-    }
-}
-
-/// Real roots of `c[0] + c[1] x + … + c[4] x⁴` (Durand-Kerner, then Newton polishing).
+/// Real roots of `c[0] + c[1] x + … + c[4] x⁴` (Durand-Kerner on num-complex's `Complex`, then
+/// Newton polishing).
 fn quartic_real_roots(c: [f64; 5]) -> Vec<f64> {
     if c[4].abs() < 1e-14 * c.iter().fold(0.0f64, |m, v| m.max(v.abs())) {
         return Vec::new();
     }
     let a = [c[0] / c[4], c[1] / c[4], c[2] / c[4], c[3] / c[4]];
-    let eval = |z: C64| {
-        let mut r = C64 { re: 1.0, im: 0.0 };
+    let eval = |z: Complex<f64>| {
+        let mut r = Complex::new(1.0, 0.0);
         for k in (0..4).rev() {
-            r = r.mul(z);
+            r *= z;
             r.re += a[k];
         }
         r
     };
-    let seed = C64 { re: 0.4, im: 0.9 };
+    let seed = Complex::new(0.4, 0.9);
     let mut z = [seed; 4];
     for k in 1..4 {
-        z[k] = z[k - 1].mul(seed);
+        z[k] = z[k - 1] * seed;
     }
     for _ in 0..200 {
         let mut change = 0.0f64;
         for i in 0..4 {
-            let mut den = C64 { re: 1.0, im: 0.0 };
+            let mut den = Complex::new(1.0, 0.0);
             for j in 0..4 {
                 if j != i {
-                    den = den.mul(z[i].sub(z[j]));
+                    den *= z[i] - z[j];
                 }
             }
-            if den.abs() < 1e-300 {
+            if den.norm() < 1e-300 {
                 continue;
             }
-            let step = eval(z[i]).div(den);
-            z[i] = z[i].sub(step);
-            change = change.max(step.abs());
+            let step = eval(z[i]) / den;
+            z[i] -= step;
+            change = change.max(step.norm());
         }
         if change < 1e-14 {
             break;
@@ -151,39 +132,38 @@ fn poly_mul(a: &[f64], b: &[f64]) -> Vec<f64> {
 /// The rigid transform mapping three world points onto three camera points exactly (frames
 /// built from the triangles).
 fn triangle_alignment(world: &[V3; 3], cam: &[V3; 3]) -> Option<Rigid> {
-    let frame = |p: &[V3; 3]| -> Option<M3> {
-        let e1 = math::sub(p[1], p[0]);
-        let n1 = math::norm(e1);
-        let e3 = math::cross(e1, math::sub(p[2], p[0]));
-        let n3 = math::norm(e3);
+    let frame = |p: &[V3; 3]| -> Option<Matrix3<f64>> {
+        let e1 = p[1] - p[0];
+        let n1 = e1.norm();
+        let e3 = e1.cross(&(p[2] - p[0]));
+        let n3 = e3.norm();
         if n1 < 1e-9 || n3 < 1e-12 {
             return None;
         }
-        let e1 = math::scale(e1, 1.0 / n1);
-        let e3 = math::scale(e3, 1.0 / n3);
-        let e2 = math::cross(e3, e1);
-        // Columns e1, e2, e3.
-        Some([[e1[0], e2[0], e3[0]], [e1[1], e2[1], e3[1]], [e1[2], e2[2], e3[2]]])
+        let e1 = e1 * (1.0 / n1);
+        let e3 = e3 * (1.0 / n3);
+        let e2 = e3.cross(&e1);
+        Some(Matrix3::from_columns(&[e1, e2, e3]))
     };
     let fw = frame(world)?;
     let fc = frame(cam)?;
-    let r = math::mul_mm(&fc, &math::transpose(&fw));
-    let t = math::sub(cam[0], math::mul_mv(&r, world[0]));
-    Some(Rigid { r, t })
+    let r = fc * fw.transpose();
+    let t = cam[0] - r * world[0];
+    Some(rigid(r, t))
 }
 
 /// Every `camera_from_world` consistent with three unit bearings `f` and world points `p`
 /// (up to four).
 pub fn p3p(f: &[V3; 3], p: &[V3; 3]) -> Vec<Rigid> {
-    let a2 = math::dot(math::sub(p[1], p[2]), math::sub(p[1], p[2]));
-    let b2 = math::dot(math::sub(p[0], p[2]), math::sub(p[0], p[2]));
-    let c2 = math::dot(math::sub(p[0], p[1]), math::sub(p[0], p[1]));
+    let a2 = (p[1] - p[2]).dot(&(p[1] - p[2]));
+    let b2 = (p[0] - p[2]).dot(&(p[0] - p[2]));
+    let c2 = (p[0] - p[1]).dot(&(p[0] - p[1]));
     if a2 < 1e-12 || b2 < 1e-12 || c2 < 1e-12 {
         return Vec::new();
     }
-    let ca = math::dot(f[1], f[2]);
-    let cb = math::dot(f[0], f[2]);
-    let cg = math::dot(f[0], f[1]);
+    let ca = f[1].dot(&f[2]);
+    let cb = f[0].dot(&f[2]);
+    let cg = f[0].dot(&f[1]);
     // Depths s1, s2 = u s1, s3 = v s1. The two law-of-cosines equations with s1 eliminated
     // are quadratic in u; their difference is linear in u: u = N(v) / D(v).
     let n = [c2 - a2 - b2, 2.0 * (a2 - c2) * cb, b2 - a2 + c2];
@@ -219,9 +199,9 @@ pub fn p3p(f: &[V3; 3], p: &[V3; 3]) -> Vec<Rigid> {
             continue;
         }
         let s1 = (b2 / k).sqrt();
-        let cam = [math::scale(f[0], s1), math::scale(f[1], u * s1), math::scale(f[2], v * s1)];
+        let cam = [f[0] * s1, f[1] * (u * s1), f[2] * (v * s1)];
         if let Some(t) = triangle_alignment(p, &cam)
-            && t.is_finite()
+            && rigid_is_finite(&t)
         {
             out.push(t);
         }
@@ -232,7 +212,7 @@ pub fn p3p(f: &[V3; 3], p: &[V3; 3]) -> Vec<Rigid> {
 /// Squared reprojection error of `c` under `cfw` in units of its `sigma_px` (pixels² at
 /// `sigma_px` = 1); infinite behind the camera.
 pub fn reprojection_error2(k: &Intrinsics, cfw: &Rigid, c: &Correspondence) -> f64 {
-    let x = cfw.apply(c.world);
+    let x = apply(cfw, &c.world);
     if x[2] <= 1e-6 {
         return f64::INFINITY;
     }
@@ -245,8 +225,21 @@ pub fn reprojection_error2(k: &Intrinsics, cfw: &Rigid, c: &Correspondence) -> f
 
 /// Unit bearing of a pixel.
 pub fn bearing(k: &Intrinsics, px: [f64; 2]) -> V3 {
-    let b = [(px[0] - k.cx_px) / k.fx_px, (px[1] - k.cy_px) / k.fy_px, 1.0];
-    math::scale(b, 1.0 / math::norm(b))
+    let b = Vector3::new((px[0] - k.cx_px) / k.fx_px, (px[1] - k.cy_px) / k.fy_px, 1.0);
+    b * (1.0 / b.norm())
+}
+
+/// `x · p`: a world point in the camera (or any rigid map of a point).
+pub fn apply(x: &Rigid, p: &V3) -> V3 {
+    (x * Point3::from(*p)).coords
+}
+
+/// Solves the symmetric positive-definite system `a x = b` (nalgebra's Cholesky, which reads the
+/// lower triangle); `None` when `a` is not positive definite or the solution is not finite.
+pub fn solve_spd<const N: usize>(a: &[[f64; N]; N], b: &[f64; N]) -> Option<[f64; N]> {
+    let m = SMatrix::<f64, N, N>::from_fn(|i, j| a[i][j]);
+    let x = m.cholesky()?.solve(&SVector::<f64, N>::from_column_slice(b));
+    x.iter().all(|v| v.is_finite()).then(|| std::array::from_fn(|i| x[i]))
 }
 
 /// Iterations needed to draw an all-inlier sample of `m` with probability `confidence` when
@@ -273,8 +266,8 @@ pub type DepthPoint = Option<(V3, f64)>;
 fn depth_error2(cfw: &Rigid, c: &Correspondence, d: &DepthPoint) -> f64 {
     match d {
         Some((p, sigma)) => {
-            let r = math::sub(cfw.apply(c.world), *p);
-            math::dot(r, r) / (sigma * sigma)
+            let r = apply(cfw, &c.world) - p;
+            r.dot(&r) / (sigma * sigma)
         }
         None => 0.0,
     }
@@ -310,7 +303,7 @@ pub fn refine_rgbd(
         let mut g = [0.0; 6];
         for &i in idx {
             let c = &cs[i];
-            let x = cur.apply(c.world);
+            let x = apply(&cur, &c.world);
             if x[2] <= 1e-6 {
                 continue;
             }
@@ -324,13 +317,13 @@ pub fn refine_rgbd(
             let dv = [0.0, k.fy_px * iz * s, -k.fy_px * x[1] * iz * iz * s];
             // x_cam' = exp(δθ) x_cam + δt: dx/dδθ = −[x]×, dx/dδt = I.
             let jac = |d: [f64; 3]| -> [f64; 6] {
-                let rot = math::cross(x, d);
+                let rot = x.cross(&Vector3::from(d));
                 [rot[0], rot[1], rot[2], d[0], d[1], d[2]]
             };
             let mut rows = vec![(jac(du), r[0]), (jac(dv), r[1])];
             if let Some((p, sigma)) = dp(i) {
                 let w = 1.0 / sigma;
-                let res = math::scale(math::sub(x, p), w);
+                let res = (x - p) * w;
                 for axis in 0..3 {
                     let mut e = [0.0; 3];
                     e[axis] = w;
@@ -352,15 +345,15 @@ pub fn refine_rgbd(
             for (a, row) in hd.iter_mut().enumerate() {
                 row[a] += lambda * (h[a][a] + 1e-9);
             }
-            let Some(step) = math::solve_spd(&hd, &g.map(|v| -v)) else {
+            let Some(step) = solve_spd(&hd, &g.map(|v| -v)) else {
                 lambda *= 10.0;
                 continue;
             };
-            let dr = math::exp_so3([step[0], step[1], step[2]]);
-            let cand = Rigid {
-                r: math::mul_mm(&dr, &cur.r),
-                t: math::add(math::mul_mv(&dr, cur.t), [step[3], step[4], step[5]]),
-            };
+            let dr = exp_so3(&Vector3::new(step[0], step[1], step[2]));
+            let cand = rigid(
+                dr * cur.rotation.matrix(),
+                dr * cur.translation.vector + Vector3::new(step[3], step[4], step[5]),
+            );
             let c = cost(&cand);
             if c < cur_cost {
                 let small = step.iter().map(|v| v * v).sum::<f64>() < 1e-16;
@@ -383,7 +376,7 @@ pub fn refine_rgbd(
 fn hessian(k: &Intrinsics, pose: &Rigid, cs: &[Correspondence], idx: &[usize]) -> [[f64; 6]; 6] {
     let mut h = [[0.0; 6]; 6];
     for &i in idx {
-        let x = pose.apply(cs[i].world);
+        let x = apply(pose, &cs[i].world);
         if x[2] <= 1e-6 {
             continue;
         }
@@ -392,7 +385,7 @@ fn hessian(k: &Intrinsics, pose: &Rigid, cs: &[Correspondence], idx: &[usize]) -
         let du = [k.fx_px * iz * s, 0.0, -k.fx_px * x[0] * iz * iz * s];
         let dv = [0.0, k.fy_px * iz * s, -k.fy_px * x[1] * iz * iz * s];
         for d in [du, dv] {
-            let rot = math::cross(x, d);
+            let rot = x.cross(&Vector3::from(d));
             let row = [rot[0], rot[1], rot[2], d[0], d[1], d[2]];
             for a in 0..6 {
                 for b in 0..6 {
@@ -421,7 +414,7 @@ pub fn uncertainty(
     for a in 0..6 {
         let mut e = [0.0; 6];
         e[a] = 1.0;
-        let Some(col) = math::solve_spd(&h, &e) else { return (f64::INFINITY, f64::INFINITY) };
+        let Some(col) = solve_spd(&h, &e) else { return (f64::INFINITY, f64::INFINITY) };
         if a < 3 {
             tr_rot += col[a];
         } else {

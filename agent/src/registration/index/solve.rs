@@ -4,8 +4,11 @@
 
 use super::{Estimate, Failure, FailureReason, FrameImage, RegistrationIndex, depth_ok, point_from_depth};
 use crate::registration::features::{self, Features, Match};
-use crate::registration::math::{self, Rigid, V3};
+use crate::registration::pnp::apply;
 use crate::registration::pnp::{self, Correspondence, RansacParams};
+use ipc_types::geometry::{
+    Rigid, Vector3, WorldFromCamera, absolute_orientation, rigid_is_finite, rotation_angle,
+};
 
 impl RegistrationIndex {
     /// PnP, the guided pass and the sanity checks on the matches of `matched` keyframes.
@@ -16,8 +19,10 @@ impl RegistrationIndex {
         matched: &[(usize, Vec<Match>)],
     ) -> Result<Estimate, Failure> {
         let fail = |reason| Failure { reason, candidate: None };
-        let reject =
-            |reason: FailureReason, cfw: &Rigid| Failure { reason, candidate: Some(cfw.inverse().to_pose()) };
+        let reject = |reason: FailureReason, cfw: &Rigid| Failure {
+            reason,
+            candidate: Some(WorldFromCamera::from_rigid(&cfw.inverse())),
+        };
         // One correspondence per query feature: its closest match over the chosen keyframes.
         let mut best: Vec<Option<(u32, usize, u32)>> = vec![None; q.len()];
         for (k, ms) in matched {
@@ -37,7 +42,7 @@ impl RegistrationIndex {
                 let sigma_px = f64::from(self.cfg.orb.scale_factor).powi(i32::from(kp.octave));
                 cs.push(Correspondence {
                     pixel: [f64::from(kp.x), f64::from(kp.y)],
-                    world: p.map(f64::from),
+                    world: Vector3::from(p.map(f64::from)),
                     sigma_px,
                 });
                 q_of.push(qi);
@@ -69,9 +74,11 @@ impl RegistrationIndex {
         if self.cfg.guided.enabled && res.inliers.len() >= self.cfg.guided.min_seed_inliers {
             let seed_w = res.camera_from_world.inverse();
             let m = self.cfg.bounds_margin_m;
-            let inside = (0..3)
-                .all(|a| seed_w.t[a] >= self.bounds_min[a] - m && seed_w.t[a] <= self.bounds_max[a] + m);
-            if inside && res.camera_from_world.is_finite() {
+            let inside = (0..3).all(|a| {
+                seed_w.translation.vector[a] >= self.bounds_min[a] - m
+                    && seed_w.translation.vector[a] <= self.bounds_max[a] + m
+            });
+            if inside && rigid_is_finite(&res.camera_from_world) {
                 let prefer: Vec<usize> = matched.iter().map(|(k, _)| *k).collect();
                 let (gcs, gq) = self.guided_correspondences(q, query, &res.camera_from_world, &prefer);
                 if gcs.len() >= self.cfg.min_inliers {
@@ -124,7 +131,7 @@ impl RegistrationIndex {
         }
         // Sanity checks.
         let cfw = res.camera_from_world;
-        if !cfw.is_finite() || !res.rms_px.is_finite() {
+        if !rigid_is_finite(&cfw) || !res.rms_px.is_finite() {
             return Err(fail(FailureReason::NonFinite));
         }
         if res.inliers.len() < self.cfg.min_inliers {
@@ -151,8 +158,9 @@ impl RegistrationIndex {
         }
         let wfc = cfw.inverse();
         let m = self.cfg.bounds_margin_m;
-        if (0..3).any(|a| wfc.t[a] < self.bounds_min[a] - m || wfc.t[a] > self.bounds_max[a] + m) {
-            return Err(reject(FailureReason::OutsideBounds { position: wfc.t }, &cfw));
+        let centre = wfc.translation.vector;
+        if (0..3).any(|a| centre[a] < self.bounds_min[a] - m || centre[a] > self.bounds_max[a] + m) {
+            return Err(reject(FailureReason::OutsideBounds { position: centre.into() }, &cfw));
         }
         let mut depth_agreement = None;
         let mut disagreement_3d = None;
@@ -163,9 +171,9 @@ impl RegistrationIndex {
             let mut agree = 0usize;
             for &i in &res.inliers {
                 let Some((pc, _)) = dp[i] else { continue };
-                let pw = wfc.apply(pc);
+                let pw = apply(&wfc, &pc);
                 let tol = self.cfg.depth_tolerance_abs_m + self.cfg.depth_tolerance_rel * pc[2];
-                if math::norm(math::sub(pw, cs[i].world)) <= tol {
+                if (pw - cs[i].world).norm() <= tol {
                     agree += 1;
                 }
                 src.push(pc);
@@ -184,20 +192,19 @@ impl RegistrationIndex {
                 ));
             }
             // 3D-3D: the inliers' depth points alone against the reprojection-only PnP pose.
-            let fit =
-                math::absolute_orientation(&src, &dst, None).ok_or_else(|| fail(FailureReason::NonFinite))?;
+            let fit = absolute_orientation(&src, &dst, None).ok_or_else(|| fail(FailureReason::NonFinite))?;
             let pnp_w = pnp_only.inverse();
-            let d = fit.inverse().compose(&pnp_w);
-            let trans_m = math::norm(math::sub(fit.t, pnp_w.t));
-            let rot_deg = math::rotation_angle(&d.r).to_degrees();
+            let d = fit.inverse() * pnp_w;
+            let trans_m = (fit.translation.vector - pnp_w.translation.vector).norm();
+            let rot_deg = rotation_angle(d.rotation.matrix()).to_degrees();
             disagreement_3d = Some((trans_m, rot_deg));
-            fit_3d = Some(fit.to_pose());
+            fit_3d = Some(WorldFromCamera::from_rigid(&fit));
             if trans_m > self.cfg.max_3d_disagreement_m || rot_deg > self.cfg.max_3d_disagreement_deg {
                 return Err(reject(FailureReason::Disagrees3d { trans_m, rot_deg }, &cfw));
             }
         }
         Ok(Estimate {
-            world_from_camera: wfc.to_pose(),
+            world_from_camera: WorldFromCamera::from_rigid(&wfc),
             inliers: res.inliers.len(),
             correspondences: cs.len(),
             rms_px: res.rms_px,
@@ -227,15 +234,15 @@ impl RegistrationIndex {
     ) -> (Vec<Correspondence>, Vec<usize>) {
         let g = &self.cfg.guided;
         let wfc = cfw.inverse();
-        let axis = math::mul_mv(&wfc.r, [0.0, 0.0, 1.0]);
+        let axis = wfc.rotation * Vector3::z();
         let cos_max = g.max_angle_deg.to_radians().cos();
         let mut near: Vec<(f64, usize)> = self
             .keyframes
             .iter()
             .enumerate()
             .filter_map(|(i, kf)| {
-                let d = math::norm(math::sub(kf.centre, wfc.t));
-                (d <= g.max_distance_m && math::dot(kf.axis, axis) >= cos_max).then_some((d, i))
+                let d = (kf.centre - wfc.translation.vector).norm();
+                (d <= g.max_distance_m && kf.axis.dot(&axis) >= cos_max).then_some((d, i))
             })
             .collect();
         near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
@@ -262,12 +269,12 @@ impl RegistrationIndex {
         let r = g.radius_px.max(1.0);
         let ln_scale = f64::from(self.cfg.orb.scale_factor).ln().max(1e-3);
         // Per query feature: (distance, world point).
-        let mut best: Vec<Option<(u32, V3)>> = vec![None; q.len()];
+        let mut best: Vec<Option<(u32, Vector3<f64>)>> = vec![None; q.len()];
         for &ki in &chosen {
             let kf = &self.keyframes[ki];
             for (j, p) in kf.points.iter().enumerate() {
-                let pw = p.map(f64::from);
-                let pc = cfw.apply(pw);
+                let pw = Vector3::from(p.map(f64::from));
+                let pc = apply(cfw, &pw);
                 if pc[2] < self.cfg.min_depth_m {
                     continue;
                 }
@@ -276,8 +283,8 @@ impl RegistrationIndex {
                 if !(u >= 0.0 && v >= 0.0 && u < w && v < h) {
                     continue;
                 }
-                let d_kf = math::norm(math::sub(pw, kf.centre));
-                let pred = f64::from(kf.keypoints[j].octave) + (d_kf / math::norm(pc)).ln() / ln_scale;
+                let d_kf = (pw - kf.centre).norm();
+                let pred = f64::from(kf.keypoints[j].octave) + (d_kf / pc.norm()).ln() / ln_scale;
                 let desc = &kf.descriptors[j];
                 let (mut b, mut b2) = ((u32::MAX, 0u32), u32::MAX);
                 let x0 = ((u - r) / CELL).floor().max(0.0) as usize;

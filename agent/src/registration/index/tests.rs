@@ -2,6 +2,7 @@
 //! rejecting uncertain poses, and typed errors for bad input.
 
 use super::*;
+use ipc_types::geometry::{angle_between, exp_so3, rigid};
 use ipc_types::rng;
 
 const W: u32 = 320;
@@ -21,7 +22,7 @@ fn wall(x: f64, y: f64, seed: u64) -> f64 {
 
 /// RGB + depth of the wall seen from `pose` (2×2 supersampled colour, z-depth in mm).
 fn view(pose: &WorldFromCamera, seed: u64) -> (Vec<u8>, Vec<u8>) {
-    let wfc = Rigid::from_pose(pose);
+    let wfc = pose.to_rigid();
     let k = k();
     let mut rgb = Vec::with_capacity((W * H * 3) as usize);
     let mut depth = Vec::with_capacity((W * H * 2) as usize);
@@ -30,11 +31,14 @@ fn view(pose: &WorldFromCamera, seed: u64) -> (Vec<u8>, Vec<u8>) {
             let mut acc = 0.0;
             let mut z_px = 0.0;
             for (du, dv) in [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25), (0.0, 0.0)] {
-                let d =
-                    [(f64::from(u) + du - k.cx_px) / k.fx_px, (f64::from(v) + dv - k.cy_px) / k.fy_px, 1.0];
-                let dw = math::mul_mv(&wfc.r, d);
-                let t = (2.0 - wfc.t[2]) / dw[2];
-                let p = math::add(wfc.t, math::scale(dw, t));
+                let d = Vector3::new(
+                    (f64::from(u) + du - k.cx_px) / k.fx_px,
+                    (f64::from(v) + dv - k.cy_px) / k.fy_px,
+                    1.0,
+                );
+                let dw = wfc.rotation * d;
+                let t = (2.0 - wfc.translation.vector[2]) / dw[2];
+                let p = wfc.translation.vector + dw * t;
                 if (du, dv) == (0.0, 0.0) {
                     z_px = t;
                 } else {
@@ -50,7 +54,7 @@ fn view(pose: &WorldFromCamera, seed: u64) -> (Vec<u8>, Vec<u8>) {
 }
 
 fn pose_at(x: f64, y: f64, yaw: f64) -> WorldFromCamera {
-    Rigid { r: math::exp_so3([0.0, yaw, 0.0]), t: [x, y, 0.0] }.to_pose()
+    WorldFromCamera::from_rigid(&rigid(exp_so3(&Vector3::new(0.0, yaw, 0.0)), Vector3::new(x, y, 0.0)))
 }
 
 fn frame<'a>(img: &'a (Vec<u8>, Vec<u8>), depth: bool) -> FrameImage<'a> {
@@ -94,10 +98,9 @@ fn relocalises_a_known_view_of_a_textured_wall() {
         let q = view(&truth, 5);
         for with_depth in [true, false] {
             let e = index.relocalise(&frame(&q, with_depth)).unwrap();
-            let est = Rigid::from_pose(&e.world_from_camera);
-            let tr = Rigid::from_pose(&truth);
-            let d = math::norm(math::sub(est.t, tr.t));
-            let a = math::rotation_angle(&math::mul_mm(&math::transpose(&est.r), &tr.r)).to_degrees();
+            let (est, tr) = (e.world_from_camera.to_rigid(), truth.to_rigid());
+            let d = (est.translation.vector - tr.translation.vector).norm();
+            let a = angle_between(&est, &tr).to_degrees();
             assert!(d < 0.01 && a < 0.5, "{mode:?} depth {with_depth}: {d} m, {a} deg");
             assert!(e.inliers >= 30);
             assert_eq!(e.depth_agreement.is_some(), with_depth);

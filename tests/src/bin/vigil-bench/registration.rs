@@ -36,14 +36,13 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use agent::keyframe::{Decision, KeyframeSelector};
-use agent::registration::math::{self, Rigid};
 use agent::registration::{
     AlignmentStatus, FrameImage, Mode, RegistrationConfig, RegistrationIndex, RunAligner,
 };
 use anyhow::{Context, Result};
 use clap::Args;
 use ipc_types::geometry::Intrinsics;
-use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{Rigid, Vector3, WorldFromCamera, exp_so3, rigid};
 use sensors::world::{DEPTH_M_PER_UNIT, Environment, RunSpec, World, WorldConfig};
 use serde_json::{Value, json};
 
@@ -197,7 +196,7 @@ impl Offset {
         let w = [0.1 * r(), 0.1 * r(), std::f64::consts::PI * r()];
         let t = [5.0 * r(), 5.0 * r(), 0.5 * r()];
         Self {
-            rigid: Rigid { r: math::exp_so3(w), t },
+            rigid: rigid(exp_so3(&Vector3::from(w)), Vector3::from(t)),
             drift_m_per_lap: [0.010 * drift_scale, 0.006 * drift_scale, 0.0],
             drift_yaw_rad_per_lap: 0.2f64.to_radians() * drift_scale,
             lap,
@@ -208,16 +207,16 @@ impl Offset {
     /// `run_from_baseline` at frame `i`.
     fn run_from_baseline(&self, i: u64) -> Rigid {
         let f = i as f64 / self.lap.max(1) as f64;
-        let rot = math::exp_so3([0.0, 0.0, self.drift_yaw_rad_per_lap * f]);
+        let rot = exp_so3(&Vector3::new(0.0, 0.0, self.drift_yaw_rad_per_lap * f));
         // Yaw about the centre, then the translation drift.
-        let c = self.centre;
-        let t = math::add(math::sub(c, math::mul_mv(&rot, c)), math::scale(self.drift_m_per_lap, f));
-        self.rigid.compose(&Rigid { r: rot, t })
+        let c = Vector3::from(self.centre);
+        let t = (c - rot * c) + Vector3::from(self.drift_m_per_lap) * f;
+        self.rigid * rigid(rot, t)
     }
 
     /// The header pose of frame `i` with true pose `truth`.
     fn header(&self, i: u64, truth: &WorldFromCamera) -> WorldFromCamera {
-        self.run_from_baseline(i).compose(&Rigid::from_pose(truth)).to_pose()
+        truth.transformed_by(&self.run_from_baseline(i))
     }
 }
 

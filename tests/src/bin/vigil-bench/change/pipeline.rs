@@ -15,12 +15,11 @@ use agent::fusion::FusionConfig;
 use agent::fusion::{ClusterSummary, FusionStage, KeyframeGeometry};
 use agent::keyframe::KeyframeConfig;
 use agent::keyframe::{Decision, KeyframeSelector};
-use agent::registration::math::{Rigid, exp_so3};
 use agent::registration::online::load_index;
 use agent::registration::{AlignmentStatus, FrameImage, RegistrationConfig, RegistrationIndex, RunAligner};
 use agent::report::truth::TruthObject;
 use anyhow::{Context, Result, anyhow};
-use ipc_types::geometry::{PinholeCamera, WorldFromCamera};
+use ipc_types::geometry::{PinholeCamera, Rigid, Vector3, WorldFromCamera, exp_so3, rigid};
 use ipc_types::{DetectionHeader, QuerySet, RunKind};
 use sensors::classes::ObjectTable;
 use sensors::detector::{DetectorConfig, IdImage, MaskGenerator, QueryProfile};
@@ -101,7 +100,7 @@ pub struct RunCounts {
 /// The transform between an unregistered run's odometry frame and the baseline's: a turn of
 /// 40° about z and a 3 m shift, as a robot restarted elsewhere would have.
 fn unregistered_from_baseline() -> Rigid {
-    Rigid { r: exp_so3([0.0, 0.0, 40f64.to_radians()]), t: [3.0, -2.0, 0.1] }
+    rigid(exp_so3(&Vector3::new(0.0, 0.0, 40f64.to_radians())), Vector3::new(3.0, -2.0, 0.1))
 }
 
 /// A keyframe of an unregistered run waiting for the alignment.
@@ -225,11 +224,7 @@ fn run_once(
     };
     for i in 0..world.lap_len() {
         let odometry = world.header_pose(i);
-        let header_pose = if registration.is_some() {
-            offset.compose(&Rigid::from_pose(&odometry)).to_pose()
-        } else {
-            odometry
-        };
+        let header_pose = if registration.is_some() { odometry.transformed_by(&offset) } else { odometry };
         let Decision::Keyframe(index) = selector.offer(&header_pose) else { continue };
         counts.keyframes += 1;
         let t = Instant::now();

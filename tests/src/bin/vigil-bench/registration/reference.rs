@@ -15,9 +15,8 @@ use std::time::Duration;
 
 use agent::registration::RegistrationConfig;
 use agent::registration::features::rgb_to_gray;
-use agent::registration::math::{self, Rigid};
 use anyhow::{Context, Result, bail};
-use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{Vector3, WorldFromCamera, exp_so3, rigid, rigid_is_finite};
 use sensors::world::{DEPTH_M_PER_UNIT, WorldConfig};
 use serde::Deserialize;
 use serde_json::json;
@@ -52,8 +51,8 @@ impl QueryResult {
         if !self.ok {
             return None;
         }
-        let cfw = Rigid { r: math::exp_so3(r), t };
-        cfw.is_finite().then(|| cfw.inverse().to_pose())
+        let cfw = rigid(exp_so3(&Vector3::from(r)), Vector3::from(t));
+        rigid_is_finite(&cfw).then(|| WorldFromCamera::from_rigid(&cfw.inverse()))
     }
 }
 

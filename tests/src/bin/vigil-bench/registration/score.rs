@@ -2,19 +2,16 @@
 //! and one mode's summary (success rates over localisable and all queries, median errors,
 //! wrong accepted poses, failure reasons, time per frame).
 
-use agent::registration::math::{self, Rigid};
-use ipc_types::geometry::WorldFromCamera;
+use ipc_types::geometry::{WorldFromCamera, angle_between};
 use serde_json::{Value, json};
 
 use super::{Outcome, SUCCESS_DEG, SUCCESS_M};
 
 /// Translation (m) and rotation (deg) error of `est` against `truth`.
 pub(super) fn pose_error(est: &WorldFromCamera, truth: &WorldFromCamera) -> (f64, f64) {
-    let a = Rigid::from_pose(est);
-    let b = Rigid::from_pose(truth);
-    let d = math::norm(math::sub(a.t, b.t));
-    let r = math::rotation_angle(&math::mul_mm(&math::transpose(&a.r), &b.r)).to_degrees();
-    (d, r)
+    let (a, b) = (est.to_rigid(), truth.to_rigid());
+    let d = (a.translation.vector - b.translation.vector).norm();
+    (d, angle_between(&a, &b).to_degrees())
 }
 
 pub(super) fn median(mut v: Vec<f64>) -> Option<f64> {
