@@ -8,6 +8,11 @@
 //! or the CLI.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
+// The in-process mission tests include the loopback VLM servers of the multi-process harness
+// (`tests/src/vlm_server.rs`), which name this crate `agent`.
+#[cfg(test)]
+extern crate self as agent;
+
 pub mod api;
 pub mod archive;
 pub mod change;

@@ -3,7 +3,11 @@
 //! see (status, the run's keyframes, the baseline a patrol is compared with) is checked.
 
 use super::*;
-use ipc_types::{FrameLayout, RunKind};
+use ipc_types::{ChangeState, FrameLayout, RunKind};
+
+// The loopback servers that speak the exact Ollama and OpenAI wire formats (no model runs here).
+#[path = "../../../tests/src/vlm_server.rs"]
+mod vlm_server;
 
 /// A fresh data and log folder for one test.
 fn config(tag: &str) -> AgentConfig {
@@ -221,7 +225,14 @@ fn verdicts(
     tag: &str,
     object_mm: Option<u16>,
 ) -> (Vec<ipc_types::ClusterStatus>, Vec<ipc_types::ChangeEvent>) {
-    let cfg = config(tag);
+    verdicts_with(config(tag), object_mm)
+}
+
+/// [`verdicts`] under the given configuration.
+fn verdicts_with(
+    cfg: AgentConfig,
+    object_mm: Option<u16>,
+) -> (Vec<ipc_types::ClusterStatus>, Vec<ipc_types::ChangeEvent>) {
     let mut s = state(&cfg);
     let (_, set) = s.on_control(ControlRequest::SetQueries { texts: vec!["box".into()] });
     let set = set.expect("published");
@@ -236,7 +247,10 @@ fn verdicts(
     let deadline = Instant::now() + Duration::from_secs(60);
     let decided = |s: &State| {
         let st = s.status();
-        !st.clusters.is_empty() && st.clusters.iter().all(|c| c.state != ipc_types::ChangeState::Candidate)
+        !st.clusters.is_empty()
+            && st.clusters.iter().all(|c| {
+                c.state != ChangeState::Candidate && !c.reason.starts_with(crate::verdicts::AWAITING_VLM)
+            })
     };
     while !decided(&s) && Instant::now() < deadline {
         s.change_tick(Instant::now());
@@ -273,3 +287,30 @@ fn a_box_where_the_baseline_saw_through_to_the_wall_is_a_change() {
         "a change event is published"
     );
 }
+
+#[test]
+fn the_vlm_decides_the_clusters_it_is_asked_about_with_exactly_its_votes() {
+    // The geometry alone calls the patrol's box a change (the test above). Here every cluster
+    // goes to the VLM, and it answers "not new" for every view: the VLM's answer is what the
+    // operator must see, not the prefilter's.
+    use vlm_server::{Protocol, Reply, Server};
+    let server = Server::start(Protocol::Ollama, vec![], Reply::Answer(r#"{"is_new_object": false}"#.into()));
+    let mut cfg = config("vlm");
+    cfg.vlm.provider = crate::vlm::Provider::Ollama;
+    cfg.vlm.url = server.url();
+    cfg.vlm.model = "vigil-test-vlm".into();
+    cfg.change.prefilter_skips_vlm = false;
+    let (clusters, events) = verdicts_with(cfg, Some(1500));
+    let summary: Vec<_> =
+        clusters.iter().map(|c| (c.cluster_id, c.state, c.decided_by.clone(), c.vlm_votes)).collect();
+    assert!(
+        clusters.iter().all(|c| c.state == ChangeState::Unchanged && c.decided_by == "vlm"),
+        "{summary:?}"
+    );
+    assert!(clusters.iter().all(|c| c.vlm_votes[0] == 0 && c.vlm_votes[1] > 0), "{summary:?}");
+    let answered: u32 = clusters.iter().map(|c| c.vlm_votes[1]).sum();
+    assert_eq!(answered as usize, server.request_count(), "every view asked is counted once: {summary:?}");
+    assert!(events.iter().all(|e| e.state != ChangeState::Changed as u32), "no change event");
+}
+
+mod registration;
