@@ -182,6 +182,29 @@ pub struct KeyframeGeometry {
 pub type SharedKeyframe = Arc<KeyframeGeometry>;
 
 impl KeyframeGeometry {
+    /// A test fixture: a 160×120 camera at the origin (identity pose) whose every pixel sees
+    /// `depth_mm` millimetres, without colour.
+    #[cfg(test)]
+    pub fn flat_wall(keyframe_index: u32, depth_mm: u16) -> Self {
+        Self {
+            keyframe_index,
+            camera: PinholeCamera {
+                intrinsics: ipc_types::geometry::Intrinsics {
+                    fx_px: 131.25,
+                    fy_px: 131.25,
+                    cx_px: 79.5,
+                    cy_px: 59.5,
+                },
+                width_px: 160,
+                height_px: 120,
+            },
+            world_from_camera: WorldFromCamera::identity(),
+            depth_m_per_unit: 0.001,
+            depth: vec![depth_mm; 160 * 120],
+            color: Vec::new(),
+        }
+    }
+
     /// Copies a validated frame's images out of its (shared-memory) payload: the one copy a
     /// keyframe gets. A region outside the payload (validation prevents it) yields an empty
     /// image, never a panic.

@@ -5,9 +5,7 @@
 
 use std::str::FromStr;
 
-use ipc_types::FrameLayout;
-
-use crate::source::{FrameMeta, FrameSource, FrameTruth, SourceError};
+use crate::source::{FrameMeta, MetaRewrite, Rewritten};
 
 /// Largest accepted step, seconds (a day either way; beyond it is a broken clock, not a step).
 pub const MAX_STEP_S: f64 = 86_400.0;
@@ -50,40 +48,19 @@ impl StampStep {
     }
 }
 
+impl MetaRewrite for StampStep {
+    fn rewrite(&mut self, i: u64, meta: &mut FrameMeta) {
+        meta.stamp_ns = self.apply(i, meta.stamp_ns);
+    }
+}
+
 /// Wraps a source; see the module docs.
-pub struct SteppedClock {
-    inner: Box<dyn FrameSource>,
-    step: StampStep,
-    frames: u64,
-}
-
-impl SteppedClock {
-    /// Wraps `inner`.
-    pub fn new(inner: Box<dyn FrameSource>, step: StampStep) -> Self {
-        Self { inner, step, frames: 0 }
-    }
-}
-
-impl FrameSource for SteppedClock {
-    fn layout(&self) -> FrameLayout {
-        self.inner.layout()
-    }
-
-    fn next_into(&mut self, color: &mut [u8], depth: &mut [u8]) -> Result<Option<FrameMeta>, SourceError> {
-        let Some(mut meta) = self.inner.next_into(color, depth)? else { return Ok(None) };
-        meta.stamp_ns = self.step.apply(self.frames, meta.stamp_ns);
-        self.frames += 1;
-        Ok(Some(meta))
-    }
-
-    fn truth(&self) -> Option<FrameTruth<'_>> {
-        self.inner.truth()
-    }
-}
+pub type SteppedClock = Rewritten<StampStep>;
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::source::FrameSource;
 
     #[test]
     fn steps_parse_and_apply_from_their_frame() {

@@ -6,9 +6,7 @@
 
 use std::str::FromStr;
 
-use ipc_types::FrameLayout;
-
-use crate::source::{FrameMeta, FrameSource, FrameTruth, SourceError, WorldFromCamera};
+use crate::source::{FrameMeta, MetaRewrite, Rewritten, WorldFromCamera};
 
 /// `run_from_world(i)`: yaw about z, then a translation; drift grows both per frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -79,36 +77,14 @@ impl PoseOffset {
     }
 }
 
+impl MetaRewrite for PoseOffset {
+    fn rewrite(&mut self, i: u64, meta: &mut FrameMeta) {
+        meta.world_from_camera = self.apply(i, &meta.world_from_camera);
+    }
+}
+
 /// A source whose header poses are put in another frame by a [`PoseOffset`].
-pub struct OffsetSource {
-    inner: Box<dyn FrameSource>,
-    offset: PoseOffset,
-    frames: u64,
-}
-
-impl OffsetSource {
-    /// Wraps `inner`.
-    pub fn new(inner: Box<dyn FrameSource>, offset: PoseOffset) -> Self {
-        Self { inner, offset, frames: 0 }
-    }
-}
-
-impl FrameSource for OffsetSource {
-    fn layout(&self) -> FrameLayout {
-        self.inner.layout()
-    }
-
-    fn next_into(&mut self, color: &mut [u8], depth: &mut [u8]) -> Result<Option<FrameMeta>, SourceError> {
-        let Some(mut meta) = self.inner.next_into(color, depth)? else { return Ok(None) };
-        meta.world_from_camera = self.offset.apply(self.frames, &meta.world_from_camera);
-        self.frames += 1;
-        Ok(Some(meta))
-    }
-
-    fn truth(&self) -> Option<FrameTruth<'_>> {
-        self.inner.truth()
-    }
-}
+pub type OffsetSource = Rewritten<PoseOffset>;
 
 #[cfg(test)]
 mod tests {

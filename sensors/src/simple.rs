@@ -48,16 +48,9 @@ impl Default for SimpleConfig {
 }
 
 impl SimpleConfig {
-    /// The camera model: a Kinect-like 525 px focal length at 640 px width, scaled with the
-    /// width; principal point in the image centre.
+    /// The camera model ([`crate::source::kinect_like_intrinsics`]).
     pub fn intrinsics(&self) -> Intrinsics {
-        let f = 525.0 * f64::from(self.width_px) / 640.0;
-        Intrinsics {
-            fx_px: f,
-            fy_px: f,
-            cx_px: (f64::from(self.width_px) - 1.0) / 2.0,
-            cy_px: (f64::from(self.height_px) - 1.0) / 2.0,
-        }
+        crate::source::kinect_like_intrinsics(self.width_px, self.height_px)
     }
 
     /// The payload layout of this resolution.

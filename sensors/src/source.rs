@@ -105,6 +105,45 @@ pub trait FrameSource: Send {
     }
 }
 
+/// What a [`Rewritten`] source changes in each frame's meta (stamp, pose): frame `i`'s meta,
+/// counted from the wrapper's first frame.
+pub trait MetaRewrite: Send {
+    /// Rewrites the meta of frame `i` in place.
+    fn rewrite(&mut self, i: u64, meta: &mut FrameMeta);
+}
+
+/// A source wrapper that rewrites every frame's meta with `R` and passes the pixels and the
+/// ground truth through untouched (the stepped clock, the pose offset).
+pub struct Rewritten<R> {
+    inner: Box<dyn FrameSource>,
+    rewrite: R,
+    frames: u64,
+}
+
+impl<R: MetaRewrite> Rewritten<R> {
+    /// Wraps `inner`.
+    pub fn new(inner: Box<dyn FrameSource>, rewrite: R) -> Self {
+        Self { inner, rewrite, frames: 0 }
+    }
+}
+
+impl<R: MetaRewrite> FrameSource for Rewritten<R> {
+    fn layout(&self) -> FrameLayout {
+        self.inner.layout()
+    }
+
+    fn next_into(&mut self, color: &mut [u8], depth: &mut [u8]) -> Result<Option<FrameMeta>, SourceError> {
+        let Some(mut meta) = self.inner.next_into(color, depth)? else { return Ok(None) };
+        self.rewrite.rewrite(self.frames, &mut meta);
+        self.frames += 1;
+        Ok(Some(meta))
+    }
+
+    fn truth(&self) -> Option<FrameTruth<'_>> {
+        self.inner.truth()
+    }
+}
+
 /// Simulation ground truth of one frame (see [`FrameSource::truth`]).
 #[derive(Debug, Clone, Copy)]
 pub struct FrameTruth<'a> {
@@ -120,6 +159,18 @@ pub const MIN_SIDE_PX: u32 = 8;
 pub const MAX_SIDE_PX: u32 = 4096;
 /// Largest accepted image, pixels (4096 × 3072): bounds the shared-memory segment.
 pub const MAX_PIXELS: u64 = 4096 * 3072;
+
+/// The rendering sources' default camera model: a Kinect-like 525 px focal length at 640 px
+/// width, scaled with the width; principal point in the image centre.
+pub fn kinect_like_intrinsics(width_px: u32, height_px: u32) -> Intrinsics {
+    let f = 525.0 * f64::from(width_px) / 640.0;
+    Intrinsics {
+        fx_px: f,
+        fy_px: f,
+        cx_px: (f64::from(width_px) - 1.0) / 2.0,
+        cy_px: (f64::from(height_px) - 1.0) / 2.0,
+    }
+}
 
 /// Checks a configured image size and nominal frame rate; shared by the rendering sources.
 pub fn check_size_and_rate(width_px: u32, height_px: u32, fps: f64) -> Result<(), SourceError> {

@@ -347,22 +347,9 @@ impl FusionStage {
 mod tests {
     use super::*;
     use crate::keyframe::KeyframeGeometry;
-    use ipc_types::geometry::WorldFromCamera;
-    use ipc_types::geometry::{Intrinsics, PinholeCamera};
 
     fn keyframe(index: u32) -> SharedKeyframe {
-        SharedKeyframe::new(KeyframeGeometry {
-            keyframe_index: index,
-            camera: PinholeCamera {
-                intrinsics: Intrinsics { fx_px: 131.25, fy_px: 131.25, cx_px: 79.5, cy_px: 59.5 },
-                width_px: 160,
-                height_px: 120,
-            },
-            world_from_camera: WorldFromCamera::from_parts([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
-            depth_m_per_unit: 0.001,
-            depth: vec![1500; 160 * 120],
-            color: Vec::new(),
-        })
+        SharedKeyframe::new(KeyframeGeometry::flat_wall(index, 1500))
     }
 
     #[test]

@@ -206,23 +206,10 @@ impl KeyframeStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ipc_types::geometry::Intrinsics;
     use ipc_types::geometry::PinholeCamera;
-    use ipc_types::geometry::WorldFromCamera;
 
     fn kf(index: u32, depth_mm: u16) -> KeyframeGeometry {
-        KeyframeGeometry {
-            keyframe_index: index,
-            camera: PinholeCamera {
-                intrinsics: Intrinsics { fx_px: 131.25, fy_px: 131.25, cx_px: 79.5, cy_px: 59.5 },
-                width_px: 160,
-                height_px: 120,
-            },
-            world_from_camera: WorldFromCamera::from_parts([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
-            depth_m_per_unit: 0.001,
-            depth: vec![depth_mm; 160 * 120],
-            color: Vec::new(),
-        }
+        KeyframeGeometry::flat_wall(index, depth_mm)
     }
 
     #[test]

@@ -137,12 +137,12 @@ fn detection(h: &FrameHeader, run_id: u64, set: &QuerySet) -> (DetectionHeader, 
         run_id,
         query_set_version: set.version,
         stamp_ns: h.stamp_ns,
-        mask_width_px: 64,
-        mask_height_px: 48,
+        mask_width_px: h.width_px,
+        mask_height_px: h.height_px,
         mask_count: set.len() as u32,
         ..DetectionHeader::default()
     };
-    (header, vec![255u8; 64 * 48 * set.len()])
+    (header, vec![255u8; (h.width_px * h.height_px) as usize * set.len()])
 }
 
 #[test]

@@ -321,15 +321,8 @@ impl WorldConfig {
 
     /// The camera model of every frame.
     pub fn intrinsics(&self) -> Intrinsics {
-        self.intrinsics.unwrap_or_else(|| {
-            let f = 525.0 * f64::from(self.width_px) / 640.0;
-            Intrinsics {
-                fx_px: f,
-                fy_px: f,
-                cx_px: (f64::from(self.width_px) - 1.0) / 2.0,
-                cy_px: (f64::from(self.height_px) - 1.0) / 2.0,
-            }
-        })
+        self.intrinsics
+            .unwrap_or_else(|| crate::source::kinect_like_intrinsics(self.width_px, self.height_px))
     }
 
     /// The payload layout of this resolution.

@@ -369,14 +369,7 @@ mod tests {
         );
     }
 
-    fn square() -> Vec<Stop> {
-        vec![
-            Stop { at: [1.0, 1.0], look: Some([0.0, 0.0]), hold: 10 },
-            Stop { at: [3.0, 1.0], look: None, hold: 0 },
-            Stop { at: [3.0, 3.0], look: Some([4.0, 4.0]), hold: 5 },
-            Stop { at: [1.0, 3.0], look: None, hold: 0 },
-        ]
-    }
+    use crate::world::trajectory::tests::square;
 
     #[test]
     fn offset_moves_stops_sideways_and_clamps_at_obstacles() {

@@ -270,10 +270,12 @@ pub fn camera_pose(p: [f64; 3], yaw: f64, pitch: f64, roll: f64) -> WorldFromCam
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
-    fn square() -> Vec<Stop> {
+    /// Four stops on a 2 m square, two of them looking somewhere and holding (also used by
+    /// the route tests).
+    pub(in crate::world) fn square() -> Vec<Stop> {
         vec![
             Stop { at: [1.0, 1.0], look: Some([0.0, 0.0]), hold: 10 },
             Stop { at: [3.0, 1.0], look: None, hold: 0 },

@@ -34,23 +34,6 @@ fn world_frame(w: &World, i: u64, pose: &WorldFromCamera, frame_id: u64) -> (Fra
     (h, colour)
 }
 
-/// A detection of the one query over the whole keyframe, at likelihood 1.
-fn everything(h: &FrameHeader, run_id: u64, set: &QuerySet) -> (DetectionHeader, Vec<u8>) {
-    let n = (h.width_px * h.height_px) as usize;
-    let header = DetectionHeader {
-        frame_id: h.frame_id,
-        stream_id: h.stream_id,
-        run_id,
-        query_set_version: set.version,
-        stamp_ns: h.stamp_ns,
-        mask_width_px: h.width_px,
-        mask_height_px: h.height_px,
-        mask_count: 1,
-        ..DetectionHeader::default()
-    };
-    (header, vec![255u8; n])
-}
-
 /// Ticks registration until `done` holds (at most two minutes).
 fn tick_until(s: &mut State, what: &str, done: impl Fn(&AgentStatus) -> bool) -> AgentStatus {
     let deadline = Instant::now() + Duration::from_secs(120);
@@ -114,7 +97,7 @@ fn an_unregistered_patrol_is_aligned_to_its_baseline_and_fused_in_its_frame() {
         let odometry = patrol.header_pose(i).transformed_by(&run_from_baseline);
         let (h, p) = world_frame(&patrol, i, &odometry, 10_000 + i);
         if s.on_frame(&h, &p).is_some() {
-            let (d, masks) = everything(&h, run.run_id, &set);
+            let (d, masks) = detection(&h, run.run_id, &set);
             let fused = s.fuse_detection(&d, &masks, Instant::now());
             s.note_detection(&d, &fused);
             assert!(fused.is_ok(), "{fused:?}");

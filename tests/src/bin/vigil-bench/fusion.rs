@@ -45,15 +45,9 @@ use scene::{HEIGHT_PX, QUERIES, Scene, WIDTH_PX};
 /// Arguments of `vigil-bench fusion`.
 #[derive(Debug, Clone, Args)]
 pub struct FusionArgs {
-    /// Print exactly one JSON object on stdout instead of a table.
-    #[arg(long)]
-    pub json: bool,
-    /// Fail (exit non-zero) when the Open3D reference cannot be run.
-    #[arg(long)]
-    pub require_reference: bool,
-    /// Skip the Open3D reference (our figures only).
-    #[arg(long, conflicts_with = "require_reference")]
-    pub no_reference: bool,
+    /// Output and the Open3D reference.
+    #[command(flatten)]
+    pub out: crate::pyref::ReferenceArgs,
     /// Aisle length, metres (the map grows with it; the default passes 200k voxels).
     #[arg(long, default_value_t = 20.0)]
     pub aisle_length_m: f64,
@@ -171,7 +165,7 @@ pub fn run(args: &FusionArgs) -> Result<()> {
     let work = WorkDir::create(&parent, args.keep_files)?;
     let (measured, agreement) = fuse(args, &work)?;
 
-    let reference = if args.no_reference {
+    let reference = if args.out.no_reference {
         Err(anyhow!("skipped (--no-reference)"))
     } else {
         eprintln!(
@@ -200,8 +194,8 @@ pub fn run(args: &FusionArgs) -> Result<()> {
         eprintln!("fusion: no Open3D reference: {e:#}");
     }
     let missing = reference.is_err();
-    report::print(args.json, host, &measured, reference)?;
-    if missing && args.require_reference {
+    report::print(args.out.json, host, &measured, reference)?;
+    if missing && args.out.require_reference {
         anyhow::bail!("the Open3D reference is required (--require-reference) and could not be run");
     }
     Ok(())

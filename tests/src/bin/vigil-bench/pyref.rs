@@ -15,6 +15,20 @@ pub fn python() -> String {
     std::env::var("VIGIL_INTEROP_PYTHON").unwrap_or_else(|_| "python3".to_owned())
 }
 
+/// The output and reference flags of a benchmark measured beside a Python reference.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReferenceArgs {
+    /// Print exactly one JSON object on stdout instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Fail (exit non-zero) when the reference (Open3D, OpenCV) cannot be run.
+    #[arg(long)]
+    pub require_reference: bool,
+    /// Skip the reference (our figures only).
+    #[arg(long, conflicts_with = "require_reference")]
+    pub no_reference: bool,
+}
+
 #[derive(Debug, Deserialize)]
 struct ScriptError {
     error: String,

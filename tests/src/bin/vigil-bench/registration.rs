@@ -57,15 +57,9 @@ const SUCCESS_DEG: f64 = 5.0;
 /// Arguments of `vigil-bench registration`.
 #[derive(Debug, Clone, Args)]
 pub struct RegistrationArgs {
-    /// Print exactly one JSON object on stdout instead of a table.
-    #[arg(long)]
-    pub json: bool,
-    /// Fail (exit non-zero) when the OpenCV reference cannot be run.
-    #[arg(long)]
-    pub require_reference: bool,
-    /// Skip the OpenCV reference (our figures only).
-    #[arg(long, conflicts_with = "require_reference")]
-    pub no_reference: bool,
+    /// Output and the OpenCV reference.
+    #[command(flatten)]
+    pub out: crate::pyref::ReferenceArgs,
     /// Environments (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "home,presentation,office")]
     pub envs: Vec<Environment>,
@@ -443,7 +437,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
 
         // The OpenCV reference.
         let mut opencv: Option<Value> = None;
-        if !args.no_reference {
+        if !args.out.no_reference {
             let r_idx: Vec<usize> = (0..q_frames.len()).step_by(args.reference_stride as usize).collect();
             let res = reference::run_reference(
                 &work_parent,
@@ -491,7 +485,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                     }));
                 }
                 Err(e) => {
-                    if args.require_reference {
+                    if args.out.require_reference {
                         return Err(e.context("the OpenCV reference (--require-reference)"));
                     }
                     reference_error = Some(format!("{e:#}"));
@@ -563,7 +557,7 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
         "opencv_error": reference_error,
         "meets_targets": meets,
     });
-    if args.json {
+    if args.out.json {
         println!("{}", serde_json::to_string(&out).context("encoding the report")?);
     } else {
         println!("{}", serde_json::to_string_pretty(&out).context("encoding the report")?);
