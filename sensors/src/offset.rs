@@ -1,7 +1,7 @@
 //! Header poses in another frame: a source wrapper that publishes every frame's
 //! `world_from_camera` as `O(i) · pose`, a rigid offset `O` (translation and yaw) plus an
 //! optional slow drift linear in the frame index — what a robot whose odometry restarted
-//! would report. The pixels, and the simulation ground truth ([`FrameSource::truth`]), are
+//! would report. The pixels, and the simulation ground truth ([`crate::source::FrameSource::truth`]), are
 //! untouched, so a test knows the true poses. Used by `vigil-sensor --pose-offset`.
 
 use std::str::FromStr;
