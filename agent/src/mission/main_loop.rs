@@ -1,6 +1,7 @@
 //! The mission's loop: ports opened, the WaitSet attached to the frame, detection and control
-//! wake-up events and to the tick, every wake-up turned into work on the state, and the
-//! shutdown ladder. Data arrives at once; the tick does the timed work (expiry, the change
+//! wake-up events and to the tick, every wake-up turned into [`super::Event`]s for the state
+//! (through the ports layer, which carries out their [`super::Effects`]), and the shutdown
+//! ladder. Data arrives at once; the tick does the timed work (expiry, the change
 //! worker, status, recording) and drains everything again, so a lost wake-up costs one tick.
 
 use super::*;
@@ -57,7 +58,6 @@ pub fn run(
         if id.has_event_from(&control_guard) {
             let _ = ports.control_ready.try_wait(|_| {});
             ports.serve_control(&mut state);
-            ports.publish_events(&mut state);
         }
         if id.has_event_from(&tick_guard) {
             ports.drain_frames(&mut state);
@@ -68,14 +68,9 @@ pub fn run(
             if let Err(e) = ports.queries.update_connections() {
                 debug!("query publisher connection update failed: {e:?}");
             }
-            state.fusion.tick(Instant::now());
-            state.registration_tick();
-            state.change_tick(Instant::now());
-            ports.publish_events(&mut state);
-            ports.serve_control(&mut state);
             let now = Instant::now();
-            state.maybe_status_line(now);
-            state.record_tick(now);
+            ports.tick(&mut state, now);
+            ports.serve_control(&mut state);
             // Only a loop that gets here pings: a stuck stage stops the pings and systemd's
             // WatchdogSec restarts the agent.
             notifier.tick(now, || status_line(&state.status()));

@@ -51,6 +51,7 @@ use crate::status::{Counters, Extra, snapshot, status_line};
 use crate::verdicts::{VerdictTable, change_event};
 
 mod assess;
+mod event;
 mod main_loop;
 mod ports;
 mod recording;
@@ -58,6 +59,7 @@ mod relocalise;
 mod requests;
 mod status;
 
+use event::{Effects, Event};
 pub use main_loop::run;
 use ports::{cleanup_dead_nodes, open_ports};
 use recording::start_recorder;

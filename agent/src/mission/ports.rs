@@ -107,21 +107,8 @@ impl Ports {
                     // Copy the header out of shared memory first: validation then works on
                     // values the producer can no longer change underneath us.
                     let header = *sample.user_header();
-                    if let Some(notice) = state.on_frame(&header, sample.payload()) {
-                        match self.keyframes.send_copy(notice) {
-                            Ok(_) => {
-                                // A wake-up carries no data: a failed one only delays the
-                                // detector until its own timeout.
-                                if let Err(e) = self.keyframes_ready.notify() {
-                                    debug!("keyframes/ready not notified: {e:?}");
-                                }
-                            }
-                            Err(e) => {
-                                state.counters.notice_publish_failures += 1;
-                                warn!("keyframe notice not published: {e:?}");
-                            }
-                        }
-                    }
+                    let fx = state.handle(Event::Frame { header, payload: sample.payload() });
+                    self.apply(state, fx);
                 }
                 Ok(None) => return,
                 Err(e) => {
@@ -141,16 +128,12 @@ impl Ports {
             match self.detections.receive() {
                 Ok(Some(sample)) => {
                     let header = *sample.user_header();
-                    let now = Instant::now();
-                    let result = state.fuse_detection(&header, sample.payload(), now);
-                    state.note_detection(&header, &result);
-                    match result {
-                        Ok(points) => debug!(frame_id = header.frame_id, points, "detection fused"),
-                        Err(reason) => {
-                            debug!(frame_id = header.frame_id, reason = reason.name(), "detection refused")
-                        }
-                    }
-                    state.record_detection(&header, sample.payload(), result.map_err(|r| r.name()));
+                    let fx = state.handle(Event::Detection {
+                        header,
+                        payload: sample.payload(),
+                        now: Instant::now(),
+                    });
+                    self.apply(state, fx);
                 }
                 Ok(None) => return,
                 Err(e) => {
@@ -161,10 +144,38 @@ impl Ports {
         }
     }
 
-    /// Publishes the change events the tick produced, then wakes their subscribers once.
-    pub(super) fn publish_events(&self, state: &mut State) {
+    /// The tick's timed work, then what it produced sent out.
+    pub(super) fn tick(&self, state: &mut State, now: Instant) {
+        let fx = state.handle(Event::Tick(now));
+        self.apply(state, fx);
+    }
+
+    /// Carries out what the mission asked for, except a control reply (answered to its
+    /// request by [`Self::serve_control`]): the keyframe notice, a new query set, and the change
+    /// events (then their subscribers are woken once).
+    fn apply(&self, state: &mut State, fx: Effects) {
+        if let Some(notice) = fx.keyframe {
+            match self.keyframes.send_copy(notice) {
+                Ok(_) => {
+                    // A wake-up carries no data: a failed one only delays the detector until its
+                    // own timeout.
+                    if let Err(e) = self.keyframes_ready.notify() {
+                        debug!("keyframes/ready not notified: {e:?}");
+                    }
+                }
+                Err(e) => {
+                    state.counters.notice_publish_failures += 1;
+                    warn!("keyframe notice not published: {e:?}");
+                }
+            }
+        }
+        if let Some(set) = fx.queries
+            && let Err(e) = self.queries.send_copy(set)
+        {
+            warn!("query set not published: {e:?}");
+        }
         let mut sent = 0;
-        for e in state.events_out.drain(..) {
+        for e in fx.events {
             match self.events.send_copy(e) {
                 Ok(_) => {
                     state.events_published += 1;
@@ -207,18 +218,15 @@ impl Ports {
                 }
             };
             taken += 1;
-            let (response, new_queries) = match decode::<ControlRequest>(request.payload()) {
+            let response = match decode::<ControlRequest>(request.payload()) {
                 Ok(req) => {
-                    debug!(?req, "control request");
-                    state.on_control(req)
+                    let mut fx = state.handle(Event::Control(req));
+                    let reply = fx.reply.take();
+                    self.apply(state, fx);
+                    reply.unwrap_or_else(|| ControlResponse::Error(ControlError::Internal("no reply".into())))
                 }
-                Err(e) => (ControlResponse::Error(ControlError::BadRequest(e.to_string())), None),
+                Err(e) => ControlResponse::Error(ControlError::BadRequest(e.to_string())),
             };
-            if let Some(set) = new_queries
-                && let Err(e) = self.queries.send_copy(set)
-            {
-                warn!("query set not published: {e:?}");
-            }
             let bytes = match encode(&response) {
                 Ok(b) => b,
                 Err(e) => match encode(&ControlResponse::Error(ControlError::Internal(e.to_string()))) {

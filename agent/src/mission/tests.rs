@@ -48,9 +48,29 @@ fn frame(frame_id: u64, y: f64) -> (FrameHeader, Vec<u8>) {
     (h, payload)
 }
 
+/// A control request through [`State::handle`], as the ports layer hands it over: its reply
+/// and the query set to publish.
+fn control(s: &mut State, request: ControlRequest) -> (ControlResponse, Option<QuerySet>) {
+    let fx = s.handle(Event::Control(request));
+    (fx.reply.expect("every request is answered"), fx.queries)
+}
+
+/// A frame through [`State::handle`]: the keyframe notice for the detector, if any.
+fn frame_event(s: &mut State, header: &FrameHeader, payload: &[u8]) -> Option<KeyframeNotice> {
+    s.handle(Event::Frame { header: *header, payload }).keyframe
+}
+
+/// A detection through [`State::handle`]; true when it was fused.
+fn detection_event(s: &mut State, header: &DetectionHeader, masks: &[u8]) -> bool {
+    let fused = s.detections_run[0];
+    let fx = s.handle(Event::Detection { header: *header, payload: masks, now: Instant::now() });
+    assert!(fx.keyframe.is_none() && fx.reply.is_none());
+    s.detections_run[0] == fused + 1
+}
+
 fn start(state: &mut State, kind: RunKind, site: &str) -> ipc_types::RunStatus {
     let request = ControlRequest::StartRun { kind, site: site.into(), baseline: None, unregistered: false };
-    match state.on_control(request).0 {
+    match control(state, request).0 {
         ControlResponse::Ok { run: Some(run), .. } => run,
         other => panic!("start refused: {other:?}"),
     }
@@ -70,20 +90,20 @@ fn a_baseline_keeps_its_keyframes_and_a_restarted_agent_compares_the_next_patrol
     let mut notices = 0;
     for i in 0..5 {
         let (h, p) = frame(i, 0.1 * i as f64);
-        notices += usize::from(s.on_frame(&h, &p).is_some());
+        notices += usize::from(frame_event(&mut s, &h, &p).is_some());
     }
     let (h, p) = frame(5, 0.4);
-    assert!(s.on_frame(&h, &p).is_none(), "a frame at a kept keyframe's pose is redundant");
+    assert!(frame_event(&mut s, &h, &p).is_none(), "a frame at a kept keyframe's pose is redundant");
     let (mut h, p) = frame(6, 0.9);
     h.world_from_camera_translation_m[1] = f64::NAN;
-    assert!(s.on_frame(&h, &p).is_none());
+    assert!(frame_event(&mut s, &h, &p).is_none());
     assert_eq!(notices, 5);
     let status = s.status();
     assert_eq!((status.frames_received, status.frames_accepted, status.keyframes), (7, 6, 5));
     assert_eq!(rejected(&status, RejectReason::NonFinitePose.name()), 1);
     assert_eq!(status.run.as_ref().map(|r| r.keyframes), Some(5));
 
-    let (stop, _) = s.on_control(ControlRequest::StopRun);
+    let (stop, _) = control(&mut s, ControlRequest::StopRun);
     let ControlResponse::Ok { message, .. } = stop else { panic!("stop refused: {stop:?}") };
     assert!(message.contains("5 keyframes archived, 0 lost"), "{message}");
     assert_eq!(s.status().run.map(|r| r.active), Some(false), "the last run, stopped");
@@ -96,15 +116,15 @@ fn a_baseline_keeps_its_keyframes_and_a_restarted_agent_compares_the_next_patrol
     assert_eq!(patrol.baseline.as_deref(), Some(baseline.name.as_str()));
     assert!(patrol.run_id > baseline.run_id, "run ids keep growing across restarts");
     let (h, p) = frame(0, 0.0);
-    assert!(s.on_frame(&h, &p).is_some(), "a new run starts with an empty keyframe map");
-    let _ = s.on_control(ControlRequest::StopRun);
+    assert!(frame_event(&mut s, &h, &p).is_some(), "a new run starts with an empty keyframe map");
+    let _ = control(&mut s, ControlRequest::StopRun);
     let other = ControlRequest::StartRun {
         kind: RunKind::Patrol,
         site: "yard".into(),
         baseline: None,
         unregistered: false,
     };
-    assert!(matches!(s.on_control(other).0, ControlResponse::Error(_)), "no baseline for the yard");
+    assert!(matches!(control(&mut s, other).0, ControlResponse::Error(_)), "no baseline for the yard");
     let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
 }
 
@@ -113,7 +133,7 @@ fn frames_outside_a_run_and_a_second_start_change_nothing() {
     let cfg = config("idle");
     let mut s = state(&cfg);
     let (h, p) = frame(0, 0.0);
-    assert!(s.on_frame(&h, &p).is_none(), "no run: no keyframe");
+    assert!(frame_event(&mut s, &h, &p).is_none(), "no run: no keyframe");
     assert_eq!(s.status().keyframes, 0);
     let run = start(&mut s, RunKind::Baseline, "lab");
     let again = ControlRequest::StartRun {
@@ -122,10 +142,10 @@ fn frames_outside_a_run_and_a_second_start_change_nothing() {
         baseline: None,
         unregistered: false,
     };
-    assert!(matches!(s.on_control(again).0, ControlResponse::Error(_)), "one run at a time");
+    assert!(matches!(control(&mut s, again).0, ControlResponse::Error(_)), "one run at a time");
     assert_eq!(s.status().run.map(|r| r.run_id), Some(run.run_id));
     let (h, p) = frame(1, 0.0);
-    assert!(s.on_frame(&h, &p).is_some());
+    assert!(frame_event(&mut s, &h, &p).is_some());
     let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
 }
 
@@ -150,29 +170,25 @@ fn detections_of_the_active_queries_are_fused_and_the_query_set_survives_a_resta
     let cfg = config("queries");
     let mut s = state(&cfg);
     let (reply, published) =
-        s.on_control(ControlRequest::SetQueries { texts: vec!["box".into(), "chair".into()] });
+        control(&mut s, ControlRequest::SetQueries { texts: vec!["box".into(), "chair".into()] });
     assert!(matches!(reply, ControlResponse::Ok { .. }), "{reply:?}");
     let set = published.expect("a new set is published to the detector");
     assert_eq!(set.to_vec(), ["box", "chair"]);
     let run = start(&mut s, RunKind::Baseline, "lab");
     let (h, p) = frame(0, 0.0);
-    assert!(s.on_frame(&h, &p).is_some());
-    let now = Instant::now();
+    assert!(frame_event(&mut s, &h, &p).is_some());
     // A detection for an old query-set version is refused and counted, never fused.
     let (mut stale, masks) = detection(&h, run.run_id, &set);
     stale.query_set_version = set.version + 7;
-    let refused = s.fuse_detection(&stale, &masks, now);
-    s.note_detection(&stale, &refused);
-    assert!(refused.is_err());
+    assert!(!detection_event(&mut s, &stale, &masks));
+    assert_eq!(s.detections_run, [0, 1]);
     let (good, masks) = detection(&h, run.run_id, &set);
-    let fused = s.fuse_detection(&good, &masks, now);
-    s.note_detection(&good, &fused);
-    assert!(fused.is_ok_and(|points| points > 0), "{fused:?}");
+    assert!(detection_event(&mut s, &good, &masks));
     let status = s.status();
     let voxels: Vec<(String, u64)> = status.fusion.iter().map(|q| (q.query.clone(), q.voxels)).collect();
     assert_eq!(voxels.len(), 2, "{voxels:?}");
     assert!(voxels.iter().all(|(_, v)| *v > 0), "every query's map holds the wall: {voxels:?}");
-    let _ = s.on_control(ControlRequest::StopRun);
+    let _ = control(&mut s, ControlRequest::StopRun);
     drop(s);
     let s = state(&cfg);
     assert_eq!(s.status().queries, (set.version, vec!["box".to_owned(), "chair".to_owned()]));
@@ -211,11 +227,9 @@ fn drive(
             }
             h.payload_crc32 = crc32fast::hash(&p);
         }
-        assert!(s.on_frame(&h, &p).is_some());
+        assert!(frame_event(s, &h, &p).is_some());
         let (d, masks) = patch_detection(&h, run.run_id, set);
-        let fused = s.fuse_detection(&d, &masks, Instant::now());
-        s.note_detection(&d, &fused);
-        assert!(fused.is_ok_and(|n| n > 0), "{fused:?}");
+        assert!(detection_event(s, &d, &masks), "detection of frame {} fused", h.frame_id);
     }
     run
 }
@@ -234,13 +248,13 @@ fn verdicts_with(
     object_mm: Option<u16>,
 ) -> (Vec<ipc_types::ClusterStatus>, Vec<ipc_types::ChangeEvent>) {
     let mut s = state(&cfg);
-    let (_, set) = s.on_control(ControlRequest::SetQueries { texts: vec!["box".into()] });
+    let (_, set) = control(&mut s, ControlRequest::SetQueries { texts: vec!["box".into()] });
     let set = set.expect("published");
     drive(&mut s, RunKind::Baseline, &set, 0, None);
-    let _ = s.on_control(ControlRequest::StopRun);
+    let _ = control(&mut s, ControlRequest::StopRun);
     let patrol = drive(&mut s, RunKind::Patrol, &set, 100, object_mm);
     assert!(!s.status().clusters.is_empty(), "the patch is a cluster");
-    let (stop, _) = s.on_control(ControlRequest::StopRun);
+    let (stop, _) = control(&mut s, ControlRequest::StopRun);
     let ControlResponse::Ok { message, .. } = stop else { panic!("{stop:?}") };
     assert!(message.contains("clusters queued for the change filter"), "{message}");
     // The worker thread assesses the clusters; the tick collects its verdicts.
@@ -252,15 +266,16 @@ fn verdicts_with(
                 c.state != ChangeState::Candidate && !c.reason.starts_with(crate::verdicts::AWAITING_VLM)
             })
     };
+    let mut events = Vec::new();
     while !decided(&s) && Instant::now() < deadline {
-        s.change_tick(Instant::now());
+        events.extend(s.handle(Event::Tick(Instant::now())).events);
         std::thread::yield_now();
     }
     let clusters = s.status().clusters;
     assert!(decided(&s), "verdicts: {:?}", clusters.iter().map(|c| c.state).collect::<Vec<_>>());
     assert!(clusters.iter().all(|c| c.run_id == patrol.run_id));
     let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
-    (clusters, s.events_out.clone())
+    (clusters, events)
 }
 
 #[test]

@@ -52,7 +52,7 @@ fn tick_until(s: &mut State, what: &str, done: impl Fn(&AgentStatus) -> bool) ->
 fn an_unregistered_patrol_is_aligned_to_its_baseline_and_fused_in_its_frame() {
     let cfg = config("registration");
     let mut s = state(&cfg);
-    let (_, set) = s.on_control(ControlRequest::SetQueries { texts: vec!["anything".into()] });
+    let (_, set) = control(&mut s, ControlRequest::SetQueries { texts: vec!["anything".into()] });
     let set = set.expect("published");
 
     // Quarter-size frames keep the test short; ORB still finds plenty on the room's posters.
@@ -68,9 +68,9 @@ fn an_unregistered_patrol_is_aligned_to_its_baseline_and_fused_in_its_frame() {
     let mut baseline_keyframes = 0;
     for i in (0..base.frames()).step_by(6) {
         let (h, p) = world_frame(&base, i, &base.header_pose(i), i);
-        baseline_keyframes += usize::from(s.on_frame(&h, &p).is_some());
+        baseline_keyframes += usize::from(frame_event(&mut s, &h, &p).is_some());
     }
-    let (stop, _) = s.on_control(ControlRequest::StopRun);
+    let (stop, _) = control(&mut s, ControlRequest::StopRun);
     assert!(
         matches!(&stop, ControlResponse::Ok { message, .. } if message.contains("vocabulary training started")),
         "{stop:?}"
@@ -88,7 +88,7 @@ fn an_unregistered_patrol_is_aligned_to_its_baseline_and_fused_in_its_frame() {
         baseline: None,
         unregistered: true,
     };
-    let ControlResponse::Ok { run: Some(run), .. } = s.on_control(request).0 else {
+    let ControlResponse::Ok { run: Some(run), .. } = control(&mut s, request).0 else {
         panic!("patrol refused")
     };
     let mut detections = 0u64;
@@ -96,11 +96,11 @@ fn an_unregistered_patrol_is_aligned_to_its_baseline_and_fused_in_its_frame() {
     for i in (0..patrol.frames() / 2).step_by(6) {
         let odometry = patrol.header_pose(i).transformed_by(&run_from_baseline);
         let (h, p) = world_frame(&patrol, i, &odometry, 10_000 + i);
-        if s.on_frame(&h, &p).is_some() {
+        if frame_event(&mut s, &h, &p).is_some() {
             let (d, masks) = detection(&h, run.run_id, &set);
-            let fused = s.fuse_detection(&d, &masks, Instant::now());
-            s.note_detection(&d, &fused);
-            assert!(fused.is_ok(), "{fused:?}");
+            // Held until the run is aligned, then fused: accepted either way.
+            let _ = detection_event(&mut s, &d, &masks);
+            assert_eq!(s.detections_run[1], 0, "no detection refused");
             detections += 1;
             // The worker keeps up, as at 30 fps on the vehicle: the next keyframe comes once it
             // has relocalised this one (this loop renders faster than real time).
@@ -138,6 +138,6 @@ fn an_unregistered_patrol_is_aligned_to_its_baseline_and_fused_in_its_frame() {
     assert!(!st.clusters.is_empty());
     let outside: Vec<[f64; 3]> = st.clusters.iter().map(|c| c.centroid_m).filter(|p| !inside(p)).collect();
     assert!(outside.is_empty(), "clusters outside the baseline's room {room:?}: {outside:?}");
-    let _ = s.on_control(ControlRequest::StopRun);
+    let _ = control(&mut s, ControlRequest::StopRun);
     let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
 }

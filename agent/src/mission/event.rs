@@ -1,0 +1,84 @@
+//! The mission's one entry point: every input the loop receives is an [`Event`], and
+//! [`State::handle`] answers with the [`Effects`] the ports layer must carry out (a keyframe
+//! notice to publish, a control reply, a new query set, change events). The ports layer only
+//! moves bytes between iceoryx2 and these two types, so the in-process tests drive the mission
+//! exactly as the loop does, with the clock given in the events.
+//!
+//! The stage workers (change filter, VLM schedule, registration, recorder, archive) still run
+//! on their own threads inside the state; their results come back through
+//! [`Event::Tick`].
+
+use super::*;
+
+/// One input to the mission.
+#[derive(Debug)]
+pub enum Event<'a> {
+    /// A frame from the sensor: its header (copied out of shared memory) and payload.
+    Frame {
+        /// The header.
+        header: FrameHeader,
+        /// Colour then depth, as the header's offsets say.
+        payload: &'a [u8],
+    },
+    /// A detection from the detector: its header and masks.
+    Detection {
+        /// The header.
+        header: DetectionHeader,
+        /// The masks, one per query.
+        payload: &'a [u8],
+        /// When it arrived.
+        now: Instant,
+    },
+    /// A decoded control request from the CLI or the patrol runtime.
+    Control(ControlRequest),
+    /// The tick: timed work (expiry, workers' results, status line, recording).
+    Tick(Instant),
+}
+
+/// What the ports layer must do after an event.
+#[derive(Debug, Default)]
+pub struct Effects {
+    /// A keyframe notice for the detector.
+    pub keyframe: Option<KeyframeNotice>,
+    /// The answer to a control request.
+    pub reply: Option<ControlResponse>,
+    /// A new query set for the detector.
+    pub queries: Option<QuerySet>,
+    /// Change events for the patrol runtime, in order.
+    pub events: Vec<ipc_types::ChangeEvent>,
+}
+
+impl State {
+    /// Handles one event; see the module docs.
+    pub fn handle(&mut self, event: Event<'_>) -> Effects {
+        let mut fx = Effects::default();
+        match event {
+            Event::Frame { header, payload } => fx.keyframe = self.on_frame(&header, payload),
+            Event::Detection { header, payload, now } => {
+                let result = self.fuse_detection(&header, payload, now);
+                self.note_detection(&header, &result);
+                match result {
+                    Ok(points) => debug!(frame_id = header.frame_id, points, "detection fused"),
+                    Err(reason) => {
+                        debug!(frame_id = header.frame_id, reason = reason.name(), "detection refused")
+                    }
+                }
+                self.record_detection(&header, payload, result.map_err(|r| r.name()));
+            }
+            Event::Control(request) => {
+                debug!(?request, "control request");
+                let (reply, queries) = self.on_control(request);
+                (fx.reply, fx.queries) = (Some(reply), queries);
+            }
+            Event::Tick(now) => {
+                self.fusion.tick(now);
+                self.registration_tick();
+                self.change_tick(now);
+                self.maybe_status_line(now);
+                self.record_tick(now);
+            }
+        }
+        fx.events = std::mem::take(&mut self.events_out);
+        fx
+    }
+}
