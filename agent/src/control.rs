@@ -54,6 +54,16 @@ impl RunRegistry {
         self.history.len()
     }
 
+    /// Status: the run history's fill, runs forgotten at its bound as its drops.
+    pub fn fill(&self) -> ipc_types::QueueFill {
+        ipc_types::QueueFill {
+            name: "run_history".into(),
+            len: self.history_len() as u64,
+            capacity: self.capacity() as u64,
+            dropped: self.evicted,
+        }
+    }
+
     /// Bound on remembered runs.
     pub fn capacity(&self) -> usize {
         self.capacity

@@ -340,6 +340,16 @@ impl StreamTracker {
         self.last.is_empty()
     }
 
+    /// Status: the streams tracked, those evicted at the bound as its drops.
+    pub fn fill(&self) -> ipc_types::QueueFill {
+        ipc_types::QueueFill {
+            name: "tracked_streams".into(),
+            len: self.len() as u64,
+            capacity: self.capacity() as u64,
+            dropped: self.evicted,
+        }
+    }
+
     /// Bound on tracked streams.
     pub fn capacity(&self) -> usize {
         self.capacity

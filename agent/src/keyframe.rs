@@ -113,6 +113,16 @@ impl KeyframeSelector {
         self.kept == 0
     }
 
+    /// Status: the keyframe index's fill, keyframes refused at its bound as its drops.
+    pub fn fill(&self) -> ipc_types::QueueFill {
+        ipc_types::QueueFill {
+            name: "keyframe_index".into(),
+            len: self.len(),
+            capacity: self.capacity() as u64,
+            dropped: self.refused_at_bound,
+        }
+    }
+
     /// The configured bound.
     pub fn capacity(&self) -> usize {
         self.cfg.max_per_run

@@ -93,6 +93,16 @@ impl VerdictTable {
         self.map.is_empty()
     }
 
+    /// Status: the verdicts held, those evicted at the bound as its drops.
+    pub fn fill(&self) -> ipc_types::QueueFill {
+        ipc_types::QueueFill {
+            name: "verdicts".into(),
+            len: self.len() as u64,
+            capacity: self.capacity() as u64,
+            dropped: self.evicted,
+        }
+    }
+
     /// Bound.
     pub fn capacity(&self) -> usize {
         self.capacity

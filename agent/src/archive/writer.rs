@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::thread::JoinHandle;
 
-use ipc_types::RunKind;
+use ipc_types::{CounterEntry, QueueFill, RunKind};
 use tracing::{info, warn};
 
 use super::{
@@ -36,6 +36,32 @@ pub struct ArchiveCounters {
     pub bytes_used: AtomicU64,
     /// Keyframes waiting in the queue.
     pub queued: AtomicU64,
+}
+
+impl ArchiveCounters {
+    /// Status: the archive's counters.
+    pub fn entries(&self) -> Vec<CounterEntry> {
+        [
+            ("archive_keyframes_written", &self.written),
+            ("archive_dropped_queue_full", &self.dropped_queue_full),
+            ("archive_refused_disk_budget", &self.refused_disk_budget),
+            ("archive_write_errors", &self.write_errors),
+            ("archive_runs_deleted", &self.runs_deleted),
+        ]
+        .into_iter()
+        .map(|(name, v)| CounterEntry { name: name.into(), count: v.load(Ordering::Relaxed) })
+        .collect()
+    }
+
+    /// Status: bytes used of the disk budget, keyframes refused at it as its drops.
+    pub fn disk_fill(&self, budget_bytes: u64) -> QueueFill {
+        QueueFill {
+            name: "archive_disk_bytes".into(),
+            len: self.bytes_used.load(Ordering::Relaxed),
+            capacity: budget_bytes,
+            dropped: self.refused_disk_budget.load(Ordering::Relaxed),
+        }
+    }
 }
 
 struct Job {
@@ -156,9 +182,14 @@ impl ArchiveWriter {
         &self.counters
     }
 
-    /// Queue fill: waiting, bound.
-    pub fn fill(&self) -> (u64, usize) {
-        (self.counters.queued.load(Ordering::Relaxed), self.capacity)
+    /// Status: keyframes waiting to be written, those dropped at the bound as its drops.
+    pub fn fill(&self) -> QueueFill {
+        QueueFill {
+            name: "archive_queue".into(),
+            len: self.counters.queued.load(Ordering::Relaxed),
+            capacity: self.capacity as u64,
+            dropped: self.counters.dropped_queue_full.load(Ordering::Relaxed),
+        }
     }
 
     /// The run's directory.

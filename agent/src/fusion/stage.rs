@@ -13,7 +13,7 @@
 use std::collections::HashMap;
 use std::time::Instant;
 
-use ipc_types::{ClusterStatus, CounterEntry, DetectionHeader, QueryFill, QuerySet};
+use ipc_types::{ClusterStatus, CounterEntry, DetectionHeader, QueryFill, QuerySet, QueueFill};
 use tracing::debug;
 
 use super::FusionConfig;
@@ -267,13 +267,24 @@ impl FusionStage {
     }
 
     /// Fill of the keyframe store: held, bound, evicted.
-    pub fn store_fill(&self) -> (usize, usize, u64) {
-        (self.store.len(), self.store.capacity(), self.store.evicted)
+    pub fn store_fill(&self) -> QueueFill {
+        QueueFill {
+            name: "view_keyframe_store".into(),
+            len: self.store.len() as u64,
+            capacity: self.store.capacity() as u64,
+            dropped: self.store.evicted,
+        }
     }
 
-    /// Fill of the join buffer.
-    pub fn join_fill(&self) -> (usize, usize) {
-        (self.join.len(), self.join.capacity())
+    /// Fill of the join buffer (keyframes waiting for their detection), evictions at its bound
+    /// as its drops.
+    pub fn join_fill(&self) -> QueueFill {
+        QueueFill {
+            name: "join_pending_keyframes".into(),
+            len: self.join.len() as u64,
+            capacity: self.join.capacity() as u64,
+            dropped: self.join.counters.evicted,
+        }
     }
 
     /// Per-query fill levels.

@@ -5,65 +5,13 @@ use super::*;
 
 impl State {
     pub(super) fn status(&self) -> AgentStatus {
-        let bounded = vec![
-            QueueFill {
-                name: "keyframe_index".into(),
-                len: self.selector.len(),
-                capacity: self.selector.capacity() as u64,
-                dropped: self.selector.refused_at_bound,
-            },
-            QueueFill {
-                name: "tracked_streams".into(),
-                len: self.tracker.len() as u64,
-                capacity: self.tracker.capacity() as u64,
-                dropped: self.tracker.evicted,
-            },
-            QueueFill {
-                name: "run_history".into(),
-                len: self.runs.history_len() as u64,
-                capacity: self.runs.capacity() as u64,
-                dropped: self.runs.evicted,
-            },
-        ];
-        let (join_len, join_cap) = self.fusion.join_fill();
-        let mut bounded = bounded;
-        bounded.push(QueueFill {
-            name: "join_pending_keyframes".into(),
-            len: join_len as u64,
-            capacity: join_cap as u64,
-            dropped: self
-                .fusion
-                .counters()
-                .iter()
-                .filter(|c| c.name == "join_evicted")
-                .map(|c| c.count)
-                .sum(),
-        });
-        let (store_len, store_cap, store_evicted) = self.fusion.store_fill();
-        bounded.push(QueueFill {
-            name: "view_keyframe_store".into(),
-            len: store_len as u64,
-            capacity: store_cap as u64,
-            dropped: store_evicted,
-        });
-        if let Some(w) = &self.archive {
-            let (len, cap) = w.fill();
-            let c = w.counters();
-            bounded.push(QueueFill {
-                name: "archive_queue".into(),
-                len,
-                capacity: cap as u64,
-                dropped: c.dropped_queue_full.load(Ordering::Relaxed),
-            });
-        }
-        if let Some(c) = &self.archive_counters {
-            bounded.push(QueueFill {
-                name: "archive_disk_bytes".into(),
-                len: c.bytes_used.load(Ordering::Relaxed),
-                capacity: self.cfg.archive.max_bytes,
-                dropped: c.refused_disk_budget.load(Ordering::Relaxed),
-            });
-        }
+        // Each stage reports its own bounds and counters; the mission adds what it owns (the
+        // batches waiting for the worker, local VLM decisions, the event and notice ports).
+        let mut bounded = vec![self.selector.fill(), self.tracker.fill(), self.runs.fill()];
+        bounded.push(self.fusion.join_fill());
+        bounded.push(self.fusion.store_fill());
+        bounded.extend(self.archive.as_ref().map(ArchiveWriter::fill));
+        bounded.extend(self.archive_counters.as_ref().map(|c| c.disk_fill(self.cfg.archive.max_bytes)));
         if let Some(w) = &self.worker {
             let (len, cap) = w.fill();
             bounded.push(QueueFill {
@@ -72,78 +20,31 @@ impl State {
                 capacity: (cap + MAX_PENDING_BATCHES) as u64,
                 dropped: self.batches_dropped,
             });
-            bounded.push(QueueFill {
-                name: "change_image_cache_bytes".into(),
-                len: w.counters().cache_bytes.load(Ordering::Relaxed),
-                capacity: self.cfg.archive.cache_bytes,
-                dropped: 0,
-            });
+            bounded.push(w.counters().cache_fill(self.cfg.archive.cache_bytes));
         }
-        if let Some(vlm) = &self.vlm {
-            let st = vlm.stats();
-            bounded.push(QueueFill {
-                name: "vlm_queue".into(),
-                len: st.queue_depth as u64,
-                capacity: st.queue_capacity as u64,
-                dropped: st.evicted + st.refused + self.vlm_refused,
-            });
+        let vlm = self.vlm.as_ref().map(crate::vlm::Scheduler::stats);
+        if let Some(st) = &vlm {
+            let mut fill = st.queue_fill();
+            fill.dropped += self.vlm_refused;
+            bounded.push(fill);
         }
-        bounded.push(QueueFill {
-            name: "verdicts".into(),
-            len: self.verdicts.len() as u64,
-            capacity: self.verdicts.capacity() as u64,
-            dropped: self.verdicts.evicted,
-        });
+        bounded.push(self.verdicts.fill());
         let run_id = self.runs.current_or_last().map_or(0, |r| r.run_id);
         let (mut clusters, clusters_total) = self.fusion.cluster_status(run_id);
         clusters.iter_mut().for_each(|c| self.verdicts.annotate(c));
         let mut counters = self.fusion.counters();
-        counters.push(CounterEntry {
-            name: "keyframe_notice_publish_failures".into(),
-            count: self.counters.notice_publish_failures,
-        });
-        counters
-            .push(CounterEntry { name: "frame_receive_errors".into(), count: self.counters.receive_errors });
-        counters.push(CounterEntry {
-            name: "frames_outside_run".into(),
-            count: self.counters.frames_outside_run,
-        });
-        if let Some(c) = &self.archive_counters {
-            for (name, v) in [
-                ("archive_keyframes_written", &c.written),
-                ("archive_dropped_queue_full", &c.dropped_queue_full),
-                ("archive_refused_disk_budget", &c.refused_disk_budget),
-                ("archive_write_errors", &c.write_errors),
-                ("archive_runs_deleted", &c.runs_deleted),
-            ] {
-                counters.push(CounterEntry { name: name.into(), count: v.load(Ordering::Relaxed) });
-            }
+        for (name, count) in [
+            ("keyframe_notice_publish_failures", self.counters.notice_publish_failures),
+            ("frame_receive_errors", self.counters.receive_errors),
+            ("frames_outside_run", self.counters.frames_outside_run),
+        ] {
+            counters.push(CounterEntry { name: name.into(), count });
         }
-        if let Some(w) = &self.worker {
-            let c = w.counters();
-            for (name, v) in [
-                ("change_clusters_assessed", &c.assessed),
-                ("change_clusters_failed", &c.failed),
-                ("change_evidence_written", &c.evidence_written),
-                ("change_evidence_skipped", &c.evidence_skipped),
-                ("change_images_unreadable", &c.images_unreadable),
-            ] {
-                counters.push(CounterEntry { name: name.into(), count: v.load(Ordering::Relaxed) });
-            }
-        }
-        if let Some(vlm) = &self.vlm {
-            let st = vlm.stats();
-            for (name, v) in [
-                ("vlm_sent", st.sent),
-                ("vlm_answered", st.answered),
-                ("vlm_unparseable", st.unparseable),
-                ("vlm_failed", st.failed),
-                ("vlm_retries", st.retries),
-                ("vlm_server_reachable", u64::from(st.server_reachable)),
-                ("vlm_median_latency_ms", st.median_latency_ms.unwrap_or(0)),
-                ("vlm_in_flight", st.in_flight as u64),
-                ("vlm_jobs_replaced", st.replaced),
-                ("vlm_answers_superseded", st.superseded_answers),
+        counters.extend(self.archive_counters.iter().flat_map(|c| c.entries()));
+        counters.extend(self.worker.iter().flat_map(|w| w.counters().entries()));
+        if let Some(st) = &vlm {
+            counters.extend(st.entries());
+            for (name, count) in [
                 ("vlm_answers_orphaned", self.vlm_orphaned),
                 ("vlm_refused_decided_locally", self.vlm_refused),
                 ("vlm_evicted_decided_locally", self.vlm_evicted_local),
@@ -151,7 +52,7 @@ impl State {
                 ("vlm_verdicts_after_restart", self.vlm_late),
                 ("vlm_late_verdicts_not_written", self.vlm_late_not_written),
             ] {
-                counters.push(CounterEntry { name: name.into(), count: v });
+                counters.push(CounterEntry { name: name.into(), count });
             }
         }
         counters.push(CounterEntry { name: "queries_save_failed".into(), count: self.queries_save_failed });

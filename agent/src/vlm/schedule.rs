@@ -100,6 +100,37 @@ pub struct SchedulerStats {
     pub median_latency_ms: Option<u64>,
 }
 
+impl SchedulerStats {
+    /// Status: the job queue's fill, jobs evicted from or refused at its bound as its drops.
+    pub fn queue_fill(&self) -> ipc_types::QueueFill {
+        ipc_types::QueueFill {
+            name: "vlm_queue".into(),
+            len: self.queue_depth as u64,
+            capacity: self.queue_capacity as u64,
+            dropped: self.evicted + self.refused,
+        }
+    }
+
+    /// Status: the schedule's own counters.
+    pub fn entries(&self) -> Vec<ipc_types::CounterEntry> {
+        [
+            ("vlm_sent", self.sent),
+            ("vlm_answered", self.answered),
+            ("vlm_unparseable", self.unparseable),
+            ("vlm_failed", self.failed),
+            ("vlm_retries", self.retries),
+            ("vlm_server_reachable", u64::from(self.server_reachable)),
+            ("vlm_median_latency_ms", self.median_latency_ms.unwrap_or(0)),
+            ("vlm_in_flight", self.in_flight as u64),
+            ("vlm_jobs_replaced", self.replaced),
+            ("vlm_answers_superseded", self.superseded_answers),
+        ]
+        .into_iter()
+        .map(|(name, count)| ipc_types::CounterEntry { name: name.into(), count })
+        .collect()
+    }
+}
+
 /// The VLM schedule. Dropping it stops the worker; pending jobs stay on disk when
 /// `persist_dir` is set (a request in flight is asked again after the restart). Use
 /// [`close`](Scheduler::close) to also get the jobs it still held.
