@@ -56,12 +56,12 @@ impl RunRegistry {
 
     /// Status: the run history's fill, runs forgotten at its bound as its drops.
     pub fn fill(&self) -> ipc_types::QueueFill {
-        ipc_types::QueueFill {
-            name: "run_history".into(),
-            len: self.history_len() as u64,
-            capacity: self.capacity() as u64,
-            dropped: self.evicted,
-        }
+        ipc_types::QueueFill::new(
+            "run_history",
+            self.history_len() as u64,
+            self.capacity() as u64,
+            self.evicted,
+        )
     }
 
     /// Bound on remembered runs.

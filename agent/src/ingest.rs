@@ -342,12 +342,7 @@ impl StreamTracker {
 
     /// Status: the streams tracked, those evicted at the bound as its drops.
     pub fn fill(&self) -> ipc_types::QueueFill {
-        ipc_types::QueueFill {
-            name: "tracked_streams".into(),
-            len: self.len() as u64,
-            capacity: self.capacity() as u64,
-            dropped: self.evicted,
-        }
+        ipc_types::QueueFill::new("tracked_streams", self.len() as u64, self.capacity() as u64, self.evicted)
     }
 
     /// Bound on tracked streams.

@@ -115,12 +115,7 @@ impl KeyframeSelector {
 
     /// Status: the keyframe index's fill, keyframes refused at its bound as its drops.
     pub fn fill(&self) -> ipc_types::QueueFill {
-        ipc_types::QueueFill {
-            name: "keyframe_index".into(),
-            len: self.len(),
-            capacity: self.capacity() as u64,
-            dropped: self.refused_at_bound,
-        }
+        ipc_types::QueueFill::new("keyframe_index", self.len(), self.capacity() as u64, self.refused_at_bound)
     }
 
     /// The configured bound.

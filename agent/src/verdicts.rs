@@ -95,12 +95,7 @@ impl VerdictTable {
 
     /// Status: the verdicts held, those evicted at the bound as its drops.
     pub fn fill(&self) -> ipc_types::QueueFill {
-        ipc_types::QueueFill {
-            name: "verdicts".into(),
-            len: self.len() as u64,
-            capacity: self.capacity() as u64,
-            dropped: self.evicted,
-        }
+        ipc_types::QueueFill::new("verdicts", self.len() as u64, self.capacity() as u64, self.evicted)
     }
 
     /// Bound.

@@ -121,6 +121,26 @@ pub struct QueueFill {
     pub dropped: u64,
 }
 
+impl CounterEntry {
+    /// One entry per `(name, counter)`, each read now (relaxed: a status snapshot).
+    pub fn of_atomics(counters: &[(&str, &std::sync::atomic::AtomicU64)]) -> Vec<Self> {
+        counters
+            .iter()
+            .map(|(name, v)| Self {
+                name: (*name).into(),
+                count: v.load(std::sync::atomic::Ordering::Relaxed),
+            })
+            .collect()
+    }
+}
+
+impl QueueFill {
+    /// The fill of the structure `name`: `len` of `capacity`, `dropped` at the bound so far.
+    pub fn new(name: &str, len: u64, capacity: u64, dropped: u64) -> Self {
+        Self { name: name.into(), len, capacity, dropped }
+    }
+}
+
 /// The active (or last) run.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RunStatus {

@@ -41,26 +41,23 @@ pub struct ArchiveCounters {
 impl ArchiveCounters {
     /// Status: the archive's counters.
     pub fn entries(&self) -> Vec<CounterEntry> {
-        [
+        CounterEntry::of_atomics(&[
             ("archive_keyframes_written", &self.written),
             ("archive_dropped_queue_full", &self.dropped_queue_full),
             ("archive_refused_disk_budget", &self.refused_disk_budget),
             ("archive_write_errors", &self.write_errors),
             ("archive_runs_deleted", &self.runs_deleted),
-        ]
-        .into_iter()
-        .map(|(name, v)| CounterEntry { name: name.into(), count: v.load(Ordering::Relaxed) })
-        .collect()
+        ])
     }
 
     /// Status: bytes used of the disk budget, keyframes refused at it as its drops.
     pub fn disk_fill(&self, budget_bytes: u64) -> QueueFill {
-        QueueFill {
-            name: "archive_disk_bytes".into(),
-            len: self.bytes_used.load(Ordering::Relaxed),
-            capacity: budget_bytes,
-            dropped: self.refused_disk_budget.load(Ordering::Relaxed),
-        }
+        QueueFill::new(
+            "archive_disk_bytes",
+            self.bytes_used.load(Ordering::Relaxed),
+            budget_bytes,
+            self.refused_disk_budget.load(Ordering::Relaxed),
+        )
     }
 }
 
@@ -184,12 +181,12 @@ impl ArchiveWriter {
 
     /// Status: keyframes waiting to be written, those dropped at the bound as its drops.
     pub fn fill(&self) -> QueueFill {
-        QueueFill {
-            name: "archive_queue".into(),
-            len: self.counters.queued.load(Ordering::Relaxed),
-            capacity: self.capacity as u64,
-            dropped: self.counters.dropped_queue_full.load(Ordering::Relaxed),
-        }
+        QueueFill::new(
+            "archive_queue",
+            self.counters.queued.load(Ordering::Relaxed),
+            self.capacity as u64,
+            self.counters.dropped_queue_full.load(Ordering::Relaxed),
+        )
     }
 
     /// The run's directory.

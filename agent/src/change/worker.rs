@@ -102,26 +102,23 @@ pub struct WorkerCounters {
 impl WorkerCounters {
     /// Status: the change filter's counters.
     pub fn entries(&self) -> Vec<ipc_types::CounterEntry> {
-        [
+        ipc_types::CounterEntry::of_atomics(&[
             ("change_clusters_assessed", &self.assessed),
             ("change_clusters_failed", &self.failed),
             ("change_evidence_written", &self.evidence_written),
             ("change_evidence_skipped", &self.evidence_skipped),
             ("change_images_unreadable", &self.images_unreadable),
-        ]
-        .into_iter()
-        .map(|(name, v)| ipc_types::CounterEntry { name: name.into(), count: v.load(Ordering::Relaxed) })
-        .collect()
+        ])
     }
 
     /// Status: the image cache's bytes held of its `capacity_bytes` (it evicts, never drops).
     pub fn cache_fill(&self, capacity_bytes: u64) -> ipc_types::QueueFill {
-        ipc_types::QueueFill {
-            name: "change_image_cache_bytes".into(),
-            len: self.cache_bytes.load(Ordering::Relaxed),
-            capacity: capacity_bytes,
-            dropped: 0,
-        }
+        ipc_types::QueueFill::new(
+            "change_image_cache_bytes",
+            self.cache_bytes.load(Ordering::Relaxed),
+            capacity_bytes,
+            0,
+        )
     }
 }
 

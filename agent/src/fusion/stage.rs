@@ -268,23 +268,23 @@ impl FusionStage {
 
     /// Fill of the keyframe store: held, bound, evicted.
     pub fn store_fill(&self) -> QueueFill {
-        QueueFill {
-            name: "view_keyframe_store".into(),
-            len: self.store.len() as u64,
-            capacity: self.store.capacity() as u64,
-            dropped: self.store.evicted,
-        }
+        QueueFill::new(
+            "view_keyframe_store",
+            self.store.len() as u64,
+            self.store.capacity() as u64,
+            self.store.evicted,
+        )
     }
 
     /// Fill of the join buffer (keyframes waiting for their detection), evictions at its bound
     /// as its drops.
     pub fn join_fill(&self) -> QueueFill {
-        QueueFill {
-            name: "join_pending_keyframes".into(),
-            len: self.join.len() as u64,
-            capacity: self.join.capacity() as u64,
-            dropped: self.join.counters.evicted,
-        }
+        QueueFill::new(
+            "join_pending_keyframes",
+            self.join.len() as u64,
+            self.join.capacity() as u64,
+            self.join.counters.evicted,
+        )
     }
 
     /// Per-query fill levels.

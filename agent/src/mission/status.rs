@@ -14,12 +14,12 @@ impl State {
         bounded.extend(self.archive_counters.as_ref().map(|c| c.disk_fill(self.cfg.archive.max_bytes)));
         if let Some(w) = &self.worker {
             let (len, cap) = w.fill();
-            bounded.push(QueueFill {
-                name: "change_queue_batches".into(),
-                len: len + self.pending_batches.len() as u64,
-                capacity: (cap + MAX_PENDING_BATCHES) as u64,
-                dropped: self.batches_dropped,
-            });
+            bounded.push(QueueFill::new(
+                "change_queue_batches",
+                len + self.pending_batches.len() as u64,
+                (cap + MAX_PENDING_BATCHES) as u64,
+                self.batches_dropped,
+            ));
             bounded.push(w.counters().cache_fill(self.cfg.archive.cache_bytes));
         }
         let vlm = self.vlm.as_ref().map(crate::vlm::Scheduler::stats);

@@ -103,12 +103,12 @@ pub struct SchedulerStats {
 impl SchedulerStats {
     /// Status: the job queue's fill, jobs evicted from or refused at its bound as its drops.
     pub fn queue_fill(&self) -> ipc_types::QueueFill {
-        ipc_types::QueueFill {
-            name: "vlm_queue".into(),
-            len: self.queue_depth as u64,
-            capacity: self.queue_capacity as u64,
-            dropped: self.evicted + self.refused,
-        }
+        ipc_types::QueueFill::new(
+            "vlm_queue",
+            self.queue_depth as u64,
+            self.queue_capacity as u64,
+            self.evicted + self.refused,
+        )
     }
 
     /// Status: the schedule's own counters.
