@@ -7,7 +7,7 @@ use agent::registration::{
     AlignmentStatus, FrameImage, RegistrationConfig, RegistrationIndex, RunAligner, RunAlignerConfig,
     Vocabulary,
 };
-use ipc_types::geometry::Intrinsics;
+use ipc_types::geometry::{Intrinsics, PinholeCamera};
 use ipc_types::geometry::{Vector3, WorldFromCamera, exp_so3, rigid};
 use sensors::world::{DEPTH_M_PER_UNIT, Environment, RunSpec, World, WorldConfig};
 
@@ -20,12 +20,10 @@ fn render(w: &World, i: u64) -> (Vec<u8>, Vec<u8>) {
 
 fn frame<'a>(cfg: &WorldConfig, k: Intrinsics, img: &'a (Vec<u8>, Vec<u8>)) -> FrameImage<'a> {
     FrameImage {
-        width_px: cfg.width_px,
-        height_px: cfg.height_px,
+        camera: PinholeCamera { intrinsics: k, width_px: cfg.width_px, height_px: cfg.height_px },
         color_rgb8: &img.0,
         depth_le: Some(&img.1),
         depth_m_per_unit: DEPTH_M_PER_UNIT,
-        intrinsics: k,
     }
 }
 

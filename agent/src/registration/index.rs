@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
-use ipc_types::geometry::Intrinsics;
+use ipc_types::geometry::PinholeCamera;
 use ipc_types::geometry::WorldFromCamera;
 
 use super::RegistrationConfig;
@@ -51,18 +51,14 @@ impl Mode {
 /// One RGB-D image with its camera (a baseline keyframe, or a query).
 #[derive(Debug, Clone, Copy)]
 pub struct FrameImage<'a> {
-    /// Width, pixels.
-    pub width_px: u32,
-    /// Height, pixels.
-    pub height_px: u32,
+    /// Camera model and image size.
+    pub camera: PinholeCamera,
     /// RGB8, row-major.
     pub color_rgb8: &'a [u8],
     /// u16 depth, little-endian, row-major (0 = no reading); `None` for a query without depth.
     pub depth_le: Option<&'a [u8]>,
     /// Metres per depth unit.
     pub depth_m_per_unit: f64,
-    /// Camera model.
-    pub intrinsics: Intrinsics,
 }
 
 /// Errors building an index.
@@ -155,7 +151,7 @@ fn point_from_depth(
     kp: &Keypoint,
     cfg: &RegistrationConfig,
 ) -> Option<V3> {
-    let (w, h) = (img.width_px as usize, img.height_px as usize);
+    let (w, h) = (img.camera.width_px as usize, img.camera.height_px as usize);
     let x = kp.x.round() as isize;
     let y = kp.y.round() as isize;
     if x < 1 || y < 1 || x as usize + 1 >= w || y as usize + 1 >= h {
@@ -184,7 +180,7 @@ fn point_from_depth(
     // The mean of the 3×3 window: the sensor noise is per pixel, and on a smooth surface
     // (the edge test above) the window's mean is its centre's depth.
     let z = sum / 9.0 * img.depth_m_per_unit;
-    let k = &img.intrinsics;
+    let k = &img.camera.intrinsics;
     Some(Vector3::new(
         (f64::from(kp.x) - k.cx_px) / k.fx_px * z,
         (f64::from(kp.y) - k.cy_px) / k.fy_px * z,
@@ -193,12 +189,12 @@ fn point_from_depth(
 }
 
 fn image_features(img: &FrameImage<'_>, cfg: &RegistrationConfig) -> Result<Features, FeatureError> {
-    let gray = features::rgb_to_gray(img.color_rgb8, img.width_px, img.height_px)?;
-    features::extract(&gray, img.width_px, img.height_px, &cfg.orb)
+    let gray = features::rgb_to_gray(img.color_rgb8, img.camera.width_px, img.camera.height_px)?;
+    features::extract(&gray, img.camera.width_px, img.camera.height_px, &cfg.orb)
 }
 
 fn depth_ok<'a>(img: &FrameImage<'a>) -> Option<&'a [u8]> {
-    img.depth_le.filter(|d| d.len() == 2 * img.width_px as usize * img.height_px as usize)
+    img.depth_le.filter(|d| d.len() == 2 * img.camera.width_px as usize * img.camera.height_px as usize)
 }
 
 /// One baseline keyframe's features with usable depth and their world points, ready to be
@@ -297,9 +293,8 @@ impl RegistrationIndex {
         cfg: &RegistrationConfig,
     ) -> Result<PreparedKeyframe, IndexError> {
         let depth = depth_ok(img).ok_or(IndexError::NoDepth(index))?;
-        let k = &img.intrinsics;
-        let finite = [k.fx_px, k.fy_px, k.cx_px, k.cy_px, img.depth_m_per_unit].iter().all(|v| v.is_finite());
-        if !finite || k.fx_px <= 0.0 || k.fy_px <= 0.0 || img.depth_m_per_unit <= 0.0 {
+        if img.camera.validate().is_err() || !(img.depth_m_per_unit.is_finite() && img.depth_m_per_unit > 0.0)
+        {
             return Err(IndexError::BadCamera(index));
         }
         if !pose.is_unit() {
@@ -459,7 +454,7 @@ impl RegistrationIndex {
 
     fn run(&self, query: &FrameImage<'_>, mode: Mode) -> Result<Estimate, Failure> {
         let fail = |reason| Failure { reason, candidate: None };
-        let k = &query.intrinsics;
+        let k = &query.camera.intrinsics;
         if ![k.fx_px, k.fy_px, k.cx_px, k.cy_px].iter().all(|v| v.is_finite())
             || k.fx_px <= 0.0
             || k.fy_px <= 0.0
@@ -467,7 +462,7 @@ impl RegistrationIndex {
             return Err(fail(FailureReason::BadInput(format!("intrinsics {k:?} must be finite, focal > 0"))));
         }
         if let Some(d) = query.depth_le {
-            let expected = 2 * query.width_px as usize * query.height_px as usize;
+            let expected = 2 * query.camera.width_px as usize * query.camera.height_px as usize;
             if d.len() != expected {
                 return Err(fail(FailureReason::BadInput(format!(
                     "depth buffer holds {} bytes, expected {expected}",

@@ -497,12 +497,10 @@ fn worker(
         let g = &job.geometry;
         let depth: Vec<u8> = g.depth.iter().flat_map(|d| d.to_le_bytes()).collect();
         let img = FrameImage {
-            width_px: g.camera.width_px,
-            height_px: g.camera.height_px,
+            camera: g.camera,
             color_rgb8: &g.color,
             depth_le: Some(&depth),
             depth_m_per_unit: g.depth_m_per_unit,
-            intrinsics: g.camera.intrinsics,
         };
         let t = Instant::now();
         let result = index.relocalise(&img);

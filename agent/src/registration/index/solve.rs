@@ -64,7 +64,7 @@ impl RegistrationIndex {
             max_iterations: self.cfg.ransac_max_iterations,
             seed,
         };
-        let mut res = pnp::solve_pnp_ransac(&query.intrinsics, &cs, &params)
+        let mut res = pnp::solve_pnp_ransac(&query.camera.intrinsics, &cs, &params)
             .ok_or_else(|| fail(FailureReason::PnpFailed))?;
         // Guided second pass: the first pose projects the 3D points of the keyframes that see
         // the same place into the query, and each is matched only against query features near
@@ -83,7 +83,7 @@ impl RegistrationIndex {
                 let (gcs, gq) = self.guided_correspondences(q, query, &res.camera_from_world, &prefer);
                 if gcs.len() >= self.cfg.min_inliers {
                     let gp = RansacParams { seed: params.seed ^ 0x9e37_79b9, ..params };
-                    if let Some(g) = pnp::solve_pnp_ransac(&query.intrinsics, &gcs, &gp)
+                    if let Some(g) = pnp::solve_pnp_ransac(&query.camera.intrinsics, &gcs, &gp)
                         && g.inliers.len() > res.inliers.len()
                     {
                         cs = gcs;
@@ -112,7 +112,7 @@ impl RegistrationIndex {
         if let Some(dp) = &depth_points {
             // RGB-D refinement: reprojection and 3D residuals of all inliers together.
             let th2 = self.cfg.inlier_threshold_px * self.cfg.inlier_threshold_px;
-            let k = &query.intrinsics;
+            let k = &query.camera.intrinsics;
             let refined = pnp::refine_rgbd(k, &res.camera_from_world, &cs, Some(dp), &res.inliers, 10);
             let inliers: Vec<usize> =
                 (0..cs.len()).filter(|&i| pnp::reprojection_error2(k, &refined, &cs[i]) <= th2).collect();
@@ -256,7 +256,7 @@ impl RegistrationIndex {
             }
         }
         const CELL: f64 = 16.0;
-        let (w, h) = (f64::from(query.width_px), f64::from(query.height_px));
+        let (w, h) = (f64::from(query.camera.width_px), f64::from(query.camera.height_px));
         let gw = ((w / CELL).ceil() as usize).max(1);
         let gh = ((h / CELL).ceil() as usize).max(1);
         let mut grid: Vec<Vec<u32>> = vec![Vec::new(); gw * gh];
@@ -265,7 +265,7 @@ impl RegistrationIndex {
             let cy = ((f64::from(kp.y) / CELL).max(0.0) as usize).min(gh - 1);
             grid[cy * gw + cx].push(i as u32);
         }
-        let k = &query.intrinsics;
+        let k = &query.camera.intrinsics;
         let r = g.radius_px.max(1.0);
         let ln_scale = f64::from(self.cfg.orb.scale_factor).ln().max(1e-3);
         // Per query feature: (distance, world point).

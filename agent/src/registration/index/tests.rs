@@ -2,7 +2,7 @@
 //! rejecting uncertain poses, and typed errors for bad input.
 
 use super::*;
-use ipc_types::geometry::{angle_between, exp_so3, rigid};
+use ipc_types::geometry::{Intrinsics, angle_between, exp_so3, rigid};
 use ipc_types::rng;
 
 const W: u32 = 320;
@@ -59,12 +59,10 @@ fn pose_at(x: f64, y: f64, yaw: f64) -> WorldFromCamera {
 
 fn frame<'a>(img: &'a (Vec<u8>, Vec<u8>), depth: bool) -> FrameImage<'a> {
     FrameImage {
-        width_px: W,
-        height_px: H,
+        camera: PinholeCamera { intrinsics: k(), width_px: W, height_px: H },
         color_rgb8: &img.0,
         depth_le: depth.then_some(img.1.as_slice()),
         depth_m_per_unit: 0.001,
-        intrinsics: k(),
     }
 }
 
@@ -163,6 +161,6 @@ fn bad_input_is_a_typed_error() {
     q.depth_le = Some(&img.1[..10]);
     assert!(matches!(index.relocalise(&q).unwrap_err().reason, FailureReason::BadInput(_)));
     let mut q = frame(&img, true);
-    q.intrinsics.fx_px = 0.0;
+    q.camera.intrinsics.fx_px = 0.0;
     assert!(matches!(index.relocalise(&q).unwrap_err().reason, FailureReason::BadInput(_)));
 }

@@ -32,12 +32,10 @@ fn prepare_archived(
         };
         let depth: Vec<u8> = kf.depth.iter().flat_map(|d| d.to_le_bytes()).collect();
         let img = FrameImage {
-            width_px: r.width_px,
-            height_px: r.height_px,
+            camera: r.camera(),
             color_rgb8: &kf.color,
             depth_le: Some(&depth),
             depth_m_per_unit: r.depth_m_per_unit,
-            intrinsics: r.intrinsics(),
         };
         match RegistrationIndex::prepare_keyframe(i, &img, &r.pose(), cfg) {
             Ok(p) => out.push(p),

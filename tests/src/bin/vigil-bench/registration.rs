@@ -41,7 +41,7 @@ use agent::registration::{
 };
 use anyhow::{Context, Result};
 use clap::Args;
-use ipc_types::geometry::Intrinsics;
+use ipc_types::geometry::{Intrinsics, PinholeCamera};
 use ipc_types::geometry::{Rigid, Vector3, WorldFromCamera, exp_so3, rigid};
 use sensors::world::{DEPTH_M_PER_UNIT, Environment, RunSpec, World, WorldConfig};
 use serde_json::{Value, json};
@@ -276,12 +276,10 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
         let kf_poses: Vec<WorldFromCamera> = kf_frames.iter().map(|&i| base.true_pose(i)).collect();
         fn frame_of<'a>(r: &'a Rendered, c: &WorldConfig, k: Intrinsics) -> FrameImage<'a> {
             FrameImage {
-                width_px: c.width_px,
-                height_px: c.height_px,
+                camera: PinholeCamera { intrinsics: k, width_px: c.width_px, height_px: c.height_px },
                 color_rgb8: &r.color,
                 depth_le: Some(&r.depth),
                 depth_m_per_unit: DEPTH_M_PER_UNIT,
-                intrinsics: k,
             }
         }
         let frame = |r| frame_of(r, &base_cfg, k);

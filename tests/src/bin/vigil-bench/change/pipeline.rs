@@ -247,12 +247,10 @@ fn run_once(
         match (registration, aligner.as_mut()) {
             (Some(index), Some(aligner)) => {
                 let query = FrameImage {
-                    width_px: w,
-                    height_px: h,
+                    camera: geometry.camera,
                     color_rgb8: &color,
                     depth_le: Some(&depth),
                     depth_m_per_unit: meta.depth_m_per_unit,
-                    intrinsics: geometry.camera.intrinsics,
                 };
                 offered += 1;
                 if let Ok(est) = index.relocalise(&query) {
