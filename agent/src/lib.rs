@@ -21,6 +21,7 @@ pub mod cluster;
 pub mod codec;
 pub mod config;
 pub mod control;
+pub mod doorbell;
 pub mod fusion;
 pub mod ingest;
 pub mod keyframe;

@@ -22,6 +22,7 @@ const AGENT_LAYERS: &[&str] = &[
     "codec",
     "ratelog",
     "notify",
+    "doorbell",
     "control",
     // The pipeline, in the order data flows.
     "ingest",

@@ -14,6 +14,7 @@ pub use nalgebra::{
 };
 pub use rigid::{
     Rigid, absolute_orientation, angle_between, exp_so3, rigid, rigid_is_finite, rotation_angle,
+    transform_point,
 };
 
 /// A rigid `world_from_camera` transform: maps points of the camera's optical frame into the

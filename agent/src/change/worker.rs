@@ -4,7 +4,8 @@
 //! The mission sends [`Batch`]es (a run's clusters, snapshotted with their voxels and views)
 //! through a bounded queue (`change.queue_batches`); [`ChangeWorker::submit`] returns the batch
 //! when the queue is full, and the mission keeps it and retries on a later tick, so nothing is
-//! lost. Outcomes come back through [`ChangeWorker::poll`]. The worker keeps the decoded images
+//! lost. Outcomes come back through [`ChangeWorker::poll`]; the worker rings the mission's
+//! [`Doorbell`] after each batch. The worker keeps the decoded images
 //! in its own bounded [`ImageCache`] and the last baseline's camera index.
 //!
 //! Evidence (composed pairs, JPEG) is written under the current run's directory
@@ -25,6 +26,7 @@ use tracing::warn;
 use super::matching::BaselineIndex;
 use super::{Assessment, ChangeConfig, ClusterCase, Sources, assess, evidence};
 use crate::archive::{ArchivedRun, ImageCache};
+use crate::doorbell::Doorbell;
 use crate::fusion::{ClusterSummary, View};
 
 /// One cluster to assess.
@@ -138,8 +140,9 @@ impl std::fmt::Debug for ChangeWorker {
 }
 
 impl ChangeWorker {
-    /// Starts the worker with `cache_bytes` of image cache.
-    pub fn start(cfg: ChangeConfig, cache_bytes: u64) -> std::io::Result<Self> {
+    /// Starts the worker with `cache_bytes` of image cache; it rings `doorbell` after each
+    /// batch (its outcomes are then ready and, when nothing else is queued, it is idle).
+    pub fn start(cfg: ChangeConfig, cache_bytes: u64, doorbell: Doorbell) -> std::io::Result<Self> {
         let capacity = cfg.queue_batches.max(1);
         let (tx, jobs) = std::sync::mpsc::sync_channel::<Batch>(capacity);
         let (out, rx) = std::sync::mpsc::channel();
@@ -156,6 +159,7 @@ impl ChangeWorker {
             while let Ok(batch) = jobs.recv() {
                 w.batch(batch, &out);
                 w.counters.batches_pending.fetch_sub(1, Ordering::Relaxed);
+                doorbell.ring();
             }
         })?;
         Ok(Self { tx: Some(tx), rx, thread: Some(thread), counters, capacity })

@@ -73,7 +73,7 @@ impl State {
     }
 
     /// Change-filter housekeeping on each tick: queued batches, periodic assessment of a
-    /// running patrol, outcomes → verdicts → events.
+    /// running patrol, the VLM's end-of-run release. Outcomes come as [`Event::Outcomes`].
     pub(super) fn change_tick(&mut self, now: Instant) {
         self.submit_pending();
         let interval = self.cfg.change.interval_s;
@@ -87,19 +87,22 @@ impl State {
                 self.queue_assessment(&run, false);
             }
         }
-        let Some(worker) = &self.worker else { return };
-        // Observed before polling: an idle worker has sent every outcome, so this poll drains
-        // them all (the same for the VLM below).
-        let change_idle = worker.idle() && self.pending_batches.is_empty();
-        let vlm_idle = self.vlm.as_ref().is_none_or(|v| {
-            let st = v.stats();
-            st.queue_depth == 0 && st.in_flight == 0
-        });
-        let outcomes = worker.poll();
-        let stamp = now_ns();
-        // A query's index in the active set, as events carry it.
-        let queries = self.queries.to_vec();
-        let query_index = |q: &str| queries.iter().position(|x| x == q).unwrap_or(0) as u32;
+        if let Some(vlm) = &self.vlm
+            && self.cfg.vlm.mode == crate::vlm::Mode::EndOfRun
+            && self.runs.active().is_none()
+        {
+            vlm.release();
+        }
+    }
+
+    /// A query's index in the active set, as events carry it.
+    fn query_index(&self, q: &str) -> u32 {
+        self.queries.to_vec().iter().position(|x| x == q).unwrap_or(0) as u32
+    }
+
+    /// The change filter's assessments: verdicts (recorded with their evidence), VLM jobs for
+    /// the clusters the prefilter cannot decide, and an event for each verdict that changed.
+    pub(super) fn on_assessed(&mut self, outcomes: Vec<crate::change::worker::Outcome>, stamp: u64) {
         for o in outcomes {
             if let Err(e) = &o.assessment {
                 debug!(cluster = o.summary.cluster_id, "cluster not assessed: {e}");
@@ -126,7 +129,7 @@ impl State {
                         .filter(|r| r.run_id == o.run_id)
                         .map(|r| r.name.clone())
                         .unwrap_or_default(),
-                    query_index: query_index(&o.query),
+                    query_index: self.query_index(&o.query),
                     centroid_m: o.summary.centroid_m,
                     min_m: o.summary.min_m,
                     max_m: o.summary.max_m,
@@ -175,7 +178,7 @@ impl State {
                 self.events_out.push(change_event(
                     o.run_id,
                     &o.query,
-                    query_index(&o.query),
+                    self.query_index(&o.query),
                     &o.summary,
                     &v,
                     stamp,
@@ -183,85 +186,92 @@ impl State {
                 debug!(cluster = o.summary.cluster_id, query = %o.query, state = ?v.state, by = v.decided_by, "verdict");
             }
         }
-        if let Some(vlm) = &self.vlm {
-            if self.cfg.vlm.mode == crate::vlm::Mode::EndOfRun && self.runs.active().is_none() {
-                vlm.release();
+    }
+
+    /// The VLM's results: each cluster decided by its votes (or by the local scorer when the VLM
+    /// answered none of its views or its job was evicted), recorded, and announced when its
+    /// verdict changed; a result of a job reloaded after a restart becomes a late verdict.
+    pub(super) fn on_answered(&mut self, results: Vec<crate::vlm::ClusterResult>, stamp: u64) {
+        for r in results {
+            let threshold = self.cfg.change.threshold;
+            // Pushed out of the full VLM queue: the local scorer decides, as without a VLM.
+            let evicted = r.status == crate::vlm::ClusterStatus::Evicted;
+            if !evicted && r.status != crate::vlm::ClusterStatus::Completed {
+                debug!(cluster = r.cluster_id, status = ?r.status, "VLM job not completed: cluster stays unverified");
+                continue;
             }
-            for r in vlm.poll() {
-                let threshold = self.cfg.change.threshold;
-                // Pushed out of the full VLM queue: the local scorer decides, as without a VLM.
-                let evicted = r.status == crate::vlm::ClusterStatus::Evicted;
-                if !evicted && r.status != crate::vlm::ClusterStatus::Completed {
-                    debug!(cluster = r.cluster_id, status = ?r.status, "VLM job not completed: cluster stays unverified");
-                    continue;
-                }
-                for x in &r.exchanges {
-                    self.recorder.try_record(RecordItem::VlmExchange(Box::new(record::VlmExchange {
-                        cluster_id: Some(r.cluster_id),
-                        model: x.model.clone(),
-                        url: x.url.clone(),
-                        prompt: x.prompt.clone(),
-                        answer: x.raw_answer.clone().unwrap_or_default(),
-                        latency_s: x.latency_ms as f64 / 1000.0,
-                        ok: x.answer.is_some(),
-                        error: x.error.clone(),
-                    })));
-                }
-                let decided = if evicted {
-                    let d = self.verdicts.decide_locally(r.run_id, &r.query, r.cluster_id, threshold);
-                    self.vlm_evicted_local += u64::from(d.is_some());
-                    d
-                } else {
-                    let d = self.verdicts.apply_vlm(r.run_id, &r.query, r.cluster_id, &r.answers, threshold);
-                    if let Some((v, _)) = &d
-                        && v.vlm_votes[1] == 0
-                    {
-                        self.vlm_unanswered_local += 1;
-                        let errors: Vec<&str> =
-                            r.exchanges.iter().filter_map(|x| x.error.as_deref()).collect();
-                        info!(cluster = r.cluster_id, query = %r.query, state = ?v.state, "the VLM answered none of the cluster's views, the local scorer decides: {errors:?}");
-                    }
-                    d
-                };
-                let Some((v, changed)) = decided else {
-                    // Assessed by the agent process before a restart (its job came back from
-                    // disk): decided from the job's context, announced and written down.
-                    if !evicted && let Some(ctx) = &r.context {
-                        self.late_verdict(&r, ctx, threshold, stamp);
-                        continue;
-                    }
-                    // Its cluster is gone (verdict evicted), or it was decided meanwhile: the
-                    // exchange is recorded above, the answer counted.
-                    self.vlm_orphaned += u64::from(!evicted);
-                    debug!(cluster = r.cluster_id, run = r.run_id, "VLM answer for a cluster no longer held");
-                    continue;
-                };
-                self.recorder.try_record(RecordItem::Verdict(record::Verdict::of(
-                    r.cluster_id,
-                    &r.query,
-                    &v,
-                    false,
-                )));
-                if changed
-                    && v.assessment.is_some()
-                    && let Some(s) = self.fusion.hypothesis(&r.query, r.cluster_id)
+            for x in &r.exchanges {
+                self.recorder.try_record(RecordItem::VlmExchange(Box::new(record::VlmExchange {
+                    cluster_id: Some(r.cluster_id),
+                    model: x.model.clone(),
+                    url: x.url.clone(),
+                    prompt: x.prompt.clone(),
+                    answer: x.raw_answer.clone().unwrap_or_default(),
+                    latency_s: x.latency_ms as f64 / 1000.0,
+                    ok: x.answer.is_some(),
+                    error: x.error.clone(),
+                })));
+            }
+            let decided = if evicted {
+                let d = self.verdicts.decide_locally(r.run_id, &r.query, r.cluster_id, threshold);
+                self.vlm_evicted_local += u64::from(d.is_some());
+                d
+            } else {
+                let d = self.verdicts.apply_vlm(r.run_id, &r.query, r.cluster_id, &r.answers, threshold);
+                if let Some((v, _)) = &d
+                    && v.vlm_votes[1] == 0
                 {
-                    self.events_out.push(change_event(
-                        r.run_id,
-                        &r.query,
-                        query_index(&r.query),
-                        &s,
-                        &v,
-                        stamp,
-                    ));
+                    self.vlm_unanswered_local += 1;
+                    let errors: Vec<&str> = r.exchanges.iter().filter_map(|x| x.error.as_deref()).collect();
+                    info!(cluster = r.cluster_id, query = %r.query, state = ?v.state, "the VLM answered none of the cluster's views, the local scorer decides: {errors:?}");
                 }
+                d
+            };
+            let Some((v, changed)) = decided else {
+                // Assessed by the agent process before a restart (its job came back from
+                // disk): decided from the job's context, announced and written down.
+                if !evicted && let Some(ctx) = &r.context {
+                    self.late_verdict(&r, ctx, threshold, stamp);
+                    continue;
+                }
+                // Its cluster is gone (verdict evicted), or it was decided meanwhile: the
+                // exchange is recorded above, the answer counted.
+                self.vlm_orphaned += u64::from(!evicted);
+                debug!(cluster = r.cluster_id, run = r.run_id, "VLM answer for a cluster no longer held");
+                continue;
+            };
+            self.recorder.try_record(RecordItem::Verdict(record::Verdict::of(
+                r.cluster_id,
+                &r.query,
+                &v,
+                false,
+            )));
+            if changed
+                && v.assessment.is_some()
+                && let Some(s) = self.fusion.hypothesis(&r.query, r.cluster_id)
+            {
+                self.events_out.push(change_event(
+                    r.run_id,
+                    &r.query,
+                    self.query_index(&r.query),
+                    &s,
+                    &v,
+                    stamp,
+                ));
             }
         }
+    }
+
+    /// Finishes a stopped patrol's run log once every verdict of it has been handed to the
+    /// recorder: both workers were idle before their outcomes were taken, and no VLM job was
+    /// queued since.
+    pub(super) fn maybe_finish_post_run_log(&mut self, change_idle: bool, vlm_idle: bool) {
         // Jobs queued in this tick keep the log open until they are answered.
         let vlm_still_idle = self.vlm.as_ref().is_none_or(|v| {
             let st = v.stats();
             st.queue_depth == 0 && st.in_flight == 0
         });
+        let change_idle = change_idle && self.pending_batches.is_empty();
         if self.post_run_log_open && change_idle && vlm_idle && vlm_still_idle && self.runs.active().is_none()
         {
             // Every verdict of the stopped patrol has been handed to the recorder; a last

@@ -4,9 +4,9 @@
 //! moves bytes between iceoryx2 and these two types, so the in-process tests drive the mission
 //! exactly as the loop does, with the clock given in the events.
 //!
-//! The stage workers (change filter, VLM schedule, registration, recorder, archive) still run
-//! on their own threads inside the state; their results come back through
-//! [`Event::Tick`].
+//! The stage workers (change filter, VLM schedule, registration, vocabulary training) run on
+//! their own threads inside the state; what they hand back is collected in one step and comes
+//! in as [`Event::Outcomes`] (see `workers`). The recorder and the archive only take work.
 
 use super::*;
 
@@ -31,7 +31,10 @@ pub enum Event<'a> {
     },
     /// A decoded control request from the CLI or the patrol runtime.
     Control(ControlRequest),
-    /// The tick: timed work (expiry, workers' results, status line, recording).
+    /// What the stage workers handed back (collected by `State::collect_outcomes`).
+    Outcomes(Outcomes),
+    /// The tick: timed work (expiry, retried batches, periodic assessment, the VLM's
+    /// end-of-run release, status line, recording).
     Tick(Instant),
 }
 
@@ -70,9 +73,9 @@ impl State {
                 let (reply, queries) = self.on_control(request);
                 (fx.reply, fx.queries) = (Some(reply), queries);
             }
+            Event::Outcomes(o) => self.on_outcomes(o),
             Event::Tick(now) => {
                 self.fusion.tick(now);
-                self.registration_tick();
                 self.change_tick(now);
                 self.maybe_status_line(now);
                 self.record_tick(now);

@@ -1,8 +1,9 @@
 //! The mission's loop: ports opened, the WaitSet attached to the frame, detection and control
 //! wake-up events and to the tick, every wake-up turned into [`super::Event`]s for the state
 //! (through the ports layer, which carries out their [`super::Effects`]), and the shutdown
-//! ladder. Data arrives at once; the tick does the timed work (expiry, the change
-//! worker, status, recording) and drains everything again, so a lost wake-up costs one tick.
+//! ladder. Data arrives at once; the tick collects the stage workers' outcomes, does the timed
+//! work (expiry, the change worker's queue, status, recording) and drains everything again, so
+//! a lost wake-up costs one tick.
 
 use super::*;
 
@@ -69,6 +70,7 @@ pub fn run(
                 debug!("query publisher connection update failed: {e:?}");
             }
             let now = Instant::now();
+            ports.outcomes(&mut state);
             ports.tick(&mut state, now);
             ports.serve_control(&mut state);
             // Only a loop that gets here pings: a stuck stage stops the pings and systemd's

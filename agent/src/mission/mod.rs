@@ -14,7 +14,8 @@
 //! The state and the frame path (ingest, keyframes, detections into fusion) live here; the rest
 //! of the state's work is split by concern: `requests` (control), `assess` (the change filter,
 //! verdicts, VLM answers), `relocalise` (registration), `status`, `recording` (the run log's
-//! hooks), `ports` (bytes in and out of iceoryx2) and `main_loop` (the WaitSet and shutdown).
+//! hooks), `workers` (the stage workers' outcomes, collected as one event), `ports` (bytes in
+//! and out of iceoryx2) and `main_loop` (the WaitSet and shutdown).
 
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -41,12 +42,13 @@ use crate::change::camera::RunFrame;
 use crate::change::worker::{Batch, ChangeWorker, ClusterJob};
 use crate::config::AgentConfig;
 use crate::control::{RunRegistry, next_query_set};
+use crate::doorbell::Doorbell;
 use crate::fusion::FusionStage;
 use crate::ingest::{RejectReason, Sequence, StreamTracker, ValidFrame, payload_crc, validate_frame};
 use crate::keyframe::{Decision, KeyframeGeometry, KeyframeSelector, SharedKeyframe};
 use crate::ratelog::RateLimiter;
 use crate::record::{self, DetectionOutcome, DetectionRecord, KeyframeRecord, RecordItem, Recorder};
-use crate::registration::online::OnlineRegistration;
+use crate::registration::online::{OnlineRegistration, WorkerResults};
 use crate::status::{Counters, Extra, snapshot, status_line};
 use crate::verdicts::{VerdictTable, change_event};
 
@@ -58,19 +60,28 @@ mod recording;
 mod relocalise;
 mod requests;
 mod status;
+mod workers;
 
 use event::{Effects, Event};
 pub use main_loop::run;
 use ports::{cleanup_dead_nodes, open_ports};
 use recording::start_recorder;
+use workers::Outcomes;
 
 /// Verdicts remembered (all runs together).
 const MAX_VERDICTS: usize = 20_000;
 /// Batches kept for the change worker while its queue is full.
 const MAX_PENDING_BATCHES: usize = 4;
 
-/// The vocabulary training thread of a stopped baseline: the saved file and keyframes used.
-type VocabularyJob = std::thread::JoinHandle<Result<(std::path::PathBuf, usize), String>>;
+/// What the vocabulary training of a stopped baseline ends with: the saved file and the
+/// keyframes used, why none was saved, or the thread's panic.
+type VocabularyOutcome = std::thread::Result<Result<(std::path::PathBuf, usize), String>>;
+
+/// The vocabulary training thread of a stopped baseline, and where its result comes.
+struct VocabularyJob {
+    thread: std::thread::JoinHandle<()>,
+    done: std::sync::mpsc::Receiver<Result<(std::path::PathBuf, usize), String>>,
+}
 
 /// Finished runs remembered in memory.
 const RUN_HISTORY: usize = 64;
@@ -184,6 +195,8 @@ struct State {
     /// When the active run started, and when it last received a frame (a silent sensor).
     run_started_at: Instant,
     last_frame_at: Option<Instant>,
+    /// Rung by the stage workers when they hand something over (see [`Outcomes`]).
+    doorbell: Doorbell,
 }
 
 impl State {
@@ -228,7 +241,9 @@ impl State {
         if !baselines.is_empty() {
             info!(baselines = baselines.len(), data_dir = %cfg.archive.data_dir.display(), "baselines found in the archive");
         }
-        let worker = match ChangeWorker::start(cfg.change.clone(), cfg.archive.cache_bytes) {
+        let doorbell = Doorbell::default();
+        let worker = match ChangeWorker::start(cfg.change.clone(), cfg.archive.cache_bytes, doorbell.clone())
+        {
             Ok(w) => Some(w),
             Err(e) => {
                 error!("change filter worker not started (clusters stay candidates): {e}");
@@ -242,7 +257,7 @@ impl State {
             if v.persist_dir.is_none() {
                 v.persist_dir = Some(cfg.archive.data_dir.join("vlm-pending"));
             }
-            match crate::vlm::Scheduler::new(&v) {
+            match crate::vlm::Scheduler::with_doorbell(&v, doorbell.clone()) {
                 Ok(s) => {
                     info!(url = %v.url, model = %v.model, mode = ?v.mode, "VLM schedule started");
                     Some(s)
@@ -311,6 +326,7 @@ impl State {
             vocabulary_job: None,
             vocabularies: [0; 3],
             registrations_archived: [0; 2],
+            doorbell,
             cfg,
             names,
         }

@@ -144,6 +144,13 @@ impl Ports {
         }
     }
 
+    /// The stage workers' outcomes decided on, then what they produced sent out.
+    pub(super) fn outcomes(&self, state: &mut State) {
+        let outcomes = state.collect_outcomes();
+        let fx = state.handle(Event::Outcomes(outcomes));
+        self.apply(state, fx);
+    }
+
     /// The tick's timed work, then what it produced sent out.
     pub(super) fn tick(&self, state: &mut State, now: Instant) {
         let fx = state.handle(Event::Tick(now));

@@ -26,6 +26,7 @@ impl State {
             run.site.clone(),
             baseline,
             self.cfg.registration.clone(),
+            self.doorbell.clone(),
         )))
     }
 
@@ -38,7 +39,7 @@ impl State {
     ) -> String {
         let mut note = String::new();
         if self.registration.is_some() {
-            self.registration_tick();
+            self.registration_outcomes_now();
             if let Some(r) = &mut self.registration {
                 let n = r.discard_held();
                 let report = r.report();
@@ -68,11 +69,12 @@ impl State {
             }
         }
         if run.kind == ipc_types::RunKind::Baseline && archived.is_some_and(|m| m.keyframes > 0) {
-            if self.vocabulary_job.as_ref().is_some_and(|j| !j.is_finished()) {
+            // A training that has ended is taken first.
+            self.registration_outcomes_now();
+            if self.vocabulary_job.is_some() {
                 self.vocabularies[2] += 1;
                 warn!(run = %run.name, "vocabulary of the previous baseline still training: none trained for this one (an unregistered patrol trains its own)");
             } else {
-                self.registration_tick();
                 let (dir, site, name, cfg, budget) = (
                     self.cfg.archive.data_dir.clone(),
                     run.site.clone(),
@@ -80,13 +82,22 @@ impl State {
                     self.cfg.registration.clone(),
                     self.cfg.archive.max_bytes,
                 );
+                let (tx, done) = std::sync::mpsc::sync_channel(1);
+                let bell = self.doorbell.clone();
                 let job = std::thread::Builder::new().name("vigil-vocabulary".into()).spawn(move || {
-                    crate::registration::online::train_and_save_vocabulary(&dir, &site, &name, &cfg, budget)
-                        .map_err(|e| e.to_string())
+                    // Declared first, dropped last: the result (or the closed channel of a
+                    // panic) is there when the bell rings.
+                    let _ring = bell.ring_on_drop();
+                    let tx = tx;
+                    let saved = crate::registration::online::train_and_save_vocabulary(
+                        &dir, &site, &name, &cfg, budget,
+                    )
+                    .map_err(|e| e.to_string());
+                    let _ = tx.send(saved);
                 });
                 match job {
-                    Ok(j) => {
-                        self.vocabulary_job = Some(j);
+                    Ok(thread) => {
+                        self.vocabulary_job = Some(VocabularyJob { thread, done });
                         note.push_str("; vocabulary training started");
                     }
                     Err(e) => {
@@ -99,29 +110,57 @@ impl State {
         note
     }
 
-    /// Registration housekeeping on each tick: the vocabulary job, the worker's results, and
-    /// the held keyframes fused once the run is aligned.
-    pub(super) fn registration_tick(&mut self) {
-        if self.vocabulary_job.as_ref().is_some_and(|j| j.is_finished())
-            && let Some(j) = self.vocabulary_job.take()
-        {
-            match j.join() {
-                Ok(Ok((path, keyframes))) => {
-                    self.vocabularies[0] += 1;
-                    info!(path = %path.display(), keyframes, "registration vocabulary saved with the baseline");
-                }
-                Ok(Err(e)) => {
-                    self.vocabularies[1] += 1;
-                    warn!("registration vocabulary not saved: {e}");
-                }
-                Err(_) => {
-                    self.vocabularies[1] += 1;
-                    error!("registration vocabulary training panicked");
-                }
+    /// Takes and handles registration's outcomes now (a stop needs them before it reports):
+    /// what [`Event::Outcomes`] carries for registration.
+    pub(super) fn registration_outcomes_now(&mut self) {
+        let vocabulary = self.take_vocabulary();
+        self.on_vocabulary(vocabulary);
+        if let Some(results) = self.registration.as_mut().map(OnlineRegistration::take_results) {
+            self.on_relocalised(results);
+        }
+    }
+
+    /// The vocabulary training of the last stopped baseline, if it has ended (its thread joined).
+    pub(super) fn take_vocabulary(&mut self) -> Option<VocabularyOutcome> {
+        let saved = match self.vocabulary_job.as_ref()?.done.try_recv() {
+            Ok(saved) => Some(saved),
+            Err(std::sync::mpsc::TryRecvError::Empty) => return None,
+            // The thread ended without a result: it panicked.
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => None,
+        };
+        let joined = self.vocabulary_job.take()?.thread.join();
+        Some(match (saved, joined) {
+            (Some(saved), _) => Ok(saved),
+            (None, Err(panic)) => Err(panic),
+            (None, Ok(())) => Ok(Err("the training thread ended without a result".into())),
+        })
+    }
+
+    /// A baseline's vocabulary training ended: counted and logged.
+    pub(super) fn on_vocabulary(&mut self, outcome: Option<VocabularyOutcome>) {
+        match outcome {
+            None => {}
+            Some(Ok(Ok((path, keyframes)))) => {
+                self.vocabularies[0] += 1;
+                info!(path = %path.display(), keyframes, "registration vocabulary saved with the baseline");
+            }
+            Some(Ok(Err(e))) => {
+                self.vocabularies[1] += 1;
+                warn!("registration vocabulary not saved: {e}");
+            }
+            Some(Err(_)) => {
+                self.vocabularies[1] += 1;
+                error!("registration vocabulary training panicked");
             }
         }
+    }
+
+    /// The relocalisation worker's results: the alignment re-estimated (and recorded for the
+    /// analyst when it is found or refined), and the held keyframes fused once the run is
+    /// aligned.
+    pub(super) fn on_relocalised(&mut self, results: WorkerResults) {
         let Some(r) = &mut self.registration else { return };
-        r.poll();
+        r.absorb(results);
         // The analyst's view: `world → odom` whenever the alignment is found or refined.
         let now_t = r.transform().map(|t| WorldFromCamera::from_rigid(&t));
         if now_t.is_some() && now_t != self.alignment_recorded {

@@ -82,8 +82,8 @@ impl State {
                     info!(run = %run.name, keyframes = run.keyframes, "run stopped: {message}");
                     self.record_snapshot();
                     self.recorder.stop_run();
-                    // A patrol's log stays open until its verdicts are in (change_tick); a
-                    // baseline has nothing more to record.
+                    // A patrol's log stays open until its verdicts are in
+                    // (`maybe_finish_post_run_log`); a baseline has nothing more to record.
                     if run.kind == ipc_types::RunKind::Patrol && self.worker.is_some() {
                         self.post_run_log_open = true;
                     } else {

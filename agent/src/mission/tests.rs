@@ -68,6 +68,37 @@ fn detection_event(s: &mut State, header: &DetectionHeader, masks: &[u8]) -> boo
     s.detections_run[0] == fused + 1
 }
 
+/// Hands the workers' outcomes to the state and ticks until `done` holds, waiting on the
+/// workers' doorbell between rounds (no sleep: a round starts when a worker has handed
+/// something over); fails after `limit`. Returns the change events published meanwhile.
+fn until(
+    s: &mut State,
+    what: &str,
+    limit: Duration,
+    done: impl Fn(&State) -> bool,
+) -> Vec<ipc_types::ChangeEvent> {
+    let deadline = Instant::now() + limit;
+    let mut events = Vec::new();
+    loop {
+        // Read before collecting: a ring after this is not missed by the wait below.
+        let seen = s.doorbell.rings();
+        let outcomes = s.collect_outcomes();
+        events.extend(s.handle(Event::Outcomes(outcomes)).events);
+        events.extend(s.handle(Event::Tick(Instant::now())).events);
+        if done(s) {
+            return events;
+        }
+        let st = s.status();
+        assert!(
+            Instant::now() < deadline,
+            "{what}: not done after {limit:?}: {:?} {:?}",
+            st.registration,
+            st.counters
+        );
+        s.wait_for_outcomes(seen, deadline);
+    }
+}
+
 fn start(state: &mut State, kind: RunKind, site: &str) -> ipc_types::RunStatus {
     let request = ControlRequest::StartRun { kind, site: site.into(), baseline: None, unregistered: false };
     match control(state, request).0 {
@@ -257,8 +288,8 @@ fn verdicts_with(
     let (stop, _) = control(&mut s, ControlRequest::StopRun);
     let ControlResponse::Ok { message, .. } = stop else { panic!("{stop:?}") };
     assert!(message.contains("clusters queued for the change filter"), "{message}");
-    // The worker thread assesses the clusters; the tick collects its verdicts.
-    let deadline = Instant::now() + Duration::from_secs(60);
+    // The worker thread assesses the clusters (and the VLM answers); their outcomes come in as
+    // events.
     let decided = |s: &State| {
         let st = s.status();
         !st.clusters.is_empty()
@@ -266,13 +297,8 @@ fn verdicts_with(
                 c.state != ChangeState::Candidate && !c.reason.starts_with(crate::verdicts::AWAITING_VLM)
             })
     };
-    let mut events = Vec::new();
-    while !decided(&s) && Instant::now() < deadline {
-        events.extend(s.handle(Event::Tick(Instant::now())).events);
-        std::thread::yield_now();
-    }
+    let events = until(&mut s, "verdicts", Duration::from_secs(60), decided);
     let clusters = s.status().clusters;
-    assert!(decided(&s), "verdicts: {:?}", clusters.iter().map(|c| c.state).collect::<Vec<_>>());
     assert!(clusters.iter().all(|c| c.run_id == patrol.run_id));
     let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
     (clusters, events)

@@ -17,7 +17,7 @@ use ipc_types::geometry::{
     Rigid, Vector3, WorldFromCamera, absolute_orientation, angle_between, rigid_is_finite,
 };
 
-use super::pnp::apply;
+use ipc_types::geometry::transform_point;
 
 /// Settings of the aligner.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -216,8 +216,8 @@ impl RunAligner {
             for axis in 0..3 {
                 let mut e = Vector3::zeros();
                 e[axis] = arm;
-                src.push(apply(r, &e));
-                dst.push(apply(b, &e));
+                src.push(transform_point(r, &e));
+                dst.push(transform_point(b, &e));
             }
         }
         absolute_orientation(&src, &dst, None)

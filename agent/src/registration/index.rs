@@ -15,9 +15,7 @@ use ipc_types::geometry::WorldFromCamera;
 
 use super::RegistrationConfig;
 use super::features::{self, Descriptor, FeatureError, Features, Keypoint, Match};
-use ipc_types::geometry::Vector3;
-
-use super::pnp;
+use ipc_types::geometry::{Vector3, transform_point};
 
 /// A 3-vector, metres.
 type V3 = Vector3<f64>;
@@ -306,7 +304,7 @@ impl RegistrationIndex {
         let mut points = Vec::new();
         for (kp, d) in f.keypoints.iter().zip(&f.descriptors) {
             if let Some(p) = point_from_depth(img, depth, kp, cfg) {
-                let w = pnp::apply(&wfc, &p);
+                let w = transform_point(&wfc, &p);
                 kept.keypoints.push(*kp);
                 kept.descriptors.push(*d);
                 points.push([w.x as f32, w.y as f32, w.z as f32]);

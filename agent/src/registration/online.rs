@@ -33,6 +33,7 @@ use tracing::{debug, info, warn};
 use super::align::{AlignmentStatus, RunAligner};
 use super::index::FrameImage;
 use super::{Estimate, Failure, RegistrationConfig};
+use crate::doorbell::Doorbell;
 use crate::fusion::Joined;
 use crate::keyframe::SharedKeyframe;
 use ipc_types::geometry::{Rigid, WorldFromCamera};
@@ -94,10 +95,27 @@ struct Job {
 }
 
 /// What the worker reports.
+#[derive(Debug)]
 enum Event {
     Ready { keyframes: usize, vocabulary_loaded: bool, build_s: f64 },
     LoadFailed(String),
     Result { run_pose: WorldFromCamera, result: Box<Result<Estimate, Failure>>, ms: f64 },
+}
+
+/// What the worker handed over since it was last asked ([`OnlineRegistration::take_results`]),
+/// for [`OnlineRegistration::absorb`]: the mission receives it as one of its events.
+#[derive(Debug, Default)]
+pub struct WorkerResults {
+    events: Vec<Event>,
+    /// The worker's channel closed (it ended or never started).
+    gone: bool,
+}
+
+impl WorkerResults {
+    /// Whether nothing came.
+    pub fn is_empty(&self) -> bool {
+        self.events.is_empty() && !self.gone
+    }
 }
 
 /// A joined keyframe waiting for the alignment.
@@ -158,8 +176,15 @@ pub struct OnlineRegistration {
 }
 
 impl OnlineRegistration {
-    /// Starts the worker for a run compared with `baseline` of `site`.
-    pub fn start(data_dir: PathBuf, site: String, baseline: String, cfg: RegistrationConfig) -> Self {
+    /// Starts the worker for a run compared with `baseline` of `site`; it rings `doorbell`
+    /// after each result it hands over.
+    pub fn start(
+        data_dir: PathBuf,
+        site: String,
+        baseline: String,
+        cfg: RegistrationConfig,
+        doorbell: Doorbell,
+    ) -> Self {
         let online = cfg.online;
         let (tx, jobs) = sync_channel::<Job>(online.queue_keyframes.max(1));
         // Every job yields one event; the queue bound plus one loading event bounds this too.
@@ -169,7 +194,7 @@ impl OnlineRegistration {
         let aligner = RunAligner::new(cfg.align);
         let thread = std::thread::Builder::new()
             .name("vigil-registration".into())
-            .spawn(move || worker(data_dir, site, baseline, cfg, jobs, events, stop2))
+            .spawn(move || worker(data_dir, site, baseline, cfg, jobs, events, stop2, doorbell))
             .map_err(|e| warn!("registration worker not started: {e}"))
             .ok();
         Self {
@@ -274,23 +299,39 @@ impl OnlineRegistration {
         n
     }
 
-    /// Takes the worker's results; re-estimates the alignment when new ones came. Returns
-    /// true when the alignment became available in this call.
-    pub fn poll(&mut self) -> bool {
-        let mut changed = false;
+    /// The worker's results waiting now (never waits).
+    pub fn take_results(&mut self) -> WorkerResults {
+        let mut out = WorkerResults::default();
         loop {
             match self.rx.try_recv() {
-                Ok(Event::Ready { keyframes, vocabulary_loaded, build_s }) => {
+                Ok(e) => out.events.push(e),
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    out.gone = true;
+                    break;
+                }
+            }
+        }
+        out
+    }
+
+    /// Absorbs the worker's results; re-estimates the alignment when new ones came. Returns
+    /// true when the alignment became available in this call.
+    pub fn absorb(&mut self, results: WorkerResults) -> bool {
+        let mut changed = false;
+        for event in results.events {
+            match event {
+                Event::Ready { keyframes, vocabulary_loaded, build_s } => {
                     info!(keyframes, vocabulary_loaded, build_s, "registration: baseline index ready");
                     if self.phase == Phase::Loading {
                         self.phase = Phase::Unaligned;
                     }
                 }
-                Ok(Event::LoadFailed(e)) => {
+                Event::LoadFailed(e) => {
                     warn!("registration: baseline index not built, the run stays unaligned: {e}");
                     self.phase = Phase::LoadFailed;
                 }
-                Ok(Event::Result { run_pose, result, ms }) => {
+                Event::Result { run_pose, result, ms } => {
                     self.queued = self.queued.saturating_sub(1);
                     self.worker_ms_total += ms;
                     match *result {
@@ -310,14 +351,10 @@ impl OnlineRegistration {
                         }
                     }
                 }
-                Err(TryRecvError::Empty) => break,
-                Err(TryRecvError::Disconnected) => {
-                    if matches!(self.phase, Phase::Loading) {
-                        self.phase = Phase::LoadFailed;
-                    }
-                    break;
-                }
             }
+        }
+        if results.gone && matches!(self.phase, Phase::Loading) {
+            self.phase = Phase::LoadFailed;
         }
         if !changed {
             return false;
@@ -448,6 +485,7 @@ impl Drop for OnlineRegistration {
     }
 }
 
+#[allow(clippy::too_many_arguments)] // the thread's whole context, moved in once
 fn worker(
     data_dir: PathBuf,
     site: String,
@@ -456,13 +494,17 @@ fn worker(
     jobs: Receiver<Job>,
     events: SyncSender<Event>,
     stop: Arc<AtomicBool>,
+    doorbell: Doorbell,
 ) {
     let t0 = Instant::now();
     let send = |e: Event| -> bool {
         let mut e = e;
         loop {
             match events.try_send(e) {
-                Ok(()) => return true,
+                Ok(()) => {
+                    doorbell.ring();
+                    return true;
+                }
                 Err(TrySendError::Disconnected(_)) => return false,
                 Err(TrySendError::Full(back)) => {
                     if stop.load(Ordering::Relaxed) {

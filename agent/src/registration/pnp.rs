@@ -8,8 +8,10 @@
 
 use ipc_types::rng;
 
-use ipc_types::geometry::{Intrinsics, Matrix3, Rigid, Vector3, exp_so3, rigid, rigid_is_finite};
-use nalgebra::{Complex, Point3, SMatrix, SVector};
+use ipc_types::geometry::{
+    Intrinsics, Matrix3, Rigid, Vector3, exp_so3, rigid, rigid_is_finite, transform_point,
+};
+use nalgebra::{Complex, SMatrix, SVector};
 
 /// A 3-vector (metres, or a unit bearing).
 type V3 = Vector3<f64>;
@@ -212,7 +214,7 @@ pub fn p3p(f: &[V3; 3], p: &[V3; 3]) -> Vec<Rigid> {
 /// Squared reprojection error of `c` under `cfw` in units of its `sigma_px` (pixels² at
 /// `sigma_px` = 1); infinite behind the camera.
 pub fn reprojection_error2(k: &Intrinsics, cfw: &Rigid, c: &Correspondence) -> f64 {
-    let x = apply(cfw, &c.world);
+    let x = transform_point(cfw, &c.world);
     if x[2] <= 1e-6 {
         return f64::INFINITY;
     }
@@ -227,11 +229,6 @@ pub fn reprojection_error2(k: &Intrinsics, cfw: &Rigid, c: &Correspondence) -> f
 pub fn bearing(k: &Intrinsics, px: [f64; 2]) -> V3 {
     let b = Vector3::new((px[0] - k.cx_px) / k.fx_px, (px[1] - k.cy_px) / k.fy_px, 1.0);
     b * (1.0 / b.norm())
-}
-
-/// `x · p`: a world point in the camera (or any rigid map of a point).
-pub fn apply(x: &Rigid, p: &V3) -> V3 {
-    (x * Point3::from(*p)).coords
 }
 
 /// Solves the symmetric positive-definite system `a x = b` (nalgebra's Cholesky, which reads the
@@ -266,7 +263,7 @@ pub type DepthPoint = Option<(V3, f64)>;
 fn depth_error2(cfw: &Rigid, c: &Correspondence, d: &DepthPoint) -> f64 {
     match d {
         Some((p, sigma)) => {
-            let r = apply(cfw, &c.world) - p;
+            let r = transform_point(cfw, &c.world) - p;
             r.dot(&r) / (sigma * sigma)
         }
         None => 0.0,
@@ -303,7 +300,7 @@ pub fn refine_rgbd(
         let mut g = [0.0; 6];
         for &i in idx {
             let c = &cs[i];
-            let x = apply(&cur, &c.world);
+            let x = transform_point(&cur, &c.world);
             if x[2] <= 1e-6 {
                 continue;
             }
@@ -376,7 +373,7 @@ pub fn refine_rgbd(
 fn hessian(k: &Intrinsics, pose: &Rigid, cs: &[Correspondence], idx: &[usize]) -> [[f64; 6]; 6] {
     let mut h = [[0.0; 6]; 6];
     for &i in idx {
-        let x = apply(pose, &cs[i].world);
+        let x = transform_point(pose, &cs[i].world);
         if x[2] <= 1e-6 {
             continue;
         }

@@ -43,6 +43,7 @@ use super::config::{Mode, VlmConfig};
 use super::job::{Admission, ClusterJob, ClusterResult, ClusterStatus, Exchange, JobKey, SubmitError, check};
 use super::persist::{FORMAT_VERSION, PersistedJob, Store};
 use super::rate::TokenBucket;
+use crate::doorbell::Doorbell;
 use crate::ratelog::RateLimiter;
 
 mod worker;
@@ -147,6 +148,8 @@ struct Shared {
     state: Mutex<State>,
     wake: tokio::sync::Notify,
     bucket: Mutex<TokenBucket>,
+    /// Rung when a result is ready (see [`Scheduler::with_doorbell`]).
+    doorbell: Doorbell,
 }
 
 #[derive(Debug)]
@@ -304,6 +307,14 @@ impl Scheduler {
     /// [`VlmError::ApiKey`], [`VlmError::Client`] (client or runtime), [`VlmError::Persist`]
     /// when the persistence directory cannot be created.
     pub fn new(config: &VlmConfig) -> Result<Self, VlmError> {
+        Self::with_doorbell(config, Doorbell::default())
+    }
+
+    /// [`Self::new`], ringing `doorbell` whenever a result is ready for [`Self::poll`].
+    ///
+    /// # Errors
+    /// As [`Self::new`].
+    pub fn with_doorbell(config: &VlmConfig, doorbell: Doorbell) -> Result<Self, VlmError> {
         let client = VlmClient::new(config)?;
         let store = config.persist_dir.as_deref().map(Store::open).transpose()?;
         let mut state = State {
@@ -331,7 +342,12 @@ impl Scheduler {
             state: Mutex::new(state),
             wake: tokio::sync::Notify::new(),
             bucket: Mutex::new(TokenBucket::new(config.requests_per_minute)),
+            doorbell,
         });
+        if !lock(&shared.state).results.is_empty() {
+            // Finished jobs reloaded from disk wait for the first poll.
+            shared.doorbell.ring();
+        }
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_io()
             .enable_time()
@@ -444,6 +460,10 @@ impl Scheduler {
         st.mark_dirty(key);
         drop(st);
         self.shared.wake.notify_one();
+        if matches!(admission, Admission::QueuedEvicting(_)) {
+            // The evicted job's result is ready.
+            self.shared.doorbell.ring();
+        }
         Ok(admission)
     }
 

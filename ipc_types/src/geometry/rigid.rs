@@ -9,7 +9,7 @@
 //! The conversions, the exponential map and the rotation angle are written out where
 //! nalgebra's own differ in the last bit (and, for the angle, give NaN just above 1).
 
-use nalgebra::{IsometryMatrix3, Matrix3, Rotation3, Translation3, Vector3};
+use nalgebra::{IsometryMatrix3, Matrix3, Point3, Rotation3, Translation3, Vector3};
 
 use super::WorldFromCamera;
 
@@ -19,6 +19,12 @@ pub type Rigid = IsometryMatrix3<f64>;
 /// The rigid transform with rotation matrix `r` (taken as it is) and translation `t`.
 pub fn rigid(r: Matrix3<f64>, t: Vector3<f64>) -> Rigid {
     Rigid::from_parts(Translation3::from(t), Rotation3::from_matrix_unchecked(r))
+}
+
+/// `x · p`: point `p` mapped by `x` (a world point into the camera, a run's point into its
+/// baseline's frame).
+pub fn transform_point(x: &Rigid, p: &Vector3<f64>) -> Vector3<f64> {
+    (x * Point3::from(*p)).coords
 }
 
 /// True when every entry of `x` is finite.

@@ -34,18 +34,10 @@ fn world_frame(w: &World, i: u64, pose: &WorldFromCamera, frame_id: u64) -> (Fra
     (h, colour)
 }
 
-/// Ticks registration until `done` holds (at most two minutes).
+/// Hands the workers' outcomes over until `done` holds (at most two minutes).
 fn tick_until(s: &mut State, what: &str, done: impl Fn(&AgentStatus) -> bool) -> AgentStatus {
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        s.registration_tick();
-        let st = s.status();
-        if done(&st) {
-            return st;
-        }
-        assert!(Instant::now() < deadline, "{what}: {:?} {:?}", st.registration, st.counters);
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let _ = until(s, what, Duration::from_secs(120), |s| done(&s.status()));
+    s.status()
 }
 
 #[test]

@@ -4,8 +4,8 @@
 
 use super::{Estimate, Failure, FailureReason, FrameImage, RegistrationIndex, depth_ok, point_from_depth};
 use crate::registration::features::{self, Features, Match};
-use crate::registration::pnp::apply;
 use crate::registration::pnp::{self, Correspondence, RansacParams};
+use ipc_types::geometry::transform_point;
 use ipc_types::geometry::{
     Rigid, Vector3, WorldFromCamera, absolute_orientation, rigid_is_finite, rotation_angle,
 };
@@ -171,7 +171,7 @@ impl RegistrationIndex {
             let mut agree = 0usize;
             for &i in &res.inliers {
                 let Some((pc, _)) = dp[i] else { continue };
-                let pw = apply(&wfc, &pc);
+                let pw = transform_point(&wfc, &pc);
                 let tol = self.cfg.depth_tolerance_abs_m + self.cfg.depth_tolerance_rel * pc[2];
                 if (pw - cs[i].world).norm() <= tol {
                     agree += 1;
@@ -274,7 +274,7 @@ impl RegistrationIndex {
             let kf = &self.keyframes[ki];
             for (j, p) in kf.points.iter().enumerate() {
                 let pw = Vector3::from(p.map(f64::from));
-                let pc = apply(cfw, &pw);
+                let pc = transform_point(cfw, &pw);
                 if pc[2] < self.cfg.min_depth_m {
                     continue;
                 }

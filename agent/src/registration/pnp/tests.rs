@@ -11,7 +11,7 @@ fn kin() -> Intrinsics {
 }
 
 fn project(k: &Intrinsics, cfw: &Rigid, w: V3) -> [f64; 2] {
-    let x = apply(cfw, &w);
+    let x = transform_point(cfw, &w);
     [k.fx_px * x[0] / x[2] + k.cx_px, k.fy_px * x[1] / x[2] + k.cy_px]
 }
 
@@ -20,8 +20,9 @@ fn scene(seed: u64, n: usize) -> (Rigid, Vec<V3>) {
     let mut r = || (rng::step(&mut s) as f64 / u64::MAX as f64) * 2.0 - 1.0;
     let cfw = rigid(exp_so3(&Vector3::new(r() * 2.0, r() * 2.0, r() * 2.0)), Vector3::new(r(), r(), r()));
     let wfc = cfw.inverse();
-    let pts =
-        (0..n).map(|_| apply(&wfc, &Vector3::new(r() * 1.5, r() * 1.0, 1.0 + 3.0 * (r() + 1.0)))).collect();
+    let pts = (0..n)
+        .map(|_| transform_point(&wfc, &Vector3::new(r() * 1.5, r() * 1.0, 1.0 + 3.0 * (r() + 1.0))))
+        .collect();
     (cfw, pts)
 }
 

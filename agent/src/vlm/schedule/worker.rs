@@ -262,6 +262,7 @@ async fn ask_view(shared: Arc<Shared>, client: VlmClient, config: VlmConfig, d: 
     if job.done() {
         if let Some(job) = st.jobs.remove(&key) {
             st.results.push_back(job.into_result(ClusterStatus::Completed));
+            shared.doorbell.ring();
         }
         st.mark_removed(key);
     } else {
