@@ -22,7 +22,8 @@ pub fn rigid(r: Matrix3<f64>, t: Vector3<f64>) -> Rigid {
 }
 
 /// `x · p`: point `p` mapped by `x` (a world point into the camera, a run's point into its
-/// baseline's frame).
+/// baseline's frame). Inlined: the solvers call it per point, inside their loops.
+#[inline]
 pub fn transform_point(x: &Rigid, p: &Vector3<f64>) -> Vector3<f64> {
     (x * Point3::from(*p)).coords
 }
