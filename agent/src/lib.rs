@@ -17,6 +17,7 @@ pub mod api;
 pub mod archive;
 pub mod change;
 pub mod client;
+pub mod clock;
 pub mod cluster;
 pub mod codec;
 pub mod config;

@@ -23,6 +23,7 @@ const AGENT_LAYERS: &[&str] = &[
     "ratelog",
     "notify",
     "doorbell",
+    "clock",
     "control",
     // The pipeline, in the order data flows.
     "ingest",

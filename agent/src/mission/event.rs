@@ -2,7 +2,7 @@
 //! [`State::handle`] answers with the [`Effects`] the ports layer must carry out (a keyframe
 //! notice to publish, a control reply, a new query set, change events). The ports layer only
 //! moves bytes between iceoryx2 and these two types, so the in-process tests drive the mission
-//! exactly as the loop does, with the clock given in the events.
+//! exactly as the loop does; what time it is comes from the mission's injected [`Clock`].
 //!
 //! The stage workers (change filter, VLM schedule, registration, vocabulary training) run on
 //! their own threads inside the state; what they hand back is collected in one step and comes
@@ -26,16 +26,14 @@ pub enum Event<'a> {
         header: DetectionHeader,
         /// The masks, one per query.
         payload: &'a [u8],
-        /// When it arrived.
-        now: Instant,
     },
     /// A decoded control request from the CLI or the patrol runtime.
     Control(ControlRequest),
     /// What the stage workers handed back (collected by `State::collect_outcomes`).
     Outcomes(Outcomes),
     /// The tick: timed work (expiry, retried batches, periodic assessment, the VLM's
-    /// end-of-run release, status line, recording).
-    Tick(Instant),
+    /// end-of-run release, status line, recording), due by the mission's clock.
+    Tick,
 }
 
 /// What the ports layer must do after an event.
@@ -57,7 +55,8 @@ impl State {
         let mut fx = Effects::default();
         match event {
             Event::Frame { header, payload } => fx.keyframe = self.on_frame(&header, payload),
-            Event::Detection { header, payload, now } => {
+            Event::Detection { header, payload } => {
+                let now = self.clock.now();
                 let result = self.fuse_detection(&header, payload, now);
                 self.note_detection(&header, &result);
                 match result {
@@ -74,7 +73,8 @@ impl State {
                 (fx.reply, fx.queries) = (Some(reply), queries);
             }
             Event::Outcomes(o) => self.on_outcomes(o),
-            Event::Tick(now) => {
+            Event::Tick => {
+                let now = self.clock.now();
                 self.fusion.tick(now);
                 self.change_tick(now);
                 self.maybe_status_line(now);

@@ -28,7 +28,7 @@ pub fn run(
     let tick = Duration::from_millis(cfg.ipc.tick_ms);
     let tick_guard = waitset.attach_interval(tick).map_err(iox("waitset interval"))?;
 
-    let mut state = State::new(cfg, names.clone());
+    let mut state = State::new(cfg, names.clone(), Clock::system());
     // A restored query set goes out again at once (history 1): the detector and the agent
     // agree on the version the detector answers with.
     if !state.queries.is_empty()
@@ -69,9 +69,9 @@ pub fn run(
             if let Err(e) = ports.queries.update_connections() {
                 debug!("query publisher connection update failed: {e:?}");
             }
-            let now = Instant::now();
+            let now = state.clock.now();
             ports.outcomes(&mut state);
-            ports.tick(&mut state, now);
+            ports.tick(&mut state);
             ports.serve_control(&mut state);
             // Only a loop that gets here pings: a stuck stage stops the pings and systemd's
             // WatchdogSec restarts the agent.

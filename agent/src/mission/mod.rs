@@ -15,10 +15,11 @@
 //! of the state's work is split by concern: `requests` (control), `assess` (the change filter,
 //! verdicts, VLM answers), `relocalise` (registration), `status`, `recording` (the run log's
 //! hooks), `workers` (the stage workers' outcomes, collected as one event), `ports` (bytes in
-//! and out of iceoryx2) and `main_loop` (the WaitSet and shutdown).
+//! and out of iceoryx2) and `main_loop` (the WaitSet and shutdown). Every time the state reads
+//! comes from the [`Clock`] it is given: the system's in the agent, a manual one in the tests.
 
 use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -40,6 +41,7 @@ use tracing::{debug, error, info, warn};
 use crate::archive::{ARCHIVE_VERSION, ArchiveWriter, RunManifest, list_runs};
 use crate::change::camera::RunFrame;
 use crate::change::worker::{Batch, ChangeWorker, ClusterJob};
+use crate::clock::Clock;
 use crate::config::AgentConfig;
 use crate::control::{RunRegistry, next_query_set};
 use crate::doorbell::Doorbell;
@@ -197,11 +199,13 @@ struct State {
     last_frame_at: Option<Instant>,
     /// Rung by the stage workers when they hand something over (see [`Outcomes`]).
     doorbell: Doorbell,
+    /// Where every time the mission reads comes from (the system's, or a test's).
+    clock: Clock,
 }
 
 impl State {
-    fn new(cfg: AgentConfig, names: ServiceNames) -> Self {
-        let now_ms = SystemTime::now().duration_since(UNIX_EPOCH).map_or(1, |d| d.as_millis() as u64);
+    fn new(cfg: AgentConfig, names: ServiceNames, clock: Clock) -> Self {
+        let now_ms = clock.wall_ms().max(1);
         // Run ids start from the wall clock but never at or below a run on disk: a clock that
         // stepped back (an RTC wrong at boot, then corrected) must not hand a new run the
         // name, folder and log of an old one, nor rank a new baseline below an old one.
@@ -296,7 +300,7 @@ impl State {
             detection_last_refusal: None,
             baseline_warning: None,
             alignment_recorded: None,
-            run_started_at: Instant::now(),
+            run_started_at: clock.now(),
             last_frame_at: None,
             vlm_orphaned: 0,
             archive: None,
@@ -305,7 +309,7 @@ impl State {
             verdicts: VerdictTable::new(MAX_VERDICTS),
             pending_batches: std::collections::VecDeque::new(),
             batches_dropped: 0,
-            last_assessment: Instant::now(),
+            last_assessment: clock.now(),
             events_out: Vec::new(),
             events_published: 0,
             events_failed: 0,
@@ -317,16 +321,17 @@ impl State {
             queries,
             fusion,
             counters: Counters::default(),
-            last_status_line: Instant::now(),
+            last_status_line: clock.now(),
             recorder: start_recorder(&cfg),
-            last_record_status: Instant::now(),
-            last_record_points: Instant::now(),
+            last_record_status: clock.now(),
+            last_record_points: clock.now(),
             record_points_turn: 0,
             registration: None,
             vocabulary_job: None,
             vocabularies: [0; 3],
             registrations_archived: [0; 2],
             doorbell,
+            clock,
             cfg,
             names,
         }
@@ -338,7 +343,7 @@ impl State {
             // It arrived: the stream's next gap must not count it as lost too.
             self.tracker.note_rejected(header.stream_id);
         }
-        if let Some(suppressed) = self.reject_log.check(reason, Instant::now()) {
+        if let Some(suppressed) = self.reject_log.check(reason, self.clock.now()) {
             warn!(
                 reason = reason.name(),
                 stream_id = header.stream_id,
@@ -353,7 +358,7 @@ impl State {
     /// when it became a keyframe.
     fn on_frame(&mut self, header: &FrameHeader, payload: &[u8]) -> Option<KeyframeNotice> {
         self.counters.frames_received += 1;
-        self.last_frame_at = Some(Instant::now());
+        self.last_frame_at = Some(self.clock.now());
         let frame = match validate_frame(header, payload, &self.cfg.ingest) {
             Ok(f) => f,
             Err(reason) => {
@@ -443,7 +448,7 @@ impl State {
                         }
                         if !self.queries.is_empty() {
                             let k = SharedKeyframe::clone(&keyframe);
-                            self.fusion.on_keyframe(frame.stream_id, frame.frame_id, k, Instant::now());
+                            self.fusion.on_keyframe(frame.stream_id, frame.frame_id, k, self.clock.now());
                         }
                     }
                     if recording {
@@ -516,14 +521,6 @@ impl State {
             }
         }
     }
-}
-
-fn now_ms() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
-}
-
-fn now_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 #[cfg(test)]

@@ -128,11 +128,7 @@ impl Ports {
             match self.detections.receive() {
                 Ok(Some(sample)) => {
                     let header = *sample.user_header();
-                    let fx = state.handle(Event::Detection {
-                        header,
-                        payload: sample.payload(),
-                        now: Instant::now(),
-                    });
+                    let fx = state.handle(Event::Detection { header, payload: sample.payload() });
                     self.apply(state, fx);
                 }
                 Ok(None) => return,
@@ -152,8 +148,8 @@ impl Ports {
     }
 
     /// The tick's timed work, then what it produced sent out.
-    pub(super) fn tick(&self, state: &mut State, now: Instant) {
-        let fx = state.handle(Event::Tick(now));
+    pub(super) fn tick(&self, state: &mut State) {
+        let fx = state.handle(Event::Tick);
         self.apply(state, fx);
     }
 

@@ -167,7 +167,7 @@ impl State {
             self.alignment_recorded = now_t;
             if let Some(t) = now_t {
                 self.recorder.try_record(RecordItem::CameraPose(record::PoseRecord {
-                    stamp_ns: now_ns(),
+                    stamp_ns: self.clock.wall_ns(),
                     parent_frame: "world",
                     child_frame: record::RUN_FRAME,
                     translation_m: t.translation_m(),

@@ -45,7 +45,7 @@ impl State {
                 self.alignment_recorded = None;
                 self.detections_run = [0; 2];
                 self.detection_last_refusal = None;
-                self.run_started_at = Instant::now();
+                self.run_started_at = self.clock.now();
                 self.baseline_warning = run.baseline.as_ref().and_then(|b| self.baseline_note(&run.site, b));
                 if let Some(w) = &self.baseline_warning {
                     warn!(run = %run.name, "{w}");
@@ -66,7 +66,7 @@ impl State {
                         debug!(run = %run.name, keyframes = late, "keyframes without their detection at the stop: dropped");
                     }
                     // The archive writes what is queued (bounded) before the change filter reads it.
-                    let archived = self.archive.take().and_then(|w| w.finish(now_ms()));
+                    let archived = self.archive.take().and_then(|w| w.finish(self.clock.wall_ms()));
                     let mut message = format!("stopped {}", run.name);
                     if let Some(m) = &archived {
                         message.push_str(&format!(
@@ -161,7 +161,7 @@ impl State {
         run: &ipc_types::RunStatus,
     ) -> Result<(), crate::archive::ArchiveError> {
         if let Some(old) = self.archive.take() {
-            old.finish(now_ms());
+            old.finish(self.clock.wall_ms());
         }
         let w = ArchiveWriter::start(
             &self.cfg.archive,
@@ -172,7 +172,7 @@ impl State {
                 site: run.site.clone(),
                 kind: run.kind,
                 baseline: run.baseline.clone(),
-                started_ms: now_ms(),
+                started_ms: self.clock.wall_ms(),
                 stopped_ms: None,
                 keyframes: 0,
                 keyframes_lost: 0,

@@ -114,7 +114,7 @@ impl State {
                 Some(t) if t > self.run_started_at => t,
                 _ => self.run_started_at,
             };
-            let silent = since.elapsed().as_secs_f64();
+            let silent = self.clock.now().saturating_duration_since(since).as_secs_f64();
             if silent >= silent_after {
                 let last = self.last_frame_at.filter(|t| *t > self.run_started_at).map_or_else(
                     || " since the run started".to_owned(),

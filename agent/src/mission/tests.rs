@@ -21,8 +21,17 @@ fn config(tag: &str) -> AgentConfig {
     cfg
 }
 
+/// The wall time the tests' clocks start at: 2027-01-15 08:00 UTC, in ns.
+const T0_NS: u64 = 1_800_000_000_000_000_000;
+
+/// A mission on a manual clock standing at [`T0_NS`]: time moves only when a test says so.
 fn state(cfg: &AgentConfig) -> State {
-    State::new(cfg.clone(), ServiceNames::new("vigil/mission-test").unwrap())
+    state_at(cfg, T0_NS)
+}
+
+/// A mission on a manual clock standing at `wall_ns`.
+fn state_at(cfg: &AgentConfig, wall_ns: u64) -> State {
+    State::new(cfg.clone(), ServiceNames::new("vigil/mission-test").unwrap(), Clock::manual(wall_ns))
 }
 
 /// A valid 64×48 frame of a wall 2 m ahead, the camera `y` metres along the world y axis
@@ -63,14 +72,15 @@ fn frame_event(s: &mut State, header: &FrameHeader, payload: &[u8]) -> Option<Ke
 /// A detection through [`State::handle`]; true when it was fused.
 fn detection_event(s: &mut State, header: &DetectionHeader, masks: &[u8]) -> bool {
     let fused = s.detections_run[0];
-    let fx = s.handle(Event::Detection { header: *header, payload: masks, now: Instant::now() });
+    let fx = s.handle(Event::Detection { header: *header, payload: masks });
     assert!(fx.keyframe.is_none() && fx.reply.is_none());
     s.detections_run[0] == fused + 1
 }
 
 /// Hands the workers' outcomes to the state and ticks until `done` holds, waiting on the
 /// workers' doorbell between rounds (no sleep: a round starts when a worker has handed
-/// something over); fails after `limit`. Returns the change events published meanwhile.
+/// something over); fails after `limit` of real time. The mission's clock does not move: what
+/// is decided here does not wait on a timer. Returns the change events published meanwhile.
 fn until(
     s: &mut State,
     what: &str,
@@ -84,7 +94,7 @@ fn until(
         let seen = s.doorbell.rings();
         let outcomes = s.collect_outcomes();
         events.extend(s.handle(Event::Outcomes(outcomes)).events);
-        events.extend(s.handle(Event::Tick(Instant::now())).events);
+        events.extend(s.handle(Event::Tick).events);
         if done(s) {
             return events;
         }
@@ -352,6 +362,88 @@ fn the_vlm_decides_the_clusters_it_is_asked_about_with_exactly_its_votes() {
     let answered: u32 = clusters.iter().map(|c| c.vlm_votes[1]).sum();
     assert_eq!(answered as usize, server.request_count(), "every view asked is counted once: {summary:?}");
     assert!(events.iter().all(|e| e.state != ChangeState::Changed as u32), "no change event");
+}
+
+#[test]
+fn runs_are_stamped_by_the_missions_clock_and_one_that_stepped_back_never_reuses_an_id() {
+    let cfg = config("clock");
+    let mut s = state(&cfg);
+    let first = start(&mut s, RunKind::Baseline, "lab");
+    assert_eq!(first.run_id, T0_NS / 1_000_000, "the first run's id is the wall clock's ms at boot");
+    let (h, p) = frame(0, 0.0);
+    assert!(frame_event(&mut s, &h, &p).is_some());
+    s.clock.advance(Duration::from_secs(90));
+    let _ = control(&mut s, ControlRequest::StopRun);
+    drop(s);
+    let manifests = list_runs(&cfg.archive.data_dir);
+    let m = manifests.iter().find(|m| m.run_id == first.run_id).expect("the baseline is archived");
+    assert_eq!((m.started_ms, m.stopped_ms), (T0_NS / 1_000_000, Some(T0_NS / 1_000_000 + 90_000)));
+
+    // The next boot's clock is an hour behind (an RTC wrong at boot): the new run still gets
+    // an id, a name and a folder of its own, above the one on disk.
+    let mut s = state_at(&cfg, T0_NS - 3_600_000_000_000);
+    let second = start(&mut s, RunKind::Baseline, "lab");
+    assert!(second.run_id > first.run_id, "{} after {}", second.run_id, first.run_id);
+    assert_ne!(second.name, first.name);
+    let _ = control(&mut s, ControlRequest::StopRun);
+    assert_eq!(list_runs(&cfg.archive.data_dir).len(), 2, "both runs kept");
+    let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
+}
+
+#[test]
+fn a_sensor_silent_for_longer_than_its_bound_is_a_warning_until_it_speaks_again() {
+    let mut cfg = config("silent");
+    cfg.ingest.sensor_silent_after_s = 5.0;
+    let mut s = state(&cfg);
+    let silent = |s: &State| s.warnings().into_iter().find(|w| w.contains("no frame from the sensor"));
+    let run = start(&mut s, RunKind::Baseline, "lab");
+    s.clock.advance(Duration::from_millis(4900));
+    assert_eq!(silent(&s), None, "4.9 s without a frame is within the bound");
+    s.clock.advance(Duration::from_millis(200));
+    let w = silent(&s).expect("5.1 s without a frame since the start is a warning");
+    assert!(
+        w.starts_with(&format!("run {}: no frame from the sensor for 5 s since the run started", run.name)),
+        "{w}"
+    );
+    let (h, p) = frame(3, 0.0);
+    assert!(frame_event(&mut s, &h, &p).is_some());
+    assert_eq!(silent(&s), None, "a frame ends the silence");
+    s.clock.advance(Duration::from_secs(12));
+    let w = silent(&s).expect("silent again");
+    assert!(w.contains("for 12 s (last: frame 3)"), "{w}");
+    let _ = control(&mut s, ControlRequest::StopRun);
+    assert_eq!(silent(&s), None, "no run, no sensor expected");
+    let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
+}
+
+#[test]
+fn a_running_patrol_is_assessed_when_its_interval_has_passed_on_the_missions_clock() {
+    let mut cfg = config("interval");
+    cfg.change.interval_s = 30.0;
+    let mut s = state(&cfg);
+    let (_, set) = control(&mut s, ControlRequest::SetQueries { texts: vec!["box".into()] });
+    let set = set.expect("published");
+    drive(&mut s, RunKind::Baseline, &set, 0, None);
+    let _ = control(&mut s, ControlRequest::StopRun);
+    let patrol = drive(&mut s, RunKind::Patrol, &set, 100, Some(1500));
+    let decided = |s: &State| s.status().clusters.iter().any(|c| c.state != ChangeState::Candidate);
+    // Ticks before the interval has passed assess nothing: the clusters stay candidates.
+    s.clock.advance(Duration::from_secs(29));
+    let _ = s.handle(Event::Tick);
+    let outcomes = s.collect_outcomes();
+    let _ = s.handle(Event::Outcomes(outcomes));
+    assert!(s.pending_batches.is_empty() && s.worker.as_ref().is_some_and(ChangeWorker::idle));
+    assert!(!decided(&s), "{:?}", s.status().clusters);
+    // Thirty seconds after the start the running patrol's clusters are assessed, and the box
+    // is reported while the patrol still runs.
+    s.clock.advance(Duration::from_secs(1));
+    let events = until(&mut s, "the periodic assessment", Duration::from_secs(60), |s| {
+        s.status().clusters.iter().any(|c| c.state == ChangeState::Changed)
+    });
+    assert_eq!(s.status().run.map(|r| (r.run_id, r.active)), Some((patrol.run_id, true)));
+    assert!(events.iter().any(|e| e.state == ChangeState::Changed as u32), "a change event is published");
+    let _ = control(&mut s, ControlRequest::StopRun);
+    let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
 }
 
 mod registration;

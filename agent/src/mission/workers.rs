@@ -50,7 +50,7 @@ impl State {
     /// Decides on the workers' outcomes, in the order the stages feed each other: registration
     /// (held keyframes fused once aligned), then the change filter's verdicts, then the VLM's.
     pub(super) fn on_outcomes(&mut self, o: Outcomes) {
-        let stamp = now_ns();
+        let stamp = self.clock.wall_ns();
         self.on_vocabulary(o.vocabulary);
         if let Some(results) = o.relocalised {
             self.on_relocalised(results);
