@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 pub const CONTROL_PROTOCOL_VERSION: u16 = 4;
 
 /// Kind of a mission run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum RunKind {
     /// A cleared patrol: its keyframes become the reference for later runs of the site.
     Baseline,
@@ -100,7 +100,7 @@ pub enum ControlResponse {
 }
 
 /// One named counter.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct CounterEntry {
     /// Stable machine name, e.g. `non_unit_quaternion`.
     pub name: String,
@@ -109,7 +109,7 @@ pub struct CounterEntry {
 }
 
 /// How full one bounded queue, map or cache is.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct QueueFill {
     /// Name of the bounded structure.
     pub name: String,
@@ -142,7 +142,7 @@ impl QueueFill {
 }
 
 /// The active (or last) run.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RunStatus {
     /// Numeric run id (stamped on keyframes and events).
     pub run_id: u64,
@@ -161,7 +161,7 @@ pub struct RunStatus {
 }
 
 /// Fusion fill of one query's voxel map.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct QueryFill {
     /// Query text.
     pub query: String,
@@ -181,8 +181,9 @@ pub struct QueryFill {
     pub bytes: u64,
 }
 
-/// One object hypothesis (a cluster that passed the filter).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// One object hypothesis (a cluster that passed the filter). Its NaN fields are `null` in JSON
+/// (serde_json writes a non-finite float so), and its JSON Schema says so.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ClusterStatus {
     /// Stable cluster id (unique per query within a run).
     pub cluster_id: u64,
@@ -210,11 +211,14 @@ pub struct ClusterStatus {
     pub retired: bool,
     /// Change likelihood behind `state` (VLM: true votes ÷ answered views; else the local
     /// scorer's); NaN until assessed.
+    #[schemars(with = "Option<f32>")]
     pub likelihood: f32,
     /// The local scorer's likelihood (geometric prefilter + photometric); NaN until assessed.
+    #[schemars(with = "Option<f32>")]
     pub local_likelihood: f32,
     /// The geometric prefilter's score (share of samples the baseline saw through); NaN until
     /// assessed or when nothing could be decided.
+    #[schemars(with = "Option<f32>")]
     pub prefilter_score: f32,
     /// The prefilter's verdict: `new`, `present`, `unknown`, or empty until assessed.
     pub prefilter: String,
@@ -228,7 +232,7 @@ pub struct ClusterStatus {
 }
 
 /// Snapshot of the agent's counters and state.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct AgentStatus {
     /// Agent software version.
     pub version: String,
@@ -277,8 +281,9 @@ pub struct AgentStatus {
     pub warnings: Vec<String>,
 }
 
-/// Where the alignment of an unregistered run into its baseline's frame stands.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Where the alignment of an unregistered run into its baseline's frame stands. Its NaN fields
+/// are `null` in JSON, as for [`ClusterStatus`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RegistrationStatus {
     /// `loading` (baseline index being built), `load_failed`, `unaligned`, `aligned`, or
     /// `stale` (the newest keyframes no longer fit the alignment: drift).
@@ -292,14 +297,18 @@ pub struct RegistrationStatus {
     /// Relocalised keyframes held by the aligner.
     pub pairs: u64,
     /// RMS camera-centre residual of the inliers, metres (NaN before the alignment).
+    #[schemars(with = "Option<f64>")]
     pub rms_m: f64,
     /// RMS orientation residual of the inliers, degrees (NaN before the alignment).
+    #[schemars(with = "Option<f64>")]
     pub rms_deg: f64,
     /// Median residual of the newest keyframes against the alignment, metres (above the stale
     /// limit: stale; NaN before the run is aligned).
+    #[schemars(with = "Option<f64>")]
     pub recent_m: f64,
     /// Median residual of the newest keyframes against the alignment, degrees (NaN before the
     /// run is aligned).
+    #[schemars(with = "Option<f64>")]
     pub recent_deg: f64,
 }
 

@@ -7,7 +7,9 @@ use crate::queries::MAX_QUERY_BYTES;
 use crate::text::{decode_fixed, encode_fixed};
 
 /// Verification state of a cluster (an object hypothesis).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 #[repr(u32)]
 pub enum ChangeState {
     /// Seen in this run, not yet compared with the baseline.

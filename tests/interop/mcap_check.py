@@ -3,7 +3,9 @@
 
   mcap_check.py finished FILE            every channel decodes (CRCs validated; mcap-protobuf-support from the
                                          file's own descriptors, foxglove-schemas-protobuf's
-                                         precompiled classes, json); image sizes, transform
+                                         precompiled classes, json); every JSON message is valid
+                                         under its channel's jsonschema (the jsonschema package,
+                                         draft 7); image sizes, transform
                                          count, cluster boxes vs the status, metadata, summary
   mcap_check.py crashed FILE EXPECTED    a SIGKILLed agent's file: NonSeekingReader reads
                                          EXPECTED messages (those of the closed chunks)
@@ -18,6 +20,7 @@ import struct
 import sys
 from collections import Counter
 
+from jsonschema import Draft7Validator
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
@@ -62,6 +65,8 @@ def jpeg_size(data):
 def finished(path):
     factory = DecoderFactory()
     decoders = {}
+    validators = {}
+    validated = Counter()
     topics = Counter()
     keyframes = {}
     color, depth, transforms = [], [], 0
@@ -87,6 +92,19 @@ def finished(path):
                 if schema is None or schema.encoding != "jsonschema":
                     fail("%s: JSON channel without a jsonschema" % channel.topic)
                 msg = json.loads(message.data)
+                if schema.id not in validators:
+                    doc = json.loads(schema.data)
+                    Draft7Validator.check_schema(doc)
+                    if doc.get("title") != schema.name:
+                        fail("%s: schema %s titled %r" % (channel.topic, schema.name, doc.get("title")))
+                    validators[schema.id] = Draft7Validator(doc)
+                errors = sorted(validators[schema.id].iter_errors(msg), key=lambda e: list(e.path))
+                if errors:
+                    e = errors[0]
+                    fail("%s: message %d not valid under %s: %s at %s (%d errors)"
+                         % (channel.topic, message.sequence, schema.name, e.message,
+                            "/".join(map(str, e.path)), len(errors)))
+                validated[schema.name] += 1
             else:
                 fail("%s: unexpected encoding %s" % (channel.topic, channel.message_encoding))
             t = channel.topic
@@ -156,6 +174,9 @@ def finished(path):
         fail("%d boxes vs %d status clusters" % (len(boxes), len(status["clusters"])))
     if logs == 0:
         fail("no log lines")
+    for name in ("vigil.Keyframe", "vigil.Detection", "vigil.AgentStatus"):
+        if validated[name] == 0:
+            fail("no %s message validated" % name)
     return {
         "messages": sum(topics.values()),
         "keyframes": len(keyframes),
@@ -165,6 +186,7 @@ def finished(path):
         "cluster_boxes": len(boxes),
         "point_clouds": clouds,
         "log_lines": logs,
+        "json_validated": dict(sorted(validated.items())),
         "topics": dict(sorted(topics.items())),
     }
 

@@ -24,14 +24,16 @@
 use foxglove::messages as fg;
 use ipc_types::{ChangeState, ClusterStatus};
 use prost::Message as _;
-use serde_json::json;
 
 use super::item::{
     DetectionOutcome, DetectionRecord, EvidenceImage, KeyframeRecord, LogLevel, LogRecord, MapPointsRecord,
     PoseRecord, RecordItem,
 };
 
+mod messages;
 mod schemas;
+
+use messages::{DetectionMessage, IntrinsicsMessage, KeyframeMessage, OutcomeMessage, PoseMessage};
 
 pub use schemas::{JsonSchema, SchemaKind};
 
@@ -186,18 +188,28 @@ impl ChannelEncoder {
         let ts = timestamp(k.stamp_ns);
         let (w, h) = (g.camera.width_px, g.camera.height_px);
         let mut out = Vec::with_capacity(5);
-        let meta = json!({
-            "stream_id": k.stream_id, "frame_id": k.frame_id, "stamp_ns": k.stamp_ns,
-            "keyframe_index": g.keyframe_index, "width_px": w, "height_px": h,
-            "depth_m_per_unit": g.depth_m_per_unit, "depth_decimation": self.depth_decimation,
-            // Exact, for replay (JSON readers may round a decimal differently).
-            "depth_m_per_unit_bits": g.depth_m_per_unit.to_bits(),
-            "intrinsics": {"fx_px": g.camera.intrinsics.fx_px, "fy_px": g.camera.intrinsics.fy_px,
-                           "cx_px": g.camera.intrinsics.cx_px, "cy_px": g.camera.intrinsics.cy_px},
-            "world_from_camera": {"translation_m": g.world_from_camera.translation_m(),
-                                  "quat_xyzw": g.world_from_camera.quat_xyzw()},
-            "has_color": !g.color.is_empty(),
-        });
+        let meta = KeyframeMessage {
+            stream_id: k.stream_id,
+            frame_id: k.frame_id,
+            stamp_ns: k.stamp_ns,
+            keyframe_index: g.keyframe_index,
+            width_px: w,
+            height_px: h,
+            depth_m_per_unit: g.depth_m_per_unit,
+            depth_decimation: self.depth_decimation,
+            depth_m_per_unit_bits: g.depth_m_per_unit.to_bits(),
+            intrinsics: IntrinsicsMessage {
+                fx_px: g.camera.intrinsics.fx_px,
+                fy_px: g.camera.intrinsics.fy_px,
+                cx_px: g.camera.intrinsics.cx_px,
+                cy_px: g.camera.intrinsics.cy_px,
+            },
+            world_from_camera: PoseMessage {
+                translation_m: g.world_from_camera.translation_m(),
+                quat_xyzw: g.world_from_camera.quat_xyzw(),
+            },
+            has_color: !g.color.is_empty(),
+        };
         out.push(Encoded {
             topic: topics::KEYFRAME.into(),
             schema: SchemaKind::Json(JsonSchema::Keyframe),
@@ -299,17 +311,30 @@ impl ChannelEncoder {
             Vec::new()
         };
         let outcome = match &d.outcome {
-            DetectionOutcome::Fused { points } => json!({"fused": true, "points": points}),
-            DetectionOutcome::Refused { reason } => json!({"fused": false, "reason": reason}),
+            DetectionOutcome::Fused { points } => {
+                OutcomeMessage { fused: true, points: Some(*points), reason: None }
+            }
+            DetectionOutcome::Refused { reason } => {
+                OutcomeMessage { fused: false, points: None, reason: Some(reason) }
+            }
         };
-        let meta = json!({
-            "seq": seq, "frame_id": h.frame_id, "stream_id": h.stream_id, "run_id": h.run_id,
-            "query_set_version": h.query_set_version, "stamp_ns": h.stamp_ns,
-            "layout_version": h.layout_version, "mask_format": h.mask_format,
-            "mask_width_px": h.mask_width_px, "mask_height_px": h.mask_height_px,
-            "mask_count": h.mask_count, "masks_bytes": d.masks.len(), "queries": d.queries,
-            "pixels_above_half": above, "outcome": outcome,
-        });
+        let meta = DetectionMessage {
+            seq,
+            frame_id: h.frame_id,
+            stream_id: h.stream_id,
+            run_id: h.run_id,
+            query_set_version: h.query_set_version,
+            stamp_ns: h.stamp_ns,
+            layout_version: h.layout_version,
+            mask_format: h.mask_format,
+            mask_width_px: h.mask_width_px,
+            mask_height_px: h.mask_height_px,
+            mask_count: h.mask_count,
+            masks_bytes: d.masks.len(),
+            queries: &d.queries,
+            pixels_above_half: above,
+            outcome,
+        };
         let rows = if h.mask_width_px > 0 { d.masks.len() / h.mask_width_px as usize } else { 0 };
         let masks = fg::RawImage {
             timestamp: timestamp(h.stamp_ns),

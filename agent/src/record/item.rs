@@ -119,7 +119,7 @@ pub struct MapPointsRecord {
 }
 
 /// One change-filter verdict on a cluster.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Verdict {
     /// Cluster id (unique per query within the run).
     pub cluster_id: u64,
@@ -132,8 +132,10 @@ pub struct Verdict {
     /// Score of the geometric prefilter, if it ran.
     pub prefilter_score: Option<f32>,
     /// The prefilter's decision: `new`, `present` or `unknown` (empty when it did not run).
+    #[schemars(extend("enum" = ["", "new", "present", "unknown"]))]
     pub prefilter: String,
     /// Who decided: `prefilter`, `local` (the embedded scorer), `vlm` or `none`.
+    #[schemars(extend("enum" = ["prefilter", "local", "vlm", "none"]))]
     pub decided_by: String,
     /// The local scorer's likelihood, if it could compare anything.
     pub local_likelihood: Option<f32>,
@@ -172,7 +174,7 @@ impl Verdict {
 }
 
 /// One request to the VLM and its answer.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct VlmExchange {
     /// Cluster asked about, if any.
     pub cluster_id: Option<u64>,
