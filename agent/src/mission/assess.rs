@@ -97,7 +97,7 @@ impl State {
 
     /// A query's index in the active set, as events carry it.
     fn query_index(&self, q: &str) -> u32 {
-        self.queries.to_vec().iter().position(|x| x == q).unwrap_or(0) as u32
+        (0..self.queries.len()).position(|i| self.queries.get(i) == Some(q)).unwrap_or(0) as u32
     }
 
     /// The change filter's assessments: verdicts (recorded with their evidence), VLM jobs for

@@ -111,13 +111,6 @@ pub struct WorkerResults {
     gone: bool,
 }
 
-impl WorkerResults {
-    /// Whether nothing came.
-    pub fn is_empty(&self) -> bool {
-        self.events.is_empty() && !self.gone
-    }
-}
-
 /// A joined keyframe waiting for the alignment.
 struct Held {
     joined: Joined,
