@@ -23,8 +23,8 @@ use std::time::Duration;
 use agent::client::ControlClient;
 use ipc_types::{AgentStatus, ChangeState, ControlRequest, RunKind};
 use support::{
-    FPS, FRAMES, QUERIES, Tmpfs, all_decided, fill, http, manifests, publish, record_baseline, run_folder,
-    run_logs, set_queries, shut_down, start, view,
+    FPS, FRAMES, QUERIES, Tmpfs, all_decided, fill, http, manifests, part_number, publish, record_baseline,
+    run_folder, run_logs, set_queries, shut_down, start, view,
 };
 use tests::{
     Proc, Scratch, bin, free_port, publish_frames, spawn_sensor, start_agent, status_when, stop_run,
@@ -565,7 +565,18 @@ fn a_disk_that_fills_mid_patrol_loses_no_verdict() {
 
     // The log: the part cut by the full disk, then the part after it; later verdicts win.
     let parts = run_logs(&logs, &run);
-    assert!(parts.len() >= 2, "no new part after the disk had room: {parts:?}");
+    let numbers: Vec<u32> = parts.iter().map(|p| part_number(p)).collect();
+    let last = *numbers.last().expect("no log of the patrol");
+    assert!(last >= 1, "no new part after the disk had room: {parts:?}");
+    // The part the disk cut stays unless the disk took not even its first bytes (the recorder
+    // was behind when it filled): then it is removed, and counted, never left for a reader to
+    // refuse.
+    assert_eq!(
+        numbers.len() as u64 + st.counter("record_parts_without_file"),
+        u64::from(last) + 1,
+        "a part is missing and not counted as removed: {parts:?} {:?}",
+        st.counters
+    );
     let mut logged = std::collections::BTreeMap::new();
     for p in &parts {
         let read = agent::report::read_run(p, &agent::report::ReportOptions::default()).unwrap();
@@ -586,8 +597,9 @@ fn a_disk_that_fills_mid_patrol_loses_no_verdict() {
     }
     assert!(decided > 0, "{judged:?}");
     eprintln!(
-        "faults-fill: {} parts, {decided} verdicts all logged; archive write errors {}, recorder pauses {} resumes {}",
+        "faults-fill: {} parts ({} removed empty), {decided} verdicts all logged; archive write errors {}, recorder pauses {} resumes {}",
         parts.len(),
+        st.counter("record_parts_without_file"),
         after.counter("archive_write_errors"),
         st.counter("record_pauses"),
         st.counter("record_resumes")

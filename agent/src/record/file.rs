@@ -128,10 +128,31 @@ impl RunFile {
             move |source| FileError::Io { path, source }
         };
         std::fs::create_dir_all(&opts.dir).map_err(io(&opts.dir))?;
+        let path = Self::path_of(opts, info, started_unix_s, part);
+        let file = File::options().write(true).create_new(true).open(&path).map_err(io(&path))?;
+        // A file this call created but could not start is no log: it goes again.
+        Self::start(file, path.clone(), opts, info, started_unix_s, part).inspect_err(|_| {
+            let _ = std::fs::remove_file(&path);
+        })
+    }
+
+    /// Where [`Self::create`] puts part `part` of the run.
+    pub fn path_of(opts: &FileOptions, info: &RunInfo, started_unix_s: u64, part: u32) -> PathBuf {
         let stem = format!("{}-{started_unix_s}", safe_name(&info.run.name));
         let name = if part == 0 { format!("{stem}.mcap") } else { format!("{stem}.{part}.mcap") };
-        let path = opts.dir.join(name);
-        let file = File::options().write(true).create_new(true).open(&path).map_err(io(&path))?;
+        opts.dir.join(name)
+    }
+
+    /// Writes the header and the metadata records into a file just created at `path` (the MCAP
+    /// writer asks for the stream position, which flushes: on a full disk this fails).
+    fn start(
+        file: File,
+        path: PathBuf,
+        opts: &FileOptions,
+        info: &RunInfo,
+        started_unix_s: u64,
+        part: u32,
+    ) -> Result<Self, FileError> {
         let size = Arc::new(AtomicU64::new(0));
         let sink = Counting { inner: BufWriter::with_capacity(256 * 1024, file), pos: 0, size: size.clone() };
         let mcap_err = |path: &Path| {
@@ -234,12 +255,17 @@ impl RunFile {
         r.map_err(e)
     }
 
-    /// Writes the summary and the end magic.
+    /// Writes the summary and the end magic, and hands the file's last bytes to the OS.
+    ///
+    /// The MCAP writer's `finish` leaves its last records in our buffer; the buffer is flushed
+    /// here, where a refusal (a full disk) is an error, and not in its drop, which would swallow
+    /// the error and leave a file cut short (or empty) that was counted as finished.
     pub fn finish(mut self) -> Result<PathBuf, FileError> {
-        let path = self.path.clone();
         let e = self.err();
-        let r = self.writer.finish();
-        r.map_err(e)?;
+        self.writer.finish().map_err(e)?;
+        let Self { writer, path, .. } = self;
+        let io = |source| FileError::Io { path: path.display().to_string(), source };
+        writer.into_inner().inner.into_inner().map_err(|e| io(e.into_error()))?;
         Ok(path)
     }
 }

@@ -23,7 +23,10 @@
 //! evicts images first and keeps verdicts. Every [`RESUME_EVERY`] the recorder checks the
 //! free space and, once [`RESUME_FREE_BYTES`] plus a chunk are free, opens the run's next part
 //! and writes what it held. A run finished, or the agent stopped, while paused drops what is
-//! held (counted per kind as `dropped_unwritable`).
+//! held (counted per kind as `dropped_unwritable`). A part the disk took not even the first
+//! bytes of (it was full before the recorder, behind its queue, reached the part) is removed,
+//! not left as an empty file every reader refuses, and counted (`parts_without_file`); the
+//! next part takes the number after it, so a gap in the numbers is always such a part.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
@@ -102,8 +105,11 @@ pub struct RecordStats {
     pub channels: BTreeMap<String, ChannelStats>,
     /// Files opened (parts included).
     pub files_opened: u64,
-    /// Files finished (summary written).
+    /// Files finished (summary written and handed to the OS).
     pub files_finished: u64,
+    /// Parts that got a number but no file: the disk took not even their first bytes (full
+    /// before the recorder reached them), so the part was removed or could not be started.
+    pub parts_without_file: u64,
     /// Rotations at `max_file_bytes`.
     pub rotations: u64,
     /// Open, write, flush or finish failures.
@@ -380,6 +386,7 @@ impl Recorder {
         }
         add("record_flushes".into(), st.flushes);
         add("record_files_opened".into(), st.files_opened);
+        add("record_parts_without_file".into(), st.parts_without_file);
         add("record_rotations".into(), st.rotations);
         add("record_file_errors".into(), st.file_errors);
         add("record_current_file_bytes".into(), st.current_file_bytes);

@@ -435,3 +435,74 @@ fn a_stopped_run_file_is_finished_after_the_grace_period() {
     rec.shutdown();
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A tmpfs of `kib` KiB on `dir` (unmounted on drop); `None` where mounting is not allowed (not
+/// root). CI runs as root, so there it must work.
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(dir: &Path, kib: u32) -> Option<Self> {
+        let ok = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
+            .arg(dir)
+            .status()
+            .is_ok_and(|s| s.success());
+        if !ok {
+            assert!(std::env::var_os("CI").is_none(), "CI runs as root: mounting a tmpfs must work");
+            return None;
+        }
+        Some(Self(dir.to_owned()))
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_part_the_full_disk_took_nothing_of_is_removed_and_the_next_part_reads_back() {
+    use std::io::Write;
+    let dir = tmp_dir("full-from-start");
+    let Some(_tmpfs) = Tmpfs::mount(&dir, 16 * 1024) else {
+        eprintln!("SKIP: no tmpfs (not root)");
+        return;
+    };
+    // Full before the run's first part is written (the recorder was behind when it filled).
+    let filler = dir.join("filler");
+    let mut f = std::fs::File::create(&filler).unwrap();
+    while f.write_all(&[0u8; 4096]).is_ok() {}
+    while f.write_all(&[0u8; 1]).is_ok() {}
+    drop(f);
+    let mut rec = Recorder::spawn(cfg(&dir)).unwrap();
+    rec.start_run(info());
+    assert!(rec.try_record(keyframe(1)));
+    wait_until(|| rec.stats().pauses >= 1);
+    let st = rec.stats();
+    assert_eq!(st.parts_without_file, 1, "{st:?}");
+    assert_eq!(st.files_finished, 0, "a part the disk refused was counted as finished: {st:?}");
+    let mcaps = |d: &Path| -> Vec<PathBuf> {
+        let mut v: Vec<_> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .collect();
+        v.sort();
+        v
+    };
+    assert!(mcaps(&dir).is_empty(), "an empty part was left for readers to refuse: {:?}", mcaps(&dir));
+    // Room again: the run goes on in part 1, which holds what was queued meanwhile.
+    std::fs::remove_file(&filler).unwrap();
+    assert!(rec.try_record(keyframe(2)));
+    wait_until(|| rec.stats().resumes >= 1);
+    rec.stop_run();
+    rec.shutdown();
+    let files = mcaps(&dir);
+    assert_eq!(files.len(), 1, "{files:?}");
+    assert!(files[0].to_string_lossy().ends_with(".1.mcap"), "{files:?}");
+    let r = logs::check(&files[0]).unwrap();
+    assert!(r.ok(), "{r:?}");
+    assert!(r.topics.get(topics::KEYFRAME).copied().unwrap_or(0) >= 1, "{r:?}");
+    assert_eq!(rec.stats().files_finished, 1);
+}

@@ -141,13 +141,15 @@ pub(crate) fn manifests(data: &std::path::Path) -> std::collections::BTreeMap<St
         .collect()
 }
 
-/// The run logs (parts in order) of `run` in `logs`.
+/// The part number of a run log (`<run>-<unix s>[.<part>].mcap`; 0 without one).
+pub(crate) fn part_number(p: &std::path::Path) -> u32 {
+    let n = p.file_name().unwrap().to_string_lossy().into_owned();
+    let stem = n.trim_end_matches(".mcap");
+    stem.rsplit_once('.').map_or(0, |(_, k)| k.parse::<u32>().unwrap_or(0))
+}
+
+/// The parts of `run`'s log in `logs`, in part order.
 pub(crate) fn run_logs(logs: &std::path::Path, run: &str) -> Vec<std::path::PathBuf> {
-    let part = |p: &std::path::Path| {
-        let n = p.file_name().unwrap().to_string_lossy().into_owned();
-        let stem = n.trim_end_matches(".mcap");
-        stem.rsplit_once('.').map_or(0, |(_, k)| k.parse::<u32>().unwrap_or(0))
-    };
     let mut v: Vec<_> = std::fs::read_dir(logs)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -156,6 +158,6 @@ pub(crate) fn run_logs(logs: &std::path::Path, run: &str) -> Vec<std::path::Path
                 && p.file_name().unwrap().to_string_lossy().starts_with(&format!("{run}-"))
         })
         .collect();
-    v.sort_by_key(|p| part(p));
+    v.sort_by_key(|p| part_number(p));
     v
 }

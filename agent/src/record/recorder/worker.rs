@@ -222,6 +222,10 @@ impl Worker {
                 self.last_flush = Instant::now();
             }
             Err(e) => {
+                // `create` removes a file it could not start: the part's number stays unused.
+                if !RunFile::path_of(&self.opts, info, *started, *part).exists() {
+                    self.inner.lock().stats.parts_without_file += 1;
+                }
                 self.file_error("cannot open the run file", &e);
                 self.pause();
             }
@@ -239,11 +243,15 @@ impl Worker {
             }
             Err(e) => {
                 self.file_error("cannot finish the run file", &e);
-                // A part the disk took nothing of (full from its start) is no log: remove it
-                // rather than leave an empty file a reader would refuse.
-                if std::fs::metadata(&path).is_ok_and(|m| m.len() == 0) && std::fs::remove_file(&path).is_ok()
+                // A part the disk took not even the MCAP magic of (full from its start: the
+                // recorder was behind when the disk filled) is no log: remove it rather than
+                // leave a file every reader refuses. A part cut later keeps what it holds.
+                let magic = mcap::MAGIC.len() as u64;
+                if std::fs::metadata(&path).is_ok_and(|m| m.len() < magic)
+                    && std::fs::remove_file(&path).is_ok()
                 {
-                    info!(file = %path.display(), "empty run file removed");
+                    info!(file = %path.display(), "run file the disk took nothing of removed");
+                    self.inner.lock().stats.parts_without_file += 1;
                 }
             }
         }
