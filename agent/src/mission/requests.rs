@@ -46,6 +46,9 @@ impl State {
                 self.detections_run = [0; 2];
                 self.detection_last_refusal = None;
                 self.run_started_at = self.clock.now();
+                // A patrol's first periodic assessment is one interval after its start, not
+                // wherever the agent's own timer (running since boot) happens to be.
+                self.last_assessment = self.run_started_at;
                 self.baseline_warning = run.baseline.as_ref().and_then(|b| self.baseline_note(&run.site, b));
                 if let Some(w) = &self.baseline_warning {
                     warn!(run = %run.name, "{w}");

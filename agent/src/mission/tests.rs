@@ -417,7 +417,7 @@ fn a_sensor_silent_for_longer_than_its_bound_is_a_warning_until_it_speaks_again(
 }
 
 #[test]
-fn a_running_patrol_is_assessed_when_its_interval_has_passed_on_the_missions_clock() {
+fn a_running_patrol_is_assessed_one_interval_after_its_start_on_the_missions_clock() {
     let mut cfg = config("interval");
     cfg.change.interval_s = 30.0;
     let mut s = state(&cfg);
@@ -425,6 +425,9 @@ fn a_running_patrol_is_assessed_when_its_interval_has_passed_on_the_missions_clo
     let set = set.expect("published");
     drive(&mut s, RunKind::Baseline, &set, 0, None);
     let _ = control(&mut s, ControlRequest::StopRun);
+    // The agent idles 25 s between the runs: the patrol's interval counts from its own start.
+    s.clock.advance(Duration::from_secs(25));
+    let _ = s.handle(Event::Tick);
     let patrol = drive(&mut s, RunKind::Patrol, &set, 100, Some(1500));
     let decided = |s: &State| s.status().clusters.iter().any(|c| c.state != ChangeState::Candidate);
     // Ticks before the interval has passed assess nothing: the clusters stay candidates.
