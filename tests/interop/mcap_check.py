@@ -7,6 +7,10 @@
                                          under its channel's jsonschema (the jsonschema package,
                                          draft 7); image sizes, transform
                                          count, cluster boxes vs the status, metadata, summary
+  mcap_check.py patrol FILE SENT         a finished patrol judged by a VLM: as `finished`, and its
+                                         verdicts and VLM exchanges are there and valid (every
+                                         exchange answered, every verdict decided, SENT exchanges:
+                                         as many as the agent says it had)
   mcap_check.py crashed FILE EXPECTED    a SIGKILLed agent's file: NonSeekingReader reads
                                          EXPECTED messages (those of the closed chunks)
   mcap_check.py recovered FILE           `vigil logs recover` output: a seeking reader with the
@@ -62,8 +66,9 @@ def jpeg_size(data):
     return None
 
 
-def finished(path):
+def finished(path, patrol=None):
     factory = DecoderFactory()
+    verdicts, exchanges = [], []
     decoders = {}
     validators = {}
     validated = Counter()
@@ -125,6 +130,10 @@ def finished(path):
                 statuses.append(msg)
             elif t == "/vigil/log":
                 logs += 1
+            elif t == "/vigil/verdicts":
+                verdicts.append(msg)
+            elif t == "/vigil/vlm":
+                exchanges.append(msg)
             elif t.startswith("/vigil/map_points/"):
                 clouds += 1
                 if len(msg.data) != msg.point_stride * (len(msg.data) // max(msg.point_stride, 1)):
@@ -174,7 +183,20 @@ def finished(path):
         fail("%d boxes vs %d status clusters" % (len(boxes), len(status["clusters"])))
     if logs == 0:
         fail("no log lines")
-    for name in ("vigil.Keyframe", "vigil.Detection", "vigil.AgentStatus"):
+    needed = ["vigil.Keyframe", "vigil.Detection", "vigil.AgentStatus"]
+    if patrol is not None:
+        needed += ["vigil.Verdict", "vigil.VlmExchange"]
+        if len(exchanges) != patrol:
+            fail("%d VLM exchanges in the log, the agent had %d" % (len(exchanges), patrol))
+        for v in verdicts:
+            if v["state"] not in ("Changed", "Unchanged", "Unverified"):
+                fail("verdict %s/%s left %r" % (v["query"], v["cluster_id"], v["state"]))
+        if not any(v["decided_by"] == "vlm" for v in verdicts):
+            fail("no verdict decided by the VLM in a patrol that asked it")
+        failed = [x for x in exchanges if not x["ok"]]
+        if failed:
+            fail("%d VLM exchanges failed, first: %s" % (len(failed), failed[0].get("error")))
+    for name in needed:
         if validated[name] == 0:
             fail("no %s message validated" % name)
     return {
@@ -186,6 +208,9 @@ def finished(path):
         "cluster_boxes": len(boxes),
         "point_clouds": clouds,
         "log_lines": logs,
+        "verdicts": len(verdicts),
+        "vlm_verdicts": sum(v["decided_by"] == "vlm" for v in verdicts),
+        "vlm_exchanges": len(exchanges),
         "json_validated": dict(sorted(validated.items())),
         "topics": dict(sorted(topics.items())),
     }
@@ -223,6 +248,8 @@ def main():
     mode, path = sys.argv[1], sys.argv[2]
     if mode == "finished":
         out = finished(path)
+    elif mode == "patrol":
+        out = finished(path, patrol=int(sys.argv[3]))
     elif mode == "crashed":
         out = crashed(path, int(sys.argv[3]))
     elif mode == "recovered":

@@ -125,7 +125,8 @@ pub struct Verdict {
     pub cluster_id: u64,
     /// The query the cluster answers.
     pub query: String,
-    /// Change likelihood, 0..=1.
+    /// Change likelihood, 0..=1; `null` in the log when there is none (NaN: unverified).
+    #[schemars(with = "Option<f32>")]
     pub likelihood: f32,
     /// The decided state.
     pub state: ChangeState,
