@@ -13,9 +13,11 @@ info:
     beyond); connections still sending headers are bounded in total and per address (the
     oldest is closed at a bound). Site and run names are 1..=128 characters of
     `[A-Za-z0-9_.-]`, not starting with `.`; query texts hold no control characters. Bodies
-    breaking either are refused with 400 and change nothing.
-    A test (`openapi_matches_the_router` in agent/src/api/routes.rs) checks that the paths and methods below are
-    exactly the agent's router table.
+    breaking either are refused with 400 and change nothing. Bodies over `api.max_body_bytes`
+    are refused with 413; a request not done within `api.request_timeout_s` (its body read,
+    its answer begun) is answered 503 `timeout`.
+    A test (`openapi_matches_the_router` in agent/src/api/routes/tests.rs) checks that the paths and methods below are
+    exactly the agent's router table, and that the router serves exactly those.
 servers:
   - url: http://127.0.0.1:7476
 security:
@@ -351,6 +353,7 @@ components:
             shed: { type: integer, description: Connections closed unfinished at the bound on those sending headers. }
             header_timeouts: { type: integer, description: Connections closed for not completing a request's headers in time. }
             headers_too_large: { type: integer, description: Requests refused for headers over 64 KiB (431). }
+            timeouts: { type: integer, description: Requests over api.request_timeout_s (503 timeout). }
     Cluster:
       type: object
       properties:

@@ -12,9 +12,13 @@
 //!   ([`files`]); a requested name is only ever looked up in that folder's listing, never
 //!   joined into a path, so traversal is impossible by construction.
 //!
+//! Routing is axum's ([`routes::router`]), with tower-http's body limit and timeouts as layers;
+//! hyper serves the connections under our own admission control ([`admission`], `server`).
+//!
 //! Security and bounds: a bearer token read from `api.token_file`; with no token the API only
 //! serves a loopback address (else [`ApiError::NoToken`] and the agent refuses to start).
-//! Request bodies at most `api.max_body_bytes` (413), request heads at most 64 KiB (431) and
+//! Request bodies at most `api.max_body_bytes` (413), requests done within
+//! `api.request_timeout_s` (503), request heads at most 64 KiB (431) and
 //! complete within `api.header_read_timeout_s` (the connection is closed otherwise), at most
 //! `api.max_pending_connections` connections still sending headers (`api.max_pending_per_address`
 //! from one address; the oldest is shed at a bound, see [`admission`]), at most
@@ -78,6 +82,9 @@ pub struct ApiConfig {
     pub max_pending_per_address: usize,
     /// Longest wait for the mission's answer to one control request, seconds.
     pub control_timeout_s: f64,
+    /// Longest time a request may take, seconds: reading its body, and the answer up to its
+    /// first byte (a download's streaming is not cut); 503 `timeout` beyond.
+    pub request_timeout_s: f64,
     /// Control requests waiting for the mission at most (503 beyond).
     pub control_queue: usize,
     /// Log files whose SHA-256 is remembered (keyed by name, size and mtime), oldest forgotten.
@@ -98,6 +105,7 @@ impl Default for ApiConfig {
             max_pending_connections: 256,
             max_pending_per_address: 64,
             control_timeout_s: 5.0,
+            request_timeout_s: 60.0,
             control_queue: 16,
             sha256_cache_entries: 64,
             file_threads: 4,
@@ -135,6 +143,9 @@ impl ApiConfig {
         }
         if !(self.control_timeout_s > 0.0 && self.control_timeout_s <= 600.0) {
             return bad("api.control_timeout_s must be in (0, 600]");
+        }
+        if !(self.request_timeout_s >= self.control_timeout_s && self.request_timeout_s <= 3600.0) {
+            return bad("api.request_timeout_s must be in [api.control_timeout_s, 3600]");
         }
         if self.control_queue == 0 || self.sha256_cache_entries == 0 || self.file_threads == 0 {
             return bad("api.control_queue, sha256_cache_entries and file_threads must be > 0");

@@ -147,6 +147,9 @@ pub struct ApiCounters {
     /// Requests refused for headers over 64 KiB (431).
     #[serde(default)]
     pub headers_too_large: u64,
+    /// Requests over `api.request_timeout_s` (503 `timeout`).
+    #[serde(default)]
+    pub timeouts: u64,
 }
 
 /// `GET /v1/status`.

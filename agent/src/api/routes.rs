@@ -1,28 +1,37 @@
-//! The routes: [`ROUTES`] is the router (requests are matched against it and nothing else),
-//! `agent/openapi.yaml` documents it, and a test checks the two against each other.
+//! The routes: [`ROUTES`] is the table of (method, path) the API serves, [`router`] the axum
+//! router that serves exactly those (a test checks the two against each other both ways), and
+//! `agent/openapi.yaml` documents them (a test checks that too).
 //!
 //! Every request: bearer token first (when configured, 401 otherwise, and the connection is
-//! closed after the answer), then the path is split
-//! into percent-decoded segments — a segment that decodes to `.`, `..` or holds `/`, `\` or
-//! NUL is refused with 400 — then matched against the table (404 unknown path, 405 other
-//! method). Bodies naming a site or run follow [`ipc_types::validate_name`], query texts
-//! [`QuerySet::new`]'s rules: a request breaking them is refused with 400 here, before anything
-//! reaches the mission (a start with queries sets nothing when its site is refused).
+//! closed after the answer), then the path is split into percent-decoded segments — a segment
+//! that decodes to `.`, `..` or holds `/`, `\` or NUL is refused with 400 — then routed (404
+//! unknown path, 405 other method, with the `Allow` of the table). Bodies naming a site or run
+//! follow [`ipc_types::validate_name`], query texts [`QuerySet::new`]'s rules: a request breaking
+//! them is refused with 400 here, before anything reaches the mission (a start with queries sets
+//! nothing when its site is refused).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use std::time::Duration;
+
+use axum::Router;
+use axum::extract::{MatchedPath, Path, RawQuery, Request, State};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response as AxumResponse};
+use axum::routing::{get, post, put};
 use bytes::Bytes;
 use http_body_util::combinators::BoxBody;
-use http_body_util::{BodyExt, Full, Limited};
-use hyper::body::Body;
+use http_body_util::{BodyExt, Full, LengthLimitError};
 use hyper::header::{self, HeaderValue};
-use hyper::{Method, Request, Response, StatusCode};
+use hyper::{HeaderMap, Method, Response, StatusCode};
 use ipc_types::control::MAX_CLUSTERS_PER_PAGE;
 use ipc_types::{
     AgentStatus, ClusterStatus, ControlError, ControlRequest, ControlResponse, QuerySet, RunStatus,
 };
 use serde::Serialize;
+use tower_http::limit::RequestBodyLimitLayer;
+use tower_http::timeout::{RequestBodyTimeoutLayer, TimeoutError, TimeoutLayer};
 use tracing::warn;
 
 use super::bridge::{Bridge, BridgeError};
@@ -68,6 +77,8 @@ pub struct Counters {
     pub bad_paths: AtomicU64,
     /// 413s.
     pub too_large: AtomicU64,
+    /// Requests over `api.request_timeout_s` (503 `timeout`).
+    pub timeouts: AtomicU64,
     /// 503s at the control queue bound.
     pub busy: AtomicU64,
     /// File bytes handed to clients.
@@ -121,6 +132,7 @@ impl Shared {
             unauthorized: c.unauthorized.load(Ordering::Relaxed),
             bad_paths: c.bad_paths.load(Ordering::Relaxed),
             too_large: c.too_large.load(Ordering::Relaxed),
+            timeouts: c.timeouts.load(Ordering::Relaxed),
             busy: c.busy.load(Ordering::Relaxed),
             file_bytes_served: c.file_bytes_served.load(Ordering::Relaxed),
             connections: c.connections.load(Ordering::Relaxed),
@@ -202,140 +214,184 @@ fn percent_decode(s: &str, plus: bool) -> Option<String> {
     String::from_utf8(out).ok()
 }
 
-/// Why a path did not route.
-#[derive(Debug, PartialEq, Eq)]
-pub enum RouteError {
-    /// Malformed or traversing segment.
-    BadPath,
-    /// No such route.
-    NotFound,
-    /// The path exists with other methods.
-    Method(Vec<&'static str>),
+/// Whether a request path is well formed: it starts with `/` and no segment percent-decodes
+/// to `.` or `..`, holds `/`, `\` or NUL, or is malformed percent-encoding.
+pub fn path_is_safe(path: &str) -> bool {
+    let Some(rest) = path.strip_prefix('/') else { return false };
+    rest.split('/').all(|raw| {
+        percent_decode(raw, false)
+            .is_some_and(|seg| seg != "." && seg != ".." && !seg.contains(['/', '\\', '\0']))
+    })
 }
 
-/// Matches a request against [`ROUTES`]: the pattern and the captured segments.
-pub fn route(method: &str, path: &str) -> Result<(&'static str, Vec<String>), RouteError> {
-    let Some(rest) = path.strip_prefix('/') else { return Err(RouteError::BadPath) };
-    let mut segs = Vec::new();
-    for raw in rest.split('/') {
-        let seg = percent_decode(raw, false).ok_or(RouteError::BadPath)?;
-        if seg == "." || seg == ".." || seg.contains(['/', '\\', '\0']) {
-            return Err(RouteError::BadPath);
-        }
-        segs.push(seg);
-    }
-    let mut allowed = Vec::new();
-    for &(m, pattern) in ROUTES {
-        let pat: Vec<&str> = pattern[1..].split('/').collect();
-        if pat.len() != segs.len() {
-            continue;
-        }
-        let mut caps = Vec::new();
-        let ok = pat.iter().zip(&segs).all(|(p, s)| {
-            if p.starts_with('{') {
-                caps.push(s.clone());
-                !s.is_empty()
-            } else {
-                p == s
-            }
-        });
-        if ok {
-            if m == method {
-                return Ok((pattern, caps));
-            }
-            allowed.push(m);
-        }
-    }
-    if allowed.is_empty() { Err(RouteError::NotFound) } else { Err(RouteError::Method(allowed)) }
+/// The methods [`ROUTES`] lists for a router path pattern.
+fn methods_of(pattern: &str) -> Vec<&'static str> {
+    ROUTES.iter().filter(|&&(_, p)| p == pattern).map(|&(m, _)| m).collect()
 }
 
-/// Answers one request.
-pub async fn handle<B>(s: &Shared, req: Request<B>) -> Resp
-where
-    B: Body<Data = Bytes>,
-    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
-{
+type St = State<Arc<Shared>>;
+
+/// The router: every [`ROUTES`] entry and nothing else (a test checks both ways), behind the
+/// [`guard`], tower-http's body limit (`api.max_body_bytes`) and its timeouts
+/// (`api.request_timeout_s` on reading the body and on the answer).
+pub fn router(shared: Arc<Shared>) -> Router {
+    let max_body = usize::try_from(shared.cfg.max_body_bytes).unwrap_or(usize::MAX);
+    let timeout = Duration::from_secs_f64(shared.cfg.request_timeout_s);
+    Router::new()
+        .route("/v1/status", get(|State(s): St| async move { status(&s).await }))
+        .route(
+            "/v1/runs",
+            post(|State(s): St, req: Request| async move {
+                match body_json::<model::StartRun>(&s, req).await {
+                    Ok(b) => start_run(&s, b).await,
+                    Err(r) => r,
+                }
+            }),
+        )
+        .route(
+            "/v1/runs/current/stop",
+            post(|State(s): St| async move { command(&s, ControlRequest::StopRun, StatusCode::OK).await }),
+        )
+        .route(
+            "/v1/queries",
+            put(|State(s): St, req: Request| async move {
+                let b = match body_json::<model::SetQueries>(&s, req).await {
+                    Ok(b) => b,
+                    Err(r) => return r,
+                };
+                match check_queries(&b.queries) {
+                    Ok(()) => {
+                        command(&s, ControlRequest::SetQueries { texts: b.queries }, StatusCode::OK).await
+                    }
+                    Err(r) => r,
+                }
+            }),
+        )
+        .route(
+            "/v1/clusters",
+            get(|State(s): St, RawQuery(q): RawQuery| async move {
+                clusters(&s, q.as_deref().unwrap_or("")).await
+            }),
+        )
+        .route(
+            "/v1/clusters/{id}",
+            get(|State(s): St, Path(id): Path<String>| async move { cluster(&s, &id).await }),
+        )
+        .route(
+            "/v1/clusters/{id}/evidence",
+            get(|State(s): St, Path(id): Path<String>| async move {
+                match evidence_list(&s, &id).await {
+                    Ok(list) => json(StatusCode::OK, &list),
+                    Err(r) => r,
+                }
+            }),
+        )
+        .route(
+            "/v1/clusters/{id}/evidence/{name}",
+            get(|State(s): St, Path((id, name)): Path<(String, String)>| async move {
+                evidence_image(&s, &id, &name).await
+            }),
+        )
+        .route("/v1/logs", get(|State(s): St| async move { logs(&s).await }))
+        .route(
+            "/v1/logs/{name}",
+            get(|State(s): St, Path(name): Path<String>, method: Method, headers: HeaderMap| async move {
+                let range = headers.get(header::RANGE).and_then(|v| v.to_str().ok());
+                log_file(&s, &name, range, method == Method::HEAD).await
+            }),
+        )
+        .fallback(|| async { error(StatusCode::NOT_FOUND, "not_found", "no such route") })
+        .method_not_allowed_fallback(|| async {
+            error(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", "method not allowed")
+        })
+        .layer(TimeoutLayer::with_status_code(StatusCode::SERVICE_UNAVAILABLE, timeout))
+        .layer(RequestBodyTimeoutLayer::new(timeout))
+        .layer(RequestBodyLimitLayer::new(max_body))
+        .layer(middleware::from_fn_with_state(shared.clone(), guard))
+        .with_state(shared)
+}
+
+/// Every request, after routing and before the layers and the handler: counted, the bearer
+/// token checked (401, and the connection closed), the path checked (400), and a method
+/// [`ROUTES`] does not list refused (405: axum answers `HEAD` wherever there is a `GET`). The
+/// answers of the layers (413 body limit, 503 timeout) get the API's JSON error body, and a
+/// 405 the `Allow` of [`ROUTES`].
+async fn guard(State(s): St, req: Request, next: Next) -> AxumResponse {
     s.counters.requests.fetch_add(1, Ordering::Relaxed);
-    if !authorized(s, req.headers()) {
+    let path = req.uri().path().to_owned();
+    if !authorized(&s, req.headers()) {
         s.counters.unauthorized.fetch_add(1, Ordering::Relaxed);
-        s.log_refusal("unauthorized", req.uri().path());
+        s.log_refusal("unauthorized", &path);
         let mut r = error(StatusCode::UNAUTHORIZED, "unauthorized", "missing or wrong bearer token");
         r.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
         // A client without the token does not get to keep a connection open.
         r.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
-        return r;
+        return r.into_response();
     }
-    let (pattern, caps) = match route(req.method().as_str(), req.uri().path()) {
-        Ok(r) => r,
-        Err(RouteError::BadPath) => {
-            s.counters.bad_paths.fetch_add(1, Ordering::Relaxed);
-            s.log_refusal("malformed or traversing path", req.uri().path());
-            return error(StatusCode::BAD_REQUEST, "bad_path", "malformed path");
+    if !path_is_safe(&path) {
+        s.counters.bad_paths.fetch_add(1, Ordering::Relaxed);
+        s.log_refusal("malformed or traversing path", &path);
+        return error(StatusCode::BAD_REQUEST, "bad_path", "malformed path").into_response();
+    }
+    let pattern = req.extensions().get::<MatchedPath>().map(|m| m.as_str().to_owned());
+    let allowed = pattern.as_deref().map(methods_of).unwrap_or_default();
+    let not_allowed = || {
+        let mut r = error(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", "method not allowed");
+        if let Ok(v) = HeaderValue::from_str(&allowed.join(", ")) {
+            r.headers_mut().insert(header::ALLOW, v);
         }
-        Err(RouteError::NotFound) => return error(StatusCode::NOT_FOUND, "not_found", "no such route"),
-        Err(RouteError::Method(allowed)) => {
-            let mut r = error(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", "method not allowed");
-            if let Ok(v) = HeaderValue::from_str(&allowed.join(", ")) {
-                r.headers_mut().insert(header::ALLOW, v);
-            }
-            return r;
-        }
+        r.into_response()
     };
-    let query = req.uri().query().unwrap_or("").to_owned();
-    let head = req.method() == Method::HEAD;
-    let range = req.headers().get(header::RANGE).and_then(|v| v.to_str().ok()).map(str::to_owned);
-    let cap = |i: usize| caps.get(i).map_or("", String::as_str);
-    match pattern {
-        "/v1/status" => status(s).await,
-        "/v1/runs" => match body_json::<_, model::StartRun>(s, req).await {
-            Ok(b) => start_run(s, b).await,
-            Err(r) => r,
-        },
-        "/v1/runs/current/stop" => command(s, ControlRequest::StopRun, StatusCode::OK).await,
-        "/v1/queries" => match body_json::<_, model::SetQueries>(s, req).await {
-            Ok(b) => match check_queries(&b.queries) {
-                Ok(()) => command(s, ControlRequest::SetQueries { texts: b.queries }, StatusCode::OK).await,
-                Err(r) => r,
-            },
-            Err(r) => r,
-        },
-        "/v1/clusters" => clusters(s, &query).await,
-        "/v1/clusters/{id}" => cluster(s, cap(0)).await,
-        "/v1/clusters/{id}/evidence" => match evidence_list(s, cap(0)).await {
-            Ok(list) => json(StatusCode::OK, &list),
-            Err(r) => r,
-        },
-        "/v1/clusters/{id}/evidence/{name}" => evidence_image(s, cap(0), cap(1)).await,
-        "/v1/logs" => logs(s).await,
-        "/v1/logs/{name}" => log_file(s, cap(0), range.as_deref(), head).await,
-        other => error(StatusCode::INTERNAL_SERVER_ERROR, "unrouted", &format!("no handler for {other}")),
+    if pattern.is_some() && !allowed.contains(&req.method().as_str()) {
+        return not_allowed();
+    }
+    let r = next.run(req).await;
+    let ours = r.headers().get(header::CONTENT_TYPE).is_some();
+    match r.status() {
+        StatusCode::METHOD_NOT_ALLOWED => not_allowed(),
+        StatusCode::PAYLOAD_TOO_LARGE if !ours => too_large(&s, &path).into_response(),
+        StatusCode::SERVICE_UNAVAILABLE if !ours => timed_out(&s, &path).into_response(),
+        _ => r,
     }
 }
 
-async fn body_json<B, T>(s: &Shared, req: Request<B>) -> Result<T, Resp>
+fn too_large(s: &Shared, path: &str) -> Resp {
+    s.counters.too_large.fetch_add(1, Ordering::Relaxed);
+    s.log_refusal("body too large", path);
+    let max = s.cfg.max_body_bytes;
+    error(StatusCode::PAYLOAD_TOO_LARGE, "too_large", &format!("request body over {max} bytes"))
+}
+
+fn timed_out(s: &Shared, path: &str) -> Resp {
+    s.counters.timeouts.fetch_add(1, Ordering::Relaxed);
+    s.log_refusal("request timed out", path);
+    let t = s.cfg.request_timeout_s;
+    error(StatusCode::SERVICE_UNAVAILABLE, "timeout", &format!("the request took over {t} s"))
+}
+
+/// Whether `e` or an error it wraps is one of type `T`.
+fn caused_by<T: std::error::Error + 'static>(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cur = Some(e);
+    while let Some(c) = cur {
+        if c.is::<T>() {
+            return true;
+        }
+        cur = c.source();
+    }
+    false
+}
+
+/// The request's JSON body; 413 over the body limit (tower-http's layer cuts it), 503 when it
+/// comes slower than the request timeout, 400 when it is not the expected JSON.
+async fn body_json<T>(s: &Shared, req: Request) -> Result<T, Resp>
 where
-    B: Body<Data = Bytes>,
-    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
     T: for<'de> serde::Deserialize<'de>,
 {
-    let max = s.cfg.max_body_bytes;
     let path = req.uri().path().to_owned();
-    let too_large = || {
-        s.counters.too_large.fetch_add(1, Ordering::Relaxed);
-        s.log_refusal("body too large", &path);
-        error(StatusCode::PAYLOAD_TOO_LARGE, "too_large", &format!("request body over {max} bytes"))
-    };
-    let declared = req
-        .headers()
-        .get(header::CONTENT_LENGTH)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.parse::<u64>().ok());
-    if declared.is_some_and(|n| n > max) {
-        return Err(too_large());
-    }
-    let bytes = match Limited::new(req.into_body(), max as usize).collect().await {
+    let bytes = match req.into_body().collect().await {
         Ok(b) => b.to_bytes(),
-        Err(e) if e.is::<http_body_util::LengthLimitError>() => return Err(too_large()),
+        Err(e) if caused_by::<LengthLimitError>(&e) => return Err(too_large(s, &path)),
+        Err(e) if caused_by::<TimeoutError>(&e) => return Err(timed_out(s, &path)),
         Err(e) => {
             return Err(error(StatusCode::BAD_REQUEST, "bad_request", &format!("reading the body: {e}")));
         }

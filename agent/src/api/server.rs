@@ -4,7 +4,8 @@
 //! finish them; a separate bound of `api.max_connections` requests is served at once (further
 //! authenticated requests wait for a turn, unauthenticated ones are answered 401 without one
 //! and their connection closed). Request heads over [`MAX_HEAD_BYTES`] are refused with 431.
-//! HTTP/1.1 via hyper, until the stop signal.
+//! HTTP/1.1 via hyper, until the stop signal; each request let through goes to the axum router
+//! ([`routes::router`]).
 
 use std::convert::Infallible;
 use std::net::SocketAddr;
@@ -14,15 +15,16 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
+use axum::body::Body;
 use bytes::Bytes;
-use http_body_util::combinators::BoxBody;
-use hyper::body::{Body, Frame, Incoming, SizeHint};
+use hyper::body::{Body as HttpBody, Frame, Incoming, SizeHint};
 use hyper::header::{self, HeaderValue};
 use hyper::server::conn::http1;
 use hyper::service::service_fn;
 use hyper::{Request, Response, StatusCode};
 use hyper_util::rt::TokioIo;
 use tokio::sync::{Notify, OwnedSemaphorePermit, Semaphore};
+use tower::ServiceExt;
 use tracing::{debug, error, warn};
 
 use super::admission::{Admission, Limits};
@@ -36,6 +38,8 @@ type Conns = Mutex<Admission<Arc<Notify>>>;
 /// What every connection task shares.
 struct Server {
     shared: Arc<Shared>,
+    /// The routes ([`routes::router`]): called for each request the server lets through.
+    router: axum::Router,
     conns: Conns,
     /// Requests served at once (`api.max_connections`).
     serving: Arc<Semaphore>,
@@ -88,6 +92,7 @@ pub(super) async fn serve(
     let server = Arc::new(Server {
         serving: Arc::new(Semaphore::new(cfg.max_connections)),
         conns: Mutex::new(Admission::new(limits)),
+        router: routes::router(shared.clone()),
         shared,
     });
     loop {
@@ -205,22 +210,31 @@ async fn answer(server: Arc<Server>, id: u64, wake: Arc<Notify>, req: Request<In
             &format!("request headers over {MAX_HEAD_BYTES} bytes"),
         );
         r.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
-        r
+        r.map(Body::new)
     } else if !routes::authorized(s, req.headers()) {
-        routes::handle(s, req).await
+        route(&server, req).await
     } else {
         match server.serving.clone().acquire_owned().await {
             Ok(turn) => {
                 guard.turn = Some(turn);
-                routes::handle(s, req).await
+                route(&server, req).await
             }
             Err(_) => {
                 warn!("HTTP API: the request bound is gone");
                 routes::error(StatusCode::SERVICE_UNAVAILABLE, "shutting_down", "the API is stopping")
+                    .map(Body::new)
             }
         }
     };
     resp.map(|body| Served { body, _guard: guard })
+}
+
+/// The router's answer (it cannot fail: its error type is `Infallible`).
+async fn route(server: &Server, req: Request<Incoming>) -> Response<Body> {
+    match server.router.clone().oneshot(req).await {
+        Ok(r) => r,
+        Err(never) => match never {},
+    }
 }
 
 /// Held while an answer is handed over: the request's turn, and on drop the connection goes
@@ -243,13 +257,13 @@ impl Drop for Guard {
 
 /// A response body that holds its [`Guard`] until hyper is done with it.
 struct Served {
-    body: BoxBody<Bytes, std::io::Error>,
+    body: Body,
     _guard: Guard,
 }
 
-impl Body for Served {
+impl HttpBody for Served {
     type Data = Bytes;
-    type Error = std::io::Error;
+    type Error = axum::Error;
 
     fn poll_frame(
         mut self: Pin<&mut Self>,

@@ -4,17 +4,12 @@
 use super::*;
 
 #[test]
-fn routing_and_traversal() {
-    assert_eq!(route("GET", "/v1/status").unwrap().0, "/v1/status");
-    assert_eq!(route("GET", "/v1/logs/a.mcap").unwrap(), ("/v1/logs/{name}", vec!["a.mcap".to_owned()]));
-    assert_eq!(route("HEAD", "/v1/logs/a.mcap").unwrap().0, "/v1/logs/{name}");
-    assert_eq!(
-        route("GET", "/v1/clusters/trash-3/evidence/trash-3-0.jpg").unwrap().1,
-        vec!["trash-3".to_owned(), "trash-3-0.jpg".to_owned()]
-    );
-    assert_eq!(route("GET", "/v1/nope"), Err(RouteError::NotFound));
-    assert_eq!(route("GET", "/v1/logs/"), Err(RouteError::NotFound));
-    assert_eq!(route("DELETE", "/v1/status"), Err(RouteError::Method(vec!["GET"])));
+fn traversal_is_refused() {
+    for ok in
+        ["/v1/status", "/v1/logs/a.mcap", "/v1/clusters/trash-3/evidence/trash-3-0.jpg", "/v1/logs/a%20b"]
+    {
+        assert!(path_is_safe(ok), "{ok}");
+    }
     for bad in [
         "/v1/logs/..%2F..%2Fetc%2Fpasswd",
         "/v1/logs/../../etc/passwd",
@@ -24,8 +19,54 @@ fn routing_and_traversal() {
         "/v1/logs/%ZZ",
         "v1/status",
     ] {
-        assert_eq!(route("GET", bad), Err(RouteError::BadPath), "{bad}");
+        assert!(!path_is_safe(bad), "{bad}");
     }
+}
+
+/// A router over an agent that is not there (no mission serves the prefix), with a token.
+fn test_router(tag: &str) -> (Router, Arc<Shared>, std::path::PathBuf) {
+    test_router_with(tag, ApiConfig { control_timeout_s: 0.2, ..ApiConfig::default() })
+}
+
+fn test_router_with(tag: &str, cfg: ApiConfig) -> (Router, Arc<Shared>, std::path::PathBuf) {
+    let dir = std::env::temp_dir().join(format!("vigil-api-routes-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let ctx = Context {
+        service_prefix: format!("vigil/test-api-routes-{tag}-{}", std::process::id()),
+        data_dir: dir.clone(),
+        record_dir: dir.clone(),
+        record: None,
+        record_budget_bytes: 1,
+        archive_budget_bytes: 1,
+    };
+    let bridge = Bridge::spawn(ctx.service_prefix.clone(), std::time::Duration::from_millis(200), 4).unwrap();
+    let s = Arc::new(Shared::new(cfg, Some(b"0123456789abcdef".to_vec()), bridge, ctx));
+    (router(s.clone()), s, dir)
+}
+
+fn req(m: &str, p: &str, auth: bool, body: &str) -> hyper::Request<Full<Bytes>> {
+    let mut b = hyper::Request::builder().method(m).uri(p);
+    if auth {
+        b = b.header("authorization", "Bearer 0123456789abcdef");
+    }
+    b.body(Full::new(Bytes::from(body.to_owned()))).unwrap()
+}
+
+async fn call(r: &Router, q: hyper::Request<Full<Bytes>>) -> AxumResponse {
+    use tower::ServiceExt;
+    match r.clone().oneshot(q).await {
+        Ok(r) => r,
+        Err(never) => match never {},
+    }
+}
+
+async fn error_of(r: AxumResponse) -> ApiErrorBody {
+    let b = r.into_body().collect().await.unwrap().to_bytes();
+    serde_json::from_slice(&b).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&b)))
+}
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap()
 }
 
 /// The (method, path) operations of `agent/openapi.yaml`: under `paths:`, a path is a key
@@ -63,10 +104,52 @@ fn openapi_matches_the_router() {
     }
     for (m, p) in &doc {
         assert!(ROUTES.iter().any(|&(rm, rp)| rm == m && rp == p), "{m} {p} is documented but not routed");
-        // And the router really answers it.
-        let concrete = p.replace("{id}", "trash-1").replace("{name}", "x.mcap");
-        assert_eq!(route(m, &concrete).map(|r| r.0), Ok(p.as_str()));
     }
+    // And the axum router serves exactly the table: every listed method of every path is
+    // answered (not 404/405), every other method is 405 with the table's Allow, and a path not
+    // in the table is 404.
+    let (router, _, dir) = test_router("openapi");
+    runtime().block_on(async {
+        let paths: std::collections::BTreeSet<&str> = ROUTES.iter().map(|&(_, p)| p).collect();
+        for p in paths {
+            let concrete = p.replace("{id}", "trash-1").replace("{name}", "x.mcap");
+            let allow = methods_of(p).join(", ");
+            for m in ["GET", "HEAD", "POST", "PUT", "DELETE", "PATCH", "OPTIONS"] {
+                let r = call(&router, req(m, &concrete, true, "{}")).await;
+                if ROUTES.contains(&(m, p)) {
+                    assert_ne!(
+                        r.status(),
+                        StatusCode::METHOD_NOT_ALLOWED,
+                        "{m} {concrete} is listed but not routed"
+                    );
+                    // A HEAD answer has no body to tell the router's 404 from the handler's.
+                    if m != "HEAD" && r.status() == StatusCode::NOT_FOUND {
+                        let e = error_of(r).await;
+                        assert_ne!(e.message, "no such route", "{m} {concrete} is listed but not routed");
+                    }
+                } else {
+                    assert_eq!(
+                        r.status(),
+                        StatusCode::METHOD_NOT_ALLOWED,
+                        "{m} {concrete} is routed but not listed"
+                    );
+                    assert_eq!(
+                        r.headers().get(header::ALLOW).map(|v| v.to_str().unwrap()),
+                        Some(allow.as_str())
+                    );
+                    if m != "HEAD" {
+                        assert_eq!(error_of(r).await.error, "method_not_allowed");
+                    }
+                }
+            }
+        }
+        for unknown in ["/v1/nope", "/v1/logs/", "/v1/status/x", "/"] {
+            let r = call(&router, req("GET", unknown, true, "")).await;
+            assert_eq!(r.status(), StatusCode::NOT_FOUND, "{unknown}");
+            assert_eq!(error_of(r).await.error, "not_found");
+        }
+    });
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// The OpenAPI `Name` pattern is the rule's own ([`ipc_types::NAME_PATTERN`]).
@@ -101,31 +184,11 @@ fn query_parameters_decode() {
 /// Routes answered without a mission: every table entry has a handler, auth comes first.
 #[test]
 fn every_route_has_a_handler() {
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
-    let dir = std::env::temp_dir().join(format!("vigil-api-routes-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let ctx = Context {
-        service_prefix: format!("vigil/test-api-routes-{}", std::process::id()),
-        data_dir: dir.clone(),
-        record_dir: dir.clone(),
-        record: None,
-        record_budget_bytes: 1,
-        archive_budget_bytes: 1,
-    };
-    let cfg = ApiConfig { control_timeout_s: 0.2, ..ApiConfig::default() };
-    let bridge = Bridge::spawn(ctx.service_prefix.clone(), std::time::Duration::from_millis(200), 4).unwrap();
-    let s = Shared::new(cfg, Some(b"0123456789abcdef".to_vec()), bridge, ctx);
-    let req = |m: &str, p: &str, auth: bool, body: &str| {
-        let mut b = Request::builder().method(m).uri(p);
-        if auth {
-            b = b.header("authorization", "Bearer 0123456789abcdef");
-        }
-        b.body(Full::new(Bytes::from(body.to_owned()))).unwrap()
-    };
-    rt.block_on(async {
+    let (router, shared, dir) = test_router("handlers");
+    runtime().block_on(async {
         for &(m, pattern) in ROUTES {
             let path = pattern.replace("{id}", "trash-1").replace("{name}", "x.mcap");
-            let r = handle(&s, req(m, &path, false, "")).await;
+            let r = call(&router, req(m, &path, false, "")).await;
             assert_eq!(r.status(), StatusCode::UNAUTHORIZED, "{m} {path}");
             let body = if m == "POST" && path == "/v1/runs" {
                 r#"{"kind":"baseline","site":"lab"}"#
@@ -134,25 +197,46 @@ fn every_route_has_a_handler() {
             } else {
                 ""
             };
-            let r = handle(&s, req(m, &path, true, body)).await;
+            let r = call(&router, req(m, &path, true, body)).await;
             if path == "/v1/logs" {
                 assert_eq!(r.status(), StatusCode::OK, "the listing needs no mission");
                 continue;
             }
-            let b = r.into_body().collect().await.unwrap().to_bytes();
-            let e: ApiErrorBody = serde_json::from_slice(&b).unwrap();
-            assert_ne!(e.error, "unrouted", "{m} {path}");
+            if m == "HEAD" {
+                assert_eq!(r.status(), StatusCode::NOT_FOUND, "{m} {path}");
+                continue;
+            }
+            let e = error_of(r).await;
             // No agent serves this prefix: the mission routes say so, the files say not found.
             assert!(["mission_unavailable", "not_found"].contains(&e.error.as_str()), "{m} {path}: {e:?}");
         }
         let big = "x".repeat(70 * 1024);
-        let r = handle(&s, req("POST", "/v1/runs", true, &big)).await;
+        let r = call(&router, req("POST", "/v1/runs", true, &big)).await;
         assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE);
-        let r = handle(&s, req("POST", "/v1/runs", true, r#"{"kind":"sideways","site":"x"}"#)).await;
+        assert_eq!(error_of(r).await.error, "too_large", "the body limit answers in the API's JSON");
+        // Without a declared length the limit cuts the body while it is read.
+        let chunked = hyper::Request::builder()
+            .method("POST")
+            .uri("/v1/runs")
+            .header("authorization", "Bearer 0123456789abcdef")
+            .body(Chunked(vec![vec![b'x'; 40 * 1024]; 2].into()))
+            .unwrap();
+        let r = {
+            use tower::ServiceExt;
+            match router.clone().oneshot(chunked).await {
+                Ok(r) => r,
+                Err(never) => match never {},
+            }
+        };
+        assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE);
+        assert_eq!(error_of(r).await.error, "too_large");
+        assert_eq!(shared.counters.too_large.load(Ordering::Relaxed), 2);
+        let r = call(&router, req("POST", "/v1/runs", true, r#"{"kind":"sideways","site":"x"}"#)).await;
         assert_eq!(r.status(), StatusCode::BAD_REQUEST);
-        let r = handle(&s, req("GET", "/v1/logs/..%2F..%2Fetc%2Fpasswd", true, "")).await;
+        let r = call(&router, req("GET", "/v1/logs/..%2F..%2Fetc%2Fpasswd", true, "")).await;
         assert_eq!(r.status(), StatusCode::BAD_REQUEST);
-        let r = handle(&s, req("GET", "/v1/clusters?verdict=maybe", true, "")).await;
+        assert_eq!(error_of(r).await.error, "bad_path");
+        let r = call(&router, req("GET", "/v1/clusters?verdict=maybe", true, "")).await;
         assert_eq!(r.status(), StatusCode::BAD_REQUEST);
         // Names and query texts are checked here, without asking the mission.
         for (m, p, body, says) in [
@@ -163,15 +247,80 @@ fn every_route_has_a_handler() {
             ("PUT", "/v1/queries", r#"{"queries":["\u001b]0;PWNED\u0007\u001b[2J"]}"#, r"\u{1b}"),
             ("PUT", "/v1/queries", r#"{"queries":["tr\u0000ash"]}"#, r"\u{0}"),
         ] {
-            let r = handle(&s, req(m, p, true, body)).await;
+            let r = call(&router, req(m, p, true, body)).await;
             assert_eq!(r.status(), StatusCode::BAD_REQUEST, "{body}");
-            let b = r.into_body().collect().await.unwrap().to_bytes();
-            let e: ApiErrorBody = serde_json::from_slice(&b).unwrap();
+            let e = error_of(r).await;
             assert!(e.message.contains(says), "{body}: {e:?}");
             assert!(!e.message.chars().any(char::is_control), "{body}: {e:?}");
         }
-        let r = handle(&s, req("GET", "/v1/status", false, "")).await;
+        let r = call(&router, req("GET", "/v1/status", false, "")).await;
         assert_eq!(r.headers().get(header::CONNECTION).map(|v| v.as_bytes()), Some(&b"close"[..]));
+    });
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A body of frames and no declared length (as a chunked upload is).
+struct Chunked(std::collections::VecDeque<Vec<u8>>);
+
+impl hyper::body::Body for Chunked {
+    type Data = Bytes;
+    type Error = std::io::Error;
+
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        _: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<hyper::body::Frame<Bytes>, Self::Error>>> {
+        std::task::Poll::Ready(self.0.pop_front().map(|c| Ok(hyper::body::Frame::data(Bytes::from(c)))))
+    }
+}
+
+/// A body whose client sends a first part and then nothing (a slow or stalled upload).
+struct Stalled(bool);
+
+impl hyper::body::Body for Stalled {
+    type Data = Bytes;
+    type Error = std::io::Error;
+
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        _: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<hyper::body::Frame<Bytes>, Self::Error>>> {
+        if std::mem::replace(&mut self.0, true) {
+            std::task::Poll::Pending
+        } else {
+            std::task::Poll::Ready(Some(Ok(hyper::body::Frame::data(Bytes::from_static(b"{\"kind\":")))))
+        }
+    }
+}
+
+/// A request that takes longer than `api.request_timeout_s` (its body stalls) is answered 503
+/// `timeout` and counted, and the handler is not left waiting.
+#[test]
+fn a_request_over_its_time_is_answered_503_timeout() {
+    let cfg = ApiConfig { control_timeout_s: 2.0, request_timeout_s: 0.1, ..ApiConfig::default() };
+    let (router, shared, dir) = test_router_with("timeout", cfg);
+    runtime().block_on(async {
+        use tower::ServiceExt;
+        let t0 = std::time::Instant::now();
+        let stalled = hyper::Request::builder()
+            .method("POST")
+            .uri("/v1/runs")
+            .header("authorization", "Bearer 0123456789abcdef")
+            .body(Stalled(false))
+            .unwrap();
+        let r = match router.clone().oneshot(stalled).await {
+            Ok(r) => r,
+            Err(never) => match never {},
+        };
+        assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(2),
+            "{:?}: the timeout did not cut it",
+            t0.elapsed()
+        );
+        let e = error_of(r).await;
+        assert_eq!(e.error, "timeout", "{e:?}");
+        assert_eq!(shared.counters.timeouts.load(Ordering::Relaxed), 1);
     });
     std::fs::remove_dir_all(&dir).unwrap();
 }
