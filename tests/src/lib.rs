@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use agent::client::ControlClient;
 use ipc_types::{AgentStatus, ChangeState, ClusterStatus, ControlRequest, ControlResponse, RunKind};
 
+pub mod tmpfs;
 pub mod vlm_server;
 
 /// Folder of the workspace's binaries for the profile this test was built with

@@ -23,9 +23,10 @@ use std::time::Duration;
 use agent::client::ControlClient;
 use ipc_types::{AgentStatus, ChangeState, ControlRequest, RunKind};
 use support::{
-    FPS, FRAMES, QUERIES, Tmpfs, all_decided, fill, http, manifests, part_number, publish, record_baseline,
-    run_folder, run_logs, set_queries, shut_down, start, view,
+    FPS, FRAMES, QUERIES, all_decided, http, manifests, part_number, publish, record_baseline, run_folder,
+    run_logs, set_queries, shut_down, start, view,
 };
+use tests::tmpfs::{Tmpfs, fill};
 use tests::{
     Proc, Scratch, bin, free_port, publish_frames, spawn_sensor, start_agent, status_when, stop_run,
     unique_prefix, wait_for,
@@ -522,7 +523,7 @@ fn a_disk_that_fills_mid_patrol_loses_no_verdict() {
     let prefix = unique_prefix("faults-fill");
     let scratch = Scratch::new("faults-fill");
     let disk = scratch.join("disk");
-    let Some(tmpfs) = Tmpfs::mount(&disk, 512) else {
+    let Some(tmpfs) = Tmpfs::mount(&disk, 512 * 1024) else {
         eprintln!("SKIP: no tmpfs (not root)");
         return;
     };

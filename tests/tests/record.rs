@@ -1,7 +1,8 @@
 //! Recording and replay as separate processes: a change run of the synthetic office is
 //! recorded by the agent (sensor + simulated detector + agent with queries), the log checks
 //! clean, and replaying it (`vigil-sensor --source mcap:FILE`, no detector) into a fresh agent
-//! yields exactly the same clusters: the recording reproduces the decision.
+//! yields exactly the same clusters: the recording reproduces the decision. And the recorder on
+//! a disk that is full before a run's first byte leaves no empty part behind.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
@@ -187,4 +188,78 @@ fn after_sigkill_the_closed_chunks_are_readable_and_recover() {
     let st = std::process::Command::new(&vigil).args(["logs", "check"]).arg(&out).output().unwrap();
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stdout));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_part_the_full_disk_took_nothing_of_is_removed_and_the_next_part_reads_back() {
+    use agent::record::{LogLevel, LogRecord, RecordConfig, RecordItem, Recorder, RunInfo};
+    use tests::tmpfs::{Tmpfs, fill};
+    let dir = tmp_dir("full-from-start");
+    let Some(_tmpfs) = Tmpfs::mount(&dir, 16 * 1024) else {
+        eprintln!("SKIP: no tmpfs (not root)");
+        return;
+    };
+    let line = |n: u32| {
+        RecordItem::Log(LogRecord {
+            level: LogLevel::Info,
+            target: "test".into(),
+            message: format!("line {n}"),
+            file: String::new(),
+            line: n,
+        })
+    };
+    let mcaps = || -> Vec<PathBuf> {
+        let mut v: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .collect();
+        v.sort();
+        v
+    };
+    let wait = |what: &str, f: &dyn Fn() -> bool| {
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        while !f() {
+            assert!(std::time::Instant::now() < deadline, "timed out waiting for {what}");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    };
+    // Full before the run's first part is written (the recorder was behind when it filled).
+    let filler = fill(&dir);
+    let cfg =
+        RecordConfig { dir: dir.display().to_string(), flush_interval_ms: 50, ..RecordConfig::default() };
+    let mut rec = Recorder::spawn(cfg).unwrap();
+    rec.start_run(RunInfo {
+        run: ipc_types::RunStatus {
+            run_id: 3,
+            name: "office-patrol-3".into(),
+            site: "office".into(),
+            kind: RunKind::Patrol,
+            baseline: None,
+            active: true,
+            keyframes: 0,
+        },
+        version: "test".into(),
+        config: "cfg".into(),
+        service_prefix: "vigil/test".into(),
+    });
+    assert!(rec.try_record(line(1)));
+    wait("the pause", &|| rec.stats().pauses >= 1);
+    let st = rec.stats();
+    assert_eq!(st.parts_without_file, 1, "{st:?}");
+    assert_eq!(st.files_finished, 0, "a part the disk refused was counted as finished: {st:?}");
+    assert!(mcaps().is_empty(), "an empty part was left for readers to refuse: {:?}", mcaps());
+    // Room again: the run goes on in part 1, which holds what was queued meanwhile.
+    std::fs::remove_file(&filler).unwrap();
+    assert!(rec.try_record(line(2)));
+    wait("the resume", &|| rec.stats().resumes >= 1);
+    rec.stop_run();
+    rec.shutdown();
+    let files = mcaps();
+    assert_eq!(files.len(), 1, "{files:?}");
+    assert!(files[0].to_string_lossy().ends_with(".1.mcap"), "{files:?}");
+    let r = logs::check(&files[0]).unwrap();
+    assert!(r.ok(), "{r:?}");
+    assert_eq!(r.topics.get(topics::LOG).copied(), Some(2), "{r:?}");
+    assert_eq!(rec.stats().files_finished, 1);
 }

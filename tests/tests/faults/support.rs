@@ -69,45 +69,6 @@ pub(crate) fn http(port: u16, method: &str, path: &str, body: &str) -> (u16, Str
     (code, text.split_once("\r\n\r\n").map_or(String::new(), |(_, b)| b.to_owned()))
 }
 
-/// A tmpfs of `mib` MiB mounted on `dir` (unmounted on drop); `None` where mounting is not
-/// allowed (not root). CI runs as root: there it must work.
-pub(crate) struct Tmpfs(pub(crate) std::path::PathBuf);
-
-impl Tmpfs {
-    pub(crate) fn mount(dir: &std::path::Path, mib: u32) -> Option<Self> {
-        std::fs::create_dir_all(dir).unwrap();
-        let ok = std::process::Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &format!("size={mib}m"), "tmpfs"])
-            .arg(dir)
-            .status()
-            .is_ok_and(|s| s.success());
-        if !ok {
-            assert!(std::env::var_os("CI").is_none(), "CI runs as root: mounting a tmpfs must work");
-            return None;
-        }
-        Some(Self(dir.to_owned()))
-    }
-}
-
-impl Drop for Tmpfs {
-    fn drop(&mut self) {
-        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).status();
-    }
-}
-
-/// Fills the file system holding `dir` until it refuses a byte more.
-pub(crate) fn fill(dir: &std::path::Path) -> std::path::PathBuf {
-    let path = dir.join("filler");
-    let mut f = std::fs::File::create(&path).unwrap();
-    let block = vec![0u8; 64 * 1024];
-    while f.write_all(&block).is_ok() {}
-    let small = [0u8; 512];
-    while f.write_all(&small).is_ok() {}
-    while f.write_all(&small[..1]).is_ok() {}
-    let _ = f.sync_all();
-    path
-}
-
 /// Every cluster of a settled patrol is decided, or unverified with its reason.
 pub(crate) fn all_decided(c: &[ClusterStatus]) {
     assert!(!c.is_empty(), "no clusters");

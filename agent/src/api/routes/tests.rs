@@ -52,7 +52,11 @@ fn req(m: &str, p: &str, auth: bool, body: &str) -> hyper::Request<Full<Bytes>> 
     b.body(Full::new(Bytes::from(body.to_owned()))).unwrap()
 }
 
-async fn call(r: &Router, q: hyper::Request<Full<Bytes>>) -> AxumResponse {
+async fn call<B>(r: &Router, q: hyper::Request<B>) -> AxumResponse
+where
+    B: hyper::body::Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<axum::BoxError>,
+{
     use tower::ServiceExt;
     match r.clone().oneshot(q).await {
         Ok(r) => r,
@@ -215,19 +219,8 @@ fn every_route_has_a_handler() {
         assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE);
         assert_eq!(error_of(r).await.error, "too_large", "the body limit answers in the API's JSON");
         // Without a declared length the limit cuts the body while it is read.
-        let chunked = hyper::Request::builder()
-            .method("POST")
-            .uri("/v1/runs")
-            .header("authorization", "Bearer 0123456789abcdef")
-            .body(Chunked(vec![vec![b'x'; 40 * 1024]; 2].into()))
-            .unwrap();
-        let r = {
-            use tower::ServiceExt;
-            match router.clone().oneshot(chunked).await {
-                Ok(r) => r,
-                Err(never) => match never {},
-            }
-        };
+        let chunked = Upload { parts: vec![vec![b'x'; 40 * 1024]; 2].into(), stalls: false };
+        let r = call(&router, start_with(chunked)).await;
         assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE);
         assert_eq!(error_of(r).await.error, "too_large");
         assert_eq!(shared.counters.too_large.load(Ordering::Relaxed), 2);
@@ -259,10 +252,14 @@ fn every_route_has_a_handler() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// A body of frames and no declared length (as a chunked upload is).
-struct Chunked(std::collections::VecDeque<Vec<u8>>);
+/// An upload without a declared length (as a chunked one is): its parts, then the end, or
+/// nothing more when it `stalls` (a slow or stuck client).
+struct Upload {
+    parts: std::collections::VecDeque<Vec<u8>>,
+    stalls: bool,
+}
 
-impl hyper::body::Body for Chunked {
+impl hyper::body::Body for Upload {
     type Data = Bytes;
     type Error = std::io::Error;
 
@@ -270,27 +267,22 @@ impl hyper::body::Body for Chunked {
         mut self: std::pin::Pin<&mut Self>,
         _: &mut std::task::Context<'_>,
     ) -> std::task::Poll<Option<Result<hyper::body::Frame<Bytes>, Self::Error>>> {
-        std::task::Poll::Ready(self.0.pop_front().map(|c| Ok(hyper::body::Frame::data(Bytes::from(c)))))
+        match self.parts.pop_front() {
+            Some(p) => std::task::Poll::Ready(Some(Ok(hyper::body::Frame::data(Bytes::from(p))))),
+            None if self.stalls => std::task::Poll::Pending,
+            None => std::task::Poll::Ready(None),
+        }
     }
 }
 
-/// A body whose client sends a first part and then nothing (a slow or stalled upload).
-struct Stalled(bool);
-
-impl hyper::body::Body for Stalled {
-    type Data = Bytes;
-    type Error = std::io::Error;
-
-    fn poll_frame(
-        mut self: std::pin::Pin<&mut Self>,
-        _: &mut std::task::Context<'_>,
-    ) -> std::task::Poll<Option<Result<hyper::body::Frame<Bytes>, Self::Error>>> {
-        if std::mem::replace(&mut self.0, true) {
-            std::task::Poll::Pending
-        } else {
-            std::task::Poll::Ready(Some(Ok(hyper::body::Frame::data(Bytes::from_static(b"{\"kind\":")))))
-        }
-    }
+/// `POST /v1/runs` with the token and `body`.
+fn start_with(body: Upload) -> hyper::Request<Upload> {
+    hyper::Request::builder()
+        .method("POST")
+        .uri("/v1/runs")
+        .header("authorization", "Bearer 0123456789abcdef")
+        .body(body)
+        .unwrap()
 }
 
 /// A request that takes longer than `api.request_timeout_s` (its body stalls) is answered 503
@@ -300,18 +292,9 @@ fn a_request_over_its_time_is_answered_503_timeout() {
     let cfg = ApiConfig { control_timeout_s: 2.0, request_timeout_s: 0.1, ..ApiConfig::default() };
     let (router, shared, dir) = test_router_with("timeout", cfg);
     runtime().block_on(async {
-        use tower::ServiceExt;
         let t0 = std::time::Instant::now();
-        let stalled = hyper::Request::builder()
-            .method("POST")
-            .uri("/v1/runs")
-            .header("authorization", "Bearer 0123456789abcdef")
-            .body(Stalled(false))
-            .unwrap();
-        let r = match router.clone().oneshot(stalled).await {
-            Ok(r) => r,
-            Err(never) => match never {},
-        };
+        let stalled = Upload { parts: vec![b"{\"kind\":".to_vec()].into(), stalls: true };
+        let r = call(&router, start_with(stalled)).await;
         assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
         assert!(
             t0.elapsed() < std::time::Duration::from_secs(2),
