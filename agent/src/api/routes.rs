@@ -232,7 +232,7 @@ fn methods_of(pattern: &str) -> Vec<&'static str> {
 type St = State<Arc<Shared>>;
 
 /// The router: every [`ROUTES`] entry and nothing else (a test checks both ways), behind the
-/// [`guard`], tower-http's body limit (`api.max_body_bytes`) and its timeouts
+/// `guard`, tower-http's body limit (`api.max_body_bytes`) and its timeouts
 /// (`api.request_timeout_s` on reading the body and on the answer).
 pub fn router(shared: Arc<Shared>) -> Router {
     let max_body = usize::try_from(shared.cfg.max_body_bytes).unwrap_or(usize::MAX);
