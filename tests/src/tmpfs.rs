@@ -9,12 +9,12 @@ use std::path::{Path, PathBuf};
 pub struct Tmpfs(pub PathBuf);
 
 impl Tmpfs {
-    /// Mounts a tmpfs of `kib` KiB on `dir` (created); `None` where mounting is not allowed (not
+    /// Mounts a tmpfs of `mib` MiB on `dir` (created); `None` where mounting is not allowed (not
     /// root) outside CI.
-    pub fn mount(dir: &Path, kib: u64) -> Option<Self> {
+    pub fn mount(dir: &Path, mib: u64) -> Option<Self> {
         std::fs::create_dir_all(dir).unwrap();
         let ok = std::process::Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
+            .args(["-t", "tmpfs", "-o", &format!("size={mib}m"), "tmpfs"])
             .arg(dir)
             .status()
             .is_ok_and(|s| s.success());

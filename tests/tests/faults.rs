@@ -523,7 +523,7 @@ fn a_disk_that_fills_mid_patrol_loses_no_verdict() {
     let prefix = unique_prefix("faults-fill");
     let scratch = Scratch::new("faults-fill");
     let disk = scratch.join("disk");
-    let Some(tmpfs) = Tmpfs::mount(&disk, 512 * 1024) else {
+    let Some(tmpfs) = Tmpfs::mount(&disk, 512) else {
         eprintln!("SKIP: no tmpfs (not root)");
         return;
     };

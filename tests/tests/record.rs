@@ -195,7 +195,7 @@ fn a_part_the_full_disk_took_nothing_of_is_removed_and_the_next_part_reads_back(
     use agent::record::{LogLevel, LogRecord, RecordConfig, RecordItem, Recorder, RunInfo};
     use tests::tmpfs::{Tmpfs, fill};
     let dir = tmp_dir("full-from-start");
-    let Some(_tmpfs) = Tmpfs::mount(&dir, 16 * 1024) else {
+    let Some(_tmpfs) = Tmpfs::mount(&dir, 16) else {
         eprintln!("SKIP: no tmpfs (not root)");
         return;
     };
