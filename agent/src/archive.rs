@@ -33,6 +33,7 @@ use thiserror::Error;
 use tracing::warn;
 
 use crate::codec::CodecError;
+use crate::images::{ColorImage, DepthImage};
 use ipc_types::geometry::WorldFromCamera;
 use ipc_types::geometry::{Intrinsics, PinholeCamera};
 
@@ -213,10 +214,10 @@ impl KeyframeRecord {
 pub struct KeyframeImages {
     /// The record.
     pub record: KeyframeRecord,
-    /// RGB8, row-major.
-    pub color: Vec<u8>,
-    /// Depth units, row-major (0 = none).
-    pub depth: Vec<u16>,
+    /// RGB8, the record's size.
+    pub color: ColorImage,
+    /// Depth units (0 = none), the record's size.
+    pub depth: DepthImage,
 }
 
 impl KeyframeImages {

@@ -1,8 +1,19 @@
-//! Image codecs of the run archive and the evidence: RGB8 ↔ JPEG (jpeg-encoder, zune-jpeg) and
-//! 16-bit depth ↔ grayscale PNG-16 (png). Decoders check the declared size against a bound
-//! before allocating, so a lying or corrupt file is a typed error, never a huge allocation or
-//! a panic.
+//! Image codecs of the run archive, the recorder and the evidence, on the agent's one image
+//! type ([`crate::images`]): RGB8 → JPEG (jpeg-encoder), JPEG → RGB8 and 16-bit depth ↔
+//! grayscale PNG-16 through the `image` crate (zune-jpeg and png underneath). Decoders bound
+//! the declared size before allocating, so a lying or corrupt file is a typed error, never a
+//! huge allocation or a panic.
+//!
+//! JPEG is *encoded* by jpeg-encoder rather than `image`'s own encoder: `image`'s is a different
+//! encoder (other quantisation and Huffman tables, no SIMD), so every archived keyframe and
+//! every evidence image would change, and with them the figures that read them back.
 
+use std::io::Cursor;
+use std::ops::Deref;
+
+use image::codecs::jpeg::JpegDecoder;
+use image::codecs::png::{CompressionType, FilterType, PngDecoder, PngEncoder};
+use image::{DynamicImage, ImageBuffer, ImageDecoder, Limits, Luma, Rgb};
 use thiserror::Error;
 
 /// Largest image side accepted by the decoders, pixels.
@@ -39,6 +50,8 @@ pub enum CodecError {
     PngDecode(String),
 }
 
+use crate::images::{ColorImage, DepthImage};
+
 fn check(what: &'static str, got: usize, width: u32, height: u32, bpp: usize) -> Result<(), CodecError> {
     let want = width as usize * height as usize * bpp;
     if width == 0 || height == 0 || width > MAX_SIDE_PX || height > MAX_SIDE_PX || got != want {
@@ -47,8 +60,21 @@ fn check(what: &'static str, got: usize, width: u32, height: u32, bpp: usize) ->
     Ok(())
 }
 
-/// Encodes an RGB8 image as a baseline JPEG of `quality` (1..=100).
-pub fn encode_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<Vec<u8>, CodecError> {
+/// The decoders' bound: [`MAX_SIDE_PX`] a side, and the output image's bytes at that size.
+fn limits(bytes_per_px: u64) -> Limits {
+    let mut l = Limits::default();
+    l.max_image_width = Some(MAX_SIDE_PX);
+    l.max_image_height = Some(MAX_SIDE_PX);
+    l.max_alloc = Some(u64::from(MAX_SIDE_PX).pow(2) * bytes_per_px);
+    l
+}
+
+/// Encodes an RGB8 image (owned or borrowed) as a baseline JPEG of `quality` (1..=100).
+pub fn encode_jpeg<C: Deref<Target = [u8]>>(
+    rgb: &ImageBuffer<Rgb<u8>, C>,
+    quality: u8,
+) -> Result<Vec<u8>, CodecError> {
+    let (width, height) = rgb.dimensions();
     check("jpeg source", rgb.len(), width, height, 3)?;
     let mut out = Vec::with_capacity(rgb.len() / 8);
     let enc = jpeg_encoder::Encoder::new(&mut out, quality.clamp(1, 100));
@@ -57,58 +83,44 @@ pub fn encode_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<V
     Ok(out)
 }
 
-/// Decodes a JPEG into RGB8; returns `(pixels, width, height)`.
-pub fn decode_jpeg(data: &[u8]) -> Result<(Vec<u8>, u32, u32), CodecError> {
-    let options = zune_jpeg::zune_core::options::DecoderOptions::default()
-        .jpeg_set_out_colorspace(zune_jpeg::zune_core::colorspace::ColorSpace::RGB)
-        .set_max_width(MAX_SIDE_PX as usize)
-        .set_max_height(MAX_SIDE_PX as usize);
-    let mut dec = zune_jpeg::JpegDecoder::new_with_options(std::io::Cursor::new(data), options);
-    dec.decode_headers().map_err(|e| CodecError::JpegDecode(format!("{e:?}")))?;
-    let (w, h) = dec.dimensions().ok_or_else(|| CodecError::JpegDecode("no dimensions".into()))?;
-    let pixels = dec.decode().map_err(|e| CodecError::JpegDecode(format!("{e:?}")))?;
-    let (w, h) = (w as u32, h as u32);
-    check("decoded jpeg", pixels.len(), w, h, 3)?;
-    Ok((pixels, w, h))
+/// Decodes a JPEG into RGB8 (a grayscale JPEG is expanded to RGB).
+pub fn decode_jpeg(data: &[u8]) -> Result<ColorImage, CodecError> {
+    let fail = |e: image::ImageError| CodecError::JpegDecode(e.to_string());
+    let mut dec = JpegDecoder::new(Cursor::new(data)).map_err(fail)?;
+    dec.set_limits(limits(4)).map_err(fail)?;
+    let img = DynamicImage::from_decoder(dec).map_err(fail)?.into_rgb8();
+    check("decoded jpeg", img.len(), img.width(), img.height(), 3)?;
+    Ok(img)
 }
 
-/// Encodes 16-bit depth units as a grayscale PNG-16 (big-endian samples, as PNG stores them).
-pub fn encode_png16(depth: &[u16], width: u32, height: u32) -> Result<Vec<u8>, CodecError> {
+/// Encodes 16-bit depth units (owned or borrowed) as a grayscale PNG-16: fast deflate, adaptive
+/// filters (the settings the archive has always written).
+pub fn encode_png16<C: Deref<Target = [u16]>>(
+    depth: &ImageBuffer<Luma<u16>, C>,
+) -> Result<Vec<u8>, CodecError> {
+    let (width, height) = depth.dimensions();
     check("png source", depth.len(), width, height, 1)?;
     let mut out = Vec::with_capacity(depth.len());
-    {
-        let mut enc = png::Encoder::new(&mut out, width, height);
-        enc.set_color(png::ColorType::Grayscale);
-        enc.set_depth(png::BitDepth::Sixteen);
-        enc.set_compression(png::Compression::Fast);
-        let mut writer = enc.write_header().map_err(|e| CodecError::PngEncode(e.to_string()))?;
-        let bytes: Vec<u8> = depth.iter().flat_map(|d| d.to_be_bytes()).collect();
-        writer.write_image_data(&bytes).map_err(|e| CodecError::PngEncode(e.to_string()))?;
-        writer.finish().map_err(|e| CodecError::PngEncode(e.to_string()))?;
-    }
+    let enc = PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive);
+    depth.write_with_encoder(enc).map_err(|e| CodecError::PngEncode(e.to_string()))?;
     Ok(out)
 }
 
-/// Decodes a grayscale PNG-16 into depth units; returns `(units, width, height)`.
-pub fn decode_png16(data: &[u8]) -> Result<(Vec<u16>, u32, u32), CodecError> {
-    let mut dec = png::Decoder::new(std::io::Cursor::new(data));
-    dec.set_transformations(png::Transformations::IDENTITY);
-    let mut reader = dec.read_info().map_err(|e| CodecError::PngDecode(e.to_string()))?;
-    let info = reader.info();
-    let (w, h) = (info.width, info.height);
-    if info.color_type != png::ColorType::Grayscale || info.bit_depth != png::BitDepth::Sixteen {
-        return Err(CodecError::PngDecode(format!(
-            "{:?} {:?}, 16-bit grayscale expected",
-            info.color_type, info.bit_depth
-        )));
+/// Decodes a grayscale PNG-16 into depth units; any other colour type or bit depth is refused.
+pub fn decode_png16(data: &[u8]) -> Result<DepthImage, CodecError> {
+    let fail = |e: image::ImageError| CodecError::PngDecode(e.to_string());
+    let mut dec = PngDecoder::new(Cursor::new(data)).map_err(fail)?;
+    dec.set_limits(limits(2)).map_err(fail)?;
+    if dec.color_type() != image::ColorType::L16 {
+        return Err(CodecError::PngDecode(format!("{:?}, 16-bit grayscale expected", dec.color_type())));
     }
-    check("png header", w as usize * h as usize, w, h, 1)?;
-    let mut buf = vec![0u8; w as usize * h as usize * 2];
-    let frame = reader.next_frame(&mut buf).map_err(|e| CodecError::PngDecode(e.to_string()))?;
-    if frame.buffer_size() != buf.len() {
-        return Err(CodecError::PngDecode("short image data".into()));
+    match DynamicImage::from_decoder(dec).map_err(fail)? {
+        DynamicImage::ImageLuma16(img) => {
+            check("png header", img.len(), img.width(), img.height(), 1)?;
+            Ok(img)
+        }
+        other => Err(CodecError::PngDecode(format!("{:?}, 16-bit grayscale expected", other.color()))),
     }
-    Ok((buf.chunks_exact(2).map(|b| u16::from_be_bytes([b[0], b[1]])).collect(), w, h))
 }
 
 #[cfg(test)]
@@ -118,20 +130,56 @@ mod tests {
     #[test]
     fn jpeg_and_png_round_trip_and_garbage_is_an_error() {
         let (w, h) = (64u32, 48u32);
-        let rgb: Vec<u8> = (0..w * h).flat_map(|i| [(i % 64 * 4) as u8, (i / 64 * 5) as u8, 128]).collect();
-        let jpg = encode_jpeg(&rgb, w, h, 90).unwrap();
-        let (back, bw, bh) = decode_jpeg(&jpg).unwrap();
-        assert_eq!((bw, bh), (w, h));
+        let rgb = ColorImage::from_fn(w, h, |u, v| Rgb([(u * 4) as u8, (v * 5) as u8, 128]));
+        let jpg = encode_jpeg(&rgb, 90).unwrap();
+        let back = decode_jpeg(&jpg).unwrap();
+        assert_eq!(back.dimensions(), (w, h));
         let err: f64 =
-            rgb.iter().zip(&back).map(|(a, b)| (f64::from(*a) - f64::from(*b)).abs()).sum::<f64>() / 9216.0;
+            rgb.iter().zip(back.iter()).map(|(a, b)| (f64::from(*a) - f64::from(*b)).abs()).sum::<f64>()
+                / 9216.0;
         assert!(err < 4.0, "mean abs error {err}");
-        let depth: Vec<u16> = (0..w * h).map(|i| (i * 13 % 65535) as u16).collect();
-        let png = encode_png16(&depth, w, h).unwrap();
-        assert_eq!(decode_png16(&png).unwrap(), (depth, w, h));
+        let depth = DepthImage::from_fn(w, h, |u, v| Luma([((v * w + u) * 13 % 65535) as u16]));
+        let png = encode_png16(&depth).unwrap();
+        assert_eq!(decode_png16(&png).unwrap(), depth);
+        // A borrowed buffer encodes the same bytes.
+        let view = ImageBuffer::<Luma<u16>, &[u16]>::from_raw(w, h, depth.as_raw().as_slice()).unwrap();
+        assert_eq!(encode_png16(&view).unwrap(), png);
         assert!(decode_jpeg(b"not a jpeg").is_err());
         assert!(decode_png16(&jpg).is_err());
         // A truncated file decodes to something or fails; it must not panic.
         let _ = decode_jpeg(&jpg[..jpg.len() / 3]);
-        assert!(matches!(encode_jpeg(&rgb[1..], w, h, 90), Err(CodecError::Size { .. })));
+        let _ = decode_png16(&png[..png.len() / 3]);
+        assert!(matches!(encode_jpeg(&ColorImage::new(0, 0), 90), Err(CodecError::Size { .. })));
+    }
+
+    #[test]
+    fn png_of_another_colour_type_is_refused_and_a_lying_size_is_bounded() {
+        let mut rgb_png = Vec::new();
+        ColorImage::new(4, 4).write_with_encoder(PngEncoder::new(&mut rgb_png)).unwrap();
+        assert!(matches!(decode_png16(&rgb_png), Err(CodecError::PngDecode(m)) if m.contains("16-bit")));
+        // An IHDR that claims 60000×60000 is refused before anything is allocated.
+        let mut huge = encode_png16(&DepthImage::new(2, 2)).unwrap();
+        huge[16..20].copy_from_slice(&60000u32.to_be_bytes());
+        huge[20..24].copy_from_slice(&60000u32.to_be_bytes());
+        assert!(decode_png16(&huge).is_err());
+    }
+
+    /// The archive's PNG bytes are those the png crate wrote before the archive moved onto
+    /// `image` (same deflate and filter settings), so archived runs and their sizes stay the same.
+    #[test]
+    fn png16_bytes_are_those_of_the_png_crate_with_fast_compression() {
+        let (w, h) = (40u32, 30u32);
+        let depth = DepthImage::from_fn(w, h, |u, v| Luma([(1000 + u * 7 + v * 131) as u16]));
+        let mut direct = Vec::new();
+        {
+            let mut enc = png::Encoder::new(&mut direct, w, h);
+            enc.set_color(png::ColorType::Grayscale);
+            enc.set_depth(png::BitDepth::Sixteen);
+            enc.set_compression(png::Compression::Fast);
+            let mut writer = enc.write_header().unwrap();
+            let bytes: Vec<u8> = depth.iter().flat_map(|d| d.to_be_bytes()).collect();
+            writer.write_image_data(&bytes).unwrap();
+        }
+        assert_eq!(encode_png16(&depth).unwrap(), direct);
     }
 }

@@ -24,6 +24,7 @@ use std::sync::Arc;
 
 use ipc_types::geometry::{PinholeCamera, UnitQuaternion, WorldFromCamera, quaternion_angle};
 
+use crate::images::{self, ColorImage, DepthImage};
 use crate::ingest::ValidFrame;
 
 /// Keyframe selection (paper §3.1: 5 cm and 0.05 rad).
@@ -176,11 +177,12 @@ pub struct KeyframeGeometry {
     pub world_from_camera: WorldFromCamera,
     /// Metres per depth unit.
     pub depth_m_per_unit: f64,
-    /// Depth units, row-major (0 = none).
-    pub depth: Vec<u16>,
-    /// RGB8 color, row-major (`width × height × 3` bytes), or empty when not kept. The change
-    /// filter composes its evidence from it and the run archive stores it as JPEG.
-    pub color: Vec<u8>,
+    /// Depth units (0 = none), the camera's size; empty (0×0) when the frame's region was not
+    /// there (validation prevents it).
+    pub depth: DepthImage,
+    /// RGB8 colour, the camera's size, or empty (0×0) when not kept. The change filter composes
+    /// its evidence from it and the run archive stores it as JPEG.
+    pub color: ColorImage,
 }
 
 /// The one copy of a keyframe that every stage shares.
@@ -205,22 +207,24 @@ impl KeyframeGeometry {
             },
             world_from_camera: WorldFromCamera::identity(),
             depth_m_per_unit: 0.001,
-            depth: vec![depth_mm; 160 * 120],
-            color: Vec::new(),
+            depth: DepthImage::from_pixel(160, 120, image::Luma([depth_mm])),
+            color: images::empty(),
         }
     }
 
     /// Copies a validated frame's images out of its (shared-memory) payload: the one copy a
-    /// keyframe gets. A region outside the payload (validation prevents it) yields an empty
-    /// image, never a panic.
+    /// keyframe gets. A region outside the payload or of the wrong size (validation prevents
+    /// both) yields an empty image, never a panic.
     pub fn from_frame(frame: &ValidFrame, payload: &[u8], keyframe_index: u64) -> Self {
+        let (w, h) = (frame.camera.width_px, frame.camera.height_px);
         let depth = payload
             .get(frame.depth.clone())
-            .unwrap_or_default()
-            .chunks_exact(2)
-            .map(|b| u16::from_le_bytes([b[0], b[1]]))
-            .collect();
-        let color = payload.get(frame.color.clone()).unwrap_or_default().to_vec();
+            .and_then(|b| images::depth_from_le_bytes(b, w, h))
+            .unwrap_or_else(images::empty);
+        let color = payload
+            .get(frame.color.clone())
+            .and_then(|b| ColorImage::from_raw(w, h, b.to_vec()))
+            .unwrap_or_else(images::empty);
         Self {
             keyframe_index: u32::try_from(keyframe_index).unwrap_or(u32::MAX),
             camera: frame.camera,
@@ -281,8 +285,9 @@ mod tests {
         };
         let k = KeyframeGeometry::from_frame(&frame, &payload, 7);
         assert_eq!((k.keyframe_index, k.camera.width_px, k.camera.height_px), (7, w, h));
-        assert_eq!(k.depth, depth);
-        assert_eq!(k.color, color);
+        assert_eq!(k.depth.as_raw(), &depth);
+        assert_eq!(k.color.as_raw(), &color);
+        assert_eq!((k.depth.dimensions(), k.color.dimensions()), ((w, h), (w, h)));
         assert_eq!(k.world_from_camera.translation_m(), [1.0, 2.0, 3.0]);
         // A region past the payload (validation prevents it) gives an empty image, no panic.
         let short = KeyframeGeometry::from_frame(&frame, &payload[..10], u64::MAX);

@@ -24,6 +24,7 @@ pub mod config;
 pub mod control;
 pub mod doorbell;
 pub mod fusion;
+pub mod images;
 pub mod ingest;
 pub mod keyframe;
 pub mod logging;

@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 /// configs, so it sits above every stage and below only the mission that reads it.
 const AGENT_LAYERS: &[&str] = &[
     // Plain helpers every stage may use.
+    "images",
     "codec",
     "ratelog",
     "notify",

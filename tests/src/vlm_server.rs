@@ -295,10 +295,10 @@ pub const COMPARE_THRESHOLD: f64 = 20.0;
 fn compare_answer(rec: &Recorded) -> (String, Option<bool>) {
     let decoded =
         rec.try_images().and_then(|mut v| v.pop()).and_then(|jpeg| agent::codec::decode_jpeg(&jpeg).ok());
-    let Some((rgb, w, h)) = decoded else {
+    let Some(rgb) = decoded else {
         return ("The image could not be read.".into(), None);
     };
-    match compare_halves(&rgb, w, h) {
+    match compare_halves(&rgb, rgb.width(), rgb.height()) {
         // Answers as models do: the paper's Python-style JSON, sometimes in a code fence.
         Some(d) if d > COMPARE_THRESHOLD => ("```json\n{\"is_new_object\": true}\n```".into(), Some(true)),
         Some(_) => ("{'is_new_object': False}".into(), Some(false)),

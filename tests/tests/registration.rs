@@ -3,6 +3,7 @@
 //! brings its poses back onto the true ones; the vocabulary survives a save/load round trip.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use agent::images::{self, ColorImage, DepthImage};
 use agent::registration::{
     AlignmentStatus, FrameImage, RegistrationConfig, RegistrationIndex, RunAligner, RunAlignerConfig,
     Vocabulary,
@@ -11,18 +12,22 @@ use ipc_types::geometry::{Intrinsics, PinholeCamera};
 use ipc_types::geometry::{Vector3, WorldFromCamera, exp_so3, rigid};
 use sensors::world::{DEPTH_M_PER_UNIT, Environment, RunSpec, World, WorldConfig};
 
-fn render(w: &World, i: u64) -> (Vec<u8>, Vec<u8>) {
+/// A rendered frame as the agent holds it: colour and depth images.
+type Rgbd = (ColorImage, DepthImage);
+
+fn render(w: &World, i: u64) -> Rgbd {
     let n = w.config().pixels();
     let (mut c, mut d, mut ids) = (vec![0u8; 3 * n], vec![0u8; 2 * n], vec![0u16; n]);
     w.render(i, &mut c, &mut d, &mut ids).unwrap();
-    (c, d)
+    let (width, height) = (w.config().width_px, w.config().height_px);
+    (ColorImage::from_raw(width, height, c).unwrap(), images::depth_from_le_bytes(&d, width, height).unwrap())
 }
 
-fn frame<'a>(cfg: &WorldConfig, k: Intrinsics, img: &'a (Vec<u8>, Vec<u8>)) -> FrameImage<'a> {
+fn frame<'a>(cfg: &WorldConfig, k: Intrinsics, img: &'a Rgbd) -> FrameImage<'a> {
     FrameImage {
         camera: PinholeCamera { intrinsics: k, width_px: cfg.width_px, height_px: cfg.height_px },
-        color_rgb8: &img.0,
-        depth_le: Some(&img.1),
+        color: &img.0,
+        depth: Some(&img.1),
         depth_m_per_unit: DEPTH_M_PER_UNIT,
     }
 }
@@ -39,7 +44,7 @@ fn offset_run_is_relocalised_and_aligned_back() {
     let si = base.intrinsics();
     let k = si;
     let kf: Vec<u64> = (0..base.frames()).step_by(8).collect();
-    let imgs: Vec<(Vec<u8>, Vec<u8>)> = kf.iter().map(|&i| render(&base, i)).collect();
+    let imgs: Vec<Rgbd> = kf.iter().map(|&i| render(&base, i)).collect();
     let pairs: Vec<(FrameImage<'_>, WorldFromCamera)> =
         kf.iter().zip(&imgs).map(|(&i, img)| (frame(&base_cfg, k, img), base.true_pose(i))).collect();
     let cfg = RegistrationConfig::default();

@@ -77,10 +77,11 @@ impl ArchivedRun {
         let png_path = self.dir.join("kf").join(format!("{name}.png"));
         let jpg = fs::read(&jpg_path).map_err(io(&jpg_path))?;
         let png = fs::read(&png_path).map_err(io(&png_path))?;
-        let (color, w, h) =
+        let color =
             decode_jpeg(&jpg).map_err(|source| ArchiveError::Codec { path: jpg_path.clone(), source })?;
-        let (depth, dw, dh) =
+        let depth =
             decode_png16(&png).map_err(|source| ArchiveError::Codec { path: png_path.clone(), source })?;
+        let ((w, h), (dw, dh)) = (color.dimensions(), depth.dimensions());
         if (w, h) != (record.width_px, record.height_px) || (dw, dh) != (w, h) {
             return Err(ArchiveError::Format {
                 path: jpg_path,

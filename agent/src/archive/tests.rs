@@ -18,8 +18,8 @@ fn geometry(index: u32) -> KeyframeGeometry {
         },
         world_from_camera: WorldFromCamera::from_parts([index as f64, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0]),
         depth_m_per_unit: 0.001,
-        depth: (0..w * h).map(|i| 1000 + i as u16).collect(),
-        color: (0..w * h * 3).map(|i| (i % 251) as u8).collect(),
+        depth: DepthImage::from_raw(w, h, (0..w * h).map(|i| 1000 + i as u16).collect()).unwrap(),
+        color: ColorImage::from_raw(w, h, (0..w * h * 3).map(|i| (i % 251) as u8).collect()).unwrap(),
     }
 }
 
@@ -59,7 +59,7 @@ fn a_run_is_written_read_back_and_survives_a_torn_index_line() {
     let img = run.load(3).unwrap();
     assert_eq!(img.depth, geometry(3).depth);
     assert_eq!(img.record.translation_m, [3.0, 0.0, 1.0]);
-    assert_eq!(img.color.len(), 32 * 24 * 3);
+    assert_eq!(img.color.dimensions(), (32, 24));
     let mut cache = ImageCache::new(img.bytes() * 2);
     for i in [0, 1, 0, 2, 3] {
         cache.get(&run, i).unwrap();

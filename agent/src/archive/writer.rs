@@ -281,9 +281,9 @@ impl Worker {
         let name = format!("{:06}", g.keyframe_index);
         let jpg_path = self.dir.join("kf").join(format!("{name}.jpg"));
         let png_path = self.dir.join("kf").join(format!("{name}.png"));
-        let jpg = encode_jpeg(&g.color, g.camera.width_px, g.camera.height_px, self.cfg.jpeg_quality)
+        let jpg = encode_jpeg(&g.color, self.cfg.jpeg_quality)
             .map_err(|source| ArchiveError::Codec { path: jpg_path.clone(), source })?;
-        let png = encode_png16(&g.depth, g.camera.width_px, g.camera.height_px)
+        let png = encode_png16(&g.depth)
             .map_err(|source| ArchiveError::Codec { path: png_path.clone(), source })?;
         let bytes = (jpg.len() + png.len()) as u64;
         if !self.make_room(bytes + 512) {

@@ -1,9 +1,12 @@
 //! The change filter's cameras: an archived keyframe's model at its pose (geometry's
-//! [`PosedCamera`]), and the one place where a patrol's archived pose enters its baseline's frame.
+//! [`PosedCamera`]), the one place where a patrol's archived pose enters its baseline's frame,
+//! and a keyframe's images at its camera as the prefilter and the photometric comparison read
+//! them ([`KeyframeView`]).
 
 use ipc_types::geometry::{PosedCamera, WorldFromCamera};
 
-use crate::archive::KeyframeRecord;
+use crate::archive::{KeyframeImages, KeyframeRecord};
+use crate::images::{ColorImage, DepthImage};
 
 /// Camera model and `world_from_camera` of one keyframe: geometry's posed camera.
 pub type Camera = PosedCamera;
@@ -43,6 +46,56 @@ impl RunFrame {
     /// The baseline-frame camera of one of the run's archived keyframes.
     pub fn camera(&self, r: &KeyframeRecord) -> Camera {
         posed(r, self.pose(r))
+    }
+}
+
+/// One keyframe's images at a camera: what the prefilter (depth) and the photometric
+/// comparison (depth and colour) sample. Pixels outside the images read as "no depth" and
+/// "no colour".
+#[derive(Debug, Clone, Copy)]
+pub struct KeyframeView<'a> {
+    /// The camera the images are seen from.
+    pub camera: Camera,
+    /// RGB8 colour (may be empty where only depth is read).
+    pub color: &'a ColorImage,
+    /// Depth units (0 = none).
+    pub depth: &'a DepthImage,
+    /// Metres per depth unit.
+    pub depth_m_per_unit: f64,
+}
+
+impl<'a> KeyframeView<'a> {
+    /// An archived keyframe's images seen from `camera` (its own, or its baseline-frame one).
+    pub fn of(img: &'a KeyframeImages, camera: Camera) -> Self {
+        Self { camera, color: &img.color, depth: &img.depth, depth_m_per_unit: img.record.depth_m_per_unit }
+    }
+
+    /// Depth in metres at pixel `u, v` (0 = none, or outside the image).
+    #[inline]
+    pub fn depth_m(&self, u: i64, v: i64) -> f64 {
+        match (u32::try_from(u), u32::try_from(v)) {
+            (Ok(u), Ok(v)) => {
+                self.depth.get_pixel_checked(u, v).map_or(0.0, |d| f64::from(d.0[0]) * self.depth_m_per_unit)
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// Depth in metres at the pixel holding the sub-pixel position `u, v` (0 = none, outside,
+    /// or not a number).
+    #[inline]
+    pub fn depth_m_at(&self, u: f64, v: f64) -> f64 {
+        if !(u >= 0.0 && v >= 0.0) {
+            return 0.0;
+        }
+        self.depth_m(u as i64, v as i64)
+    }
+
+    /// Colour at pixel `u, v`; `None` outside the image.
+    #[inline]
+    pub fn rgb(&self, u: i64, v: i64) -> Option<[f32; 3]> {
+        let px = self.color.get_pixel_checked(u32::try_from(u).ok()?, u32::try_from(v).ok()?)?;
+        Some(px.0.map(f32::from))
     }
 }
 
@@ -110,5 +163,26 @@ mod tests {
         assert!((px[0] - 100.0).abs() < 1e-9 && (px[1] - 300.0).abs() < 1e-9 && (z - 2.5).abs() < 1e-9);
         assert!(cam.sees(&cam.unproject(100.0, 300.0, -1.0), 0.1, 0.0).is_none());
         assert!((angle_between(&cam.z_axis(), &cam.z_axis())).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_view_reads_inside_its_images_and_nothing_outside() {
+        let k = Intrinsics { fx_px: 10.0, fy_px: 10.0, cx_px: 1.5, cy_px: 0.5 };
+        let cam = Camera::new(
+            PinholeCamera { intrinsics: k, width_px: 4, height_px: 2 },
+            WorldFromCamera::identity(),
+        );
+        let depth = DepthImage::from_fn(4, 2, |u, v| image::Luma([(1000 + 10 * u + 100 * v) as u16]));
+        let color = ColorImage::from_fn(4, 2, |u, v| image::Rgb([u as u8, v as u8, 7]));
+        let view = KeyframeView { camera: cam, color: &color, depth: &depth, depth_m_per_unit: 0.001 };
+        assert!((view.depth_m(3, 1) - 1.13).abs() < 1e-12);
+        assert!((view.depth_m_at(2.9, 1.99) - 1.12).abs() < 1e-12);
+        assert_eq!(view.rgb(3, 1), Some([3.0, 1.0, 7.0]));
+        for (u, v) in [(-1, 0), (0, -1), (4, 0), (0, 2), (i64::MAX, 0)] {
+            assert_eq!((view.depth_m(u, v), view.rgb(u, v)), (0.0, None), "{u} {v}");
+        }
+        for (u, v) in [(-0.5, 0.0), (4.0, 0.0), (f64::NAN, 0.0), (0.0, f64::INFINITY)] {
+            assert_eq!(view.depth_m_at(u, v), 0.0, "{u} {v}");
+        }
     }
 }

@@ -24,13 +24,12 @@ use ipc_types::ChangeState;
 use ipc_types::rng::splitmix64;
 use serde::{Deserialize, Serialize};
 
-use crate::archive::{ArchiveError, ArchivedRun, ImageCache, KeyframeImages};
+use crate::archive::{ArchiveError, ArchivedRun, ImageCache};
 use crate::fusion::{ClusterSummary, View};
-use camera::{Camera, RunFrame};
-use compose::Rgb;
+use camera::{KeyframeView, RunFrame};
 use matching::{BaselineIndex, MatchParams};
-use photometric::{ImageView, PhotometricParams, PhotometricResult};
-use prefilter::{DepthView, Prefilter, PrefilterParams, PrefilterResult};
+use photometric::{PhotometricParams, PhotometricResult};
+use prefilter::{Prefilter, PrefilterParams, PrefilterResult};
 
 /// Change-filter configuration (`[change]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -221,10 +220,6 @@ fn box_samples(s: &ClusterSummary) -> Vec<[f64; 3]> {
     out
 }
 
-fn image_view(img: &KeyframeImages, camera: Camera) -> ImageView<'_> {
-    ImageView { camera, color: &img.color, depth: &img.depth, depth_m_per_unit: img.record.depth_m_per_unit }
-}
-
 /// Assesses one cluster against the baseline.
 pub fn assess(case: ClusterCase<'_>, src: &mut Sources<'_>, cfg: &ChangeConfig) -> Assessment {
     let s = case.summary;
@@ -261,11 +256,11 @@ pub fn assess(case: ClusterCase<'_>, src: &mut Sources<'_>, cfg: &ChangeConfig) 
             }
         };
         let photometric = photometric::compare(
-            &image_view(&cur, src.current_frame.camera(&cur.record)),
+            &KeyframeView::of(&cur, src.current_frame.camera(&cur.record)),
             view.box_px,
             &s.min_m,
             &s.max_m,
-            &image_view(&base, camera::of_record(&base.record)),
+            &KeyframeView::of(&base, camera::of_record(&base.record)),
             &cfg.photometric,
         );
         if photometric.score.is_finite() {
@@ -300,14 +295,8 @@ pub fn assess(case: ClusterCase<'_>, src: &mut Sources<'_>, cfg: &ChangeConfig) 
             Err(_) => image_errors += 1,
         }
     }
-    let depth_views: Vec<DepthView<'_>> = depth_images
-        .iter()
-        .map(|img| DepthView {
-            camera: camera::of_record(&img.record),
-            depth: &img.depth,
-            depth_m_per_unit: img.record.depth_m_per_unit,
-        })
-        .collect();
+    let depth_views: Vec<KeyframeView<'_>> =
+        depth_images.iter().map(|img| KeyframeView::of(img, camera::of_record(&img.record))).collect();
     let boxed;
     let points = if case.voxels.is_empty() {
         boxed = box_samples(s);
@@ -371,11 +360,6 @@ pub fn assess(case: ClusterCase<'_>, src: &mut Sources<'_>, cfg: &ChangeConfig) 
 pub fn evidence(pair: &Pair, src: &mut Sources<'_>, quality: u8) -> Result<Vec<u8>, ArchiveError> {
     let cur = src.cache.get(src.current, pair.current_keyframe)?;
     let base = src.cache.get(src.baseline, pair.baseline_keyframe)?;
-    compose::compose_jpeg(
-        &Rgb { pixels: &base.color, width_px: base.record.width_px, height_px: base.record.height_px },
-        &Rgb { pixels: &cur.color, width_px: cur.record.width_px, height_px: cur.record.height_px },
-        pair.box_px,
-        quality,
-    )
-    .map_err(|source| ArchiveError::Codec { path: src.current.dir().to_owned(), source })
+    compose::compose_jpeg(&base.color, &cur.color, pair.box_px, quality)
+        .map_err(|source| ArchiveError::Codec { path: src.current.dir().to_owned(), source })
 }

@@ -10,7 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::camera::Camera;
+use super::camera::KeyframeView;
 use super::prefilter::depth_sigma_m;
 
 /// Photometric parameters (`[change.photometric]`).
@@ -30,38 +30,6 @@ pub struct PhotometricParams {
 impl Default for PhotometricParams {
     fn default() -> Self {
         Self { max_samples: 1500, residual_threshold: 0.2, min_samples: 20, box_margin_m: 0.02 }
-    }
-}
-
-/// One keyframe's images as the comparison reads them.
-#[derive(Debug, Clone, Copy)]
-pub struct ImageView<'a> {
-    /// The camera.
-    pub camera: Camera,
-    /// RGB8.
-    pub color: &'a [u8],
-    /// Depth units.
-    pub depth: &'a [u16],
-    /// Metres per unit.
-    pub depth_m_per_unit: f64,
-}
-
-impl ImageView<'_> {
-    fn index(&self, u: i64, v: i64) -> Option<usize> {
-        let (w, h) = (i64::from(self.camera.camera().width_px), i64::from(self.camera.camera().height_px));
-        (u >= 0 && v >= 0 && u < w && v < h).then(|| (v * w + u) as usize)
-    }
-
-    fn depth_m(&self, u: i64, v: i64) -> f64 {
-        self.index(u, v)
-            .and_then(|i| self.depth.get(i))
-            .map_or(0.0, |&d| f64::from(d) * self.depth_m_per_unit)
-    }
-
-    fn rgb(&self, u: i64, v: i64) -> Option<[f32; 3]> {
-        let i = self.index(u, v)? * 3;
-        let c = self.color.get(i..i + 3)?;
-        Some([f32::from(c[0]), f32::from(c[1]), f32::from(c[2])])
     }
 }
 
@@ -91,11 +59,11 @@ fn median(v: &mut [f32]) -> Option<f32> {
 
 /// Compares the cluster (world box `min_m..max_m`) inside `box_px` of `current` with `baseline`.
 pub fn compare(
-    current: &ImageView<'_>,
+    current: &KeyframeView<'_>,
     box_px: [u32; 4],
     min_m: &[f64; 3],
     max_m: &[f64; 3],
-    baseline: &ImageView<'_>,
+    baseline: &KeyframeView<'_>,
     p: &PhotometricParams,
 ) -> PhotometricResult {
     let [u0, v0, u1, v1] = box_px.map(i64::from);
@@ -186,6 +154,8 @@ pub fn compare(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::change::camera::Camera;
+    use crate::images::{ColorImage, DepthImage};
     use ipc_types::geometry::WorldFromCamera;
     use ipc_types::geometry::{Intrinsics, PinholeCamera};
 
@@ -199,7 +169,7 @@ mod tests {
 
     /// A wall at 2 m with a horizontal colour ramp, and optionally a red square object at
     /// 1.5 m in the middle.
-    fn scene(object: bool, light: f32) -> (Vec<u8>, Vec<u16>) {
+    fn scene(object: bool, light: f32) -> (ColorImage, DepthImage) {
         let (mut color, mut depth) = (Vec::new(), Vec::new());
         for v in 0..80 {
             for u in 0..100 {
@@ -209,23 +179,23 @@ mod tests {
                 depth.push(if on { 1500 } else { 2000 });
             }
         }
-        (color, depth)
+        (ColorImage::from_raw(100, 80, color).unwrap(), DepthImage::from_raw(100, 80, depth).unwrap())
     }
 
     #[test]
     fn a_new_object_differs_an_unchanged_one_does_not_even_under_other_light() {
         let p = PhotometricParams::default();
         let (cc, cd) = scene(true, 1.0);
-        let current = ImageView { camera: cam(), color: &cc, depth: &cd, depth_m_per_unit: 0.001 };
+        let current = KeyframeView { camera: cam(), color: &cc, depth: &cd, depth_m_per_unit: 0.001 };
         // The object's world box.
         let (min_m, max_m) = ([-0.1, -0.1, 1.45], [0.1, 0.1, 1.55]);
         let box_px = [35, 25, 65, 55];
         let (bc, bd) = scene(false, 0.7);
-        let empty = ImageView { camera: cam(), color: &bc, depth: &bd, depth_m_per_unit: 0.001 };
+        let empty = KeyframeView { camera: cam(), color: &bc, depth: &bd, depth_m_per_unit: 0.001 };
         let r = compare(&current, box_px, &min_m, &max_m, &empty, &p);
         assert!(r.score > 0.8, "{r:?}");
         let (bc, bd) = scene(true, 0.7);
-        let same = ImageView { camera: cam(), color: &bc, depth: &bd, depth_m_per_unit: 0.001 };
+        let same = KeyframeView { camera: cam(), color: &bc, depth: &bd, depth_m_per_unit: 0.001 };
         let r = compare(&current, box_px, &min_m, &max_m, &same, &p);
         assert!(r.score < 0.1, "{r:?}");
         assert!((r.gain[1] - 1.0 / 0.7).abs() < 0.1, "{r:?}");

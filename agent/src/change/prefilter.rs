@@ -18,7 +18,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::camera::Camera;
+use super::camera::KeyframeView;
 
 /// Prefilter parameters (`[change.prefilter]`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -99,36 +99,12 @@ pub fn depth_sigma_m(z: f64) -> f64 {
     0.0012 + 0.0019 * (z - 0.4).max(0.0).powi(2)
 }
 
-/// One baseline keyframe's depth as the prefilter reads it.
-#[derive(Debug, Clone, Copy)]
-pub struct DepthView<'a> {
-    /// The camera.
-    pub camera: Camera,
-    /// Depth units, row-major.
-    pub depth: &'a [u16],
-    /// Metres per unit.
-    pub depth_m_per_unit: f64,
-}
-
-impl DepthView<'_> {
-    /// Depth in metres at a pixel (0 = none).
-    #[inline]
-    pub fn at(&self, u: f64, v: f64) -> f64 {
-        let (w, h) = (self.camera.camera().width_px as usize, self.camera.camera().height_px as usize);
-        let (ui, vi) = (u as usize, v as usize);
-        if u < 0.0 || v < 0.0 || ui >= w || vi >= h {
-            return 0.0;
-        }
-        self.depth.get(vi * w + ui).map_or(0.0, |&d| f64::from(d) * self.depth_m_per_unit)
-    }
-}
-
 /// Runs the prefilter on a cluster's voxel centroids (`points`, already subsampled or not)
 /// against the baseline depth views; `extent_m` is the cluster box's size.
 pub fn prefilter(
     points: &[[f64; 3]],
     extent_m: [f64; 3],
-    views: &[DepthView<'_>],
+    views: &[KeyframeView<'_>],
     p: &PrefilterParams,
 ) -> PrefilterResult {
     let mut r = PrefilterResult {
@@ -144,7 +120,7 @@ pub fn prefilter(
     for view in views {
         for point in points.iter().step_by(step) {
             let Some((px, z)) = view.camera.sees(point, 0.2, 0.0) else { continue };
-            let zb = view.at(px[0], px[1]);
+            let zb = view.depth_m_at(px[0], px[1]);
             if zb <= 0.0 {
                 r.no_depth += 1;
                 continue;
@@ -160,7 +136,7 @@ pub fn prefilter(
             while dv <= rad && !surface {
                 let mut du = -rad;
                 while du <= rad {
-                    let zn = view.at(px[0] + du, px[1] + dv);
+                    let zn = view.depth_m_at(px[0] + du, px[1] + dv);
                     if zn > 0.0 && (zn - z).abs() <= tol {
                         surface = true;
                         break;
@@ -200,6 +176,8 @@ pub fn prefilter(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::change::camera::Camera;
+    use crate::images::{ColorImage, DepthImage};
     use ipc_types::geometry::WorldFromCamera;
     use ipc_types::geometry::{Intrinsics, PinholeCamera};
 
@@ -231,8 +209,10 @@ mod tests {
         let cam = camera();
         let p = PrefilterParams::default();
         // Baseline: a wall at 3 m everywhere.
-        let wall = vec![3000u16; 100 * 80];
-        let views = [DepthView { camera: cam, depth: &wall, depth_m_per_unit: 0.001 }];
+        let no_color = ColorImage::new(0, 0);
+        let view = |depth| KeyframeView { camera: cam, color: &no_color, depth, depth_m_per_unit: 0.001 };
+        let wall = DepthImage::from_pixel(100, 80, image::Luma([3000]));
+        let views = [view(&wall)];
         // A 20 cm box at 1.5 m: the baseline saw the wall far behind it.
         let r = prefilter(&cube([0.0, 0.0, 1.5], 0.2), [0.2; 3], &views, &p);
         assert_eq!(r.verdict, Prefilter::New, "{r:?}");
@@ -242,11 +222,11 @@ mod tests {
             for u in 0..100usize {
                 let (x, y) = ((u as f64 - 49.5) / 100.0, (v as f64 - 39.5) / 100.0);
                 if x.abs() < 0.12 / 1.4 && y.abs() < 0.12 / 1.4 {
-                    boxed[v * 100 + u] = 1400;
+                    boxed.put_pixel(u as u32, v as u32, image::Luma([1400]));
                 }
             }
         }
-        let views = [DepthView { camera: cam, depth: &boxed, depth_m_per_unit: 0.001 }];
+        let views = [view(&boxed)];
         let surface: Vec<[f64; 3]> = cube([0.0, 0.0, 1.5], 0.2).into_iter().filter(|q| q[2] < 1.41).collect();
         let r = prefilter(&surface, [0.2; 3], &views, &p);
         assert_eq!(r.verdict, Prefilter::Present, "{r:?}");
@@ -254,8 +234,8 @@ mod tests {
         let r = prefilter(&surface, [0.2, 0.2, 0.04], &views, &p);
         assert_eq!(r.verdict, Prefilter::Unknown, "{r:?}");
         // No baseline depth at all: unknown, never a verdict.
-        let empty = vec![0u16; 100 * 80];
-        let views = [DepthView { camera: cam, depth: &empty, depth_m_per_unit: 0.001 }];
+        let empty = DepthImage::new(100, 80);
+        let views = [view(&empty)];
         let r = prefilter(&surface, [0.2; 3], &views, &p);
         assert!(r.score.is_nan() && r.verdict == Prefilter::Unknown && r.no_depth > 0);
     }

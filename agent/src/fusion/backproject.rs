@@ -81,7 +81,7 @@ pub fn backproject_at(
         let v = (2 * mv + 1) * h / (2 * mh);
         let yn = (v as f64 - cy_px) / fy_px;
         let row = &mask[mv * mw..(mv + 1) * mw];
-        let depth_row = &kf.depth[v * w..(v + 1) * w];
+        let depth_row = &kf.depth.as_raw()[v * w..(v + 1) * w];
         for (b, block) in row.chunks(BLOCK).enumerate() {
             if block.iter().fold(0u8, |m, &x| m.max(x)) <= threshold {
                 continue;
@@ -122,8 +122,8 @@ mod tests {
             // Camera at (1, 2, 1) looking along world +x: optical z → world x, x → -y, y → -z.
             world_from_camera: WorldFromCamera::from_parts([1.0, 2.0, 1.0], [-0.5, 0.5, -0.5, 0.5]),
             depth_m_per_unit: 0.001,
-            depth: vec![depth_mm; 64 * 48],
-            color: Vec::new(),
+            depth: crate::images::DepthImage::from_pixel(64, 48, image::Luma([depth_mm])),
+            color: crate::images::empty(),
         }
     }
 
@@ -146,7 +146,7 @@ mod tests {
             for mu in 0..mw {
                 let b = mask[mv * mw + mu];
                 let (u, v) = ((2 * mu + 1) * w / (2 * mw), (2 * mv + 1) * h / (2 * mh));
-                let d = kf.depth[v * w + u];
+                let d = kf.depth.as_raw()[v * w + u];
                 if b <= threshold || d == 0 {
                     continue;
                 }
@@ -200,7 +200,9 @@ mod tests {
             k.world_from_camera.translation_m(),
             [0.1, -0.3, 0.2, 0.9],
         );
-        k.depth = (0..64 * 48).map(|_| if next() % 7 == 0 { 0 } else { (next() % 6000) as u16 }).collect();
+        k.depth = crate::images::DepthImage::from_fn(64, 48, |_, _| {
+            image::Luma([if next() % 7 == 0 { 0 } else { (next() % 6000) as u16 }])
+        });
         let cfg = BackprojectConfig::default();
         for (mw, mh) in [(64u32, 48u32), (32, 24), (21, 13)] {
             // Sparse masks with blobs, and a dense one.

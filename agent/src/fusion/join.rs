@@ -230,8 +230,8 @@ mod tests {
             },
             world_from_camera: WorldFromCamera::from_parts([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
             depth_m_per_unit: 0.001,
-            depth: vec![1000; 64 * 48],
-            color: Vec::new(),
+            depth: crate::images::DepthImage::from_pixel(64, 48, image::Luma([1000])),
+            color: crate::images::empty(),
         })
     }
 

@@ -228,6 +228,7 @@ mod tests {
             .collect();
         let base = kf(0, 0);
         let camera = PinholeCamera { width_px: w as u32, height_px: h as u32, ..base.camera };
+        let depth = crate::images::DepthImage::from_raw(w as u32, h as u32, depth).unwrap();
         let g = KeyframeGeometry { camera, depth, ..base };
         let stored = StoredKeyframe::from_geometry(&g, &g.world_from_camera, d);
         let (dw, dh) = (w.div_ceil(8), h.div_ceil(8));
@@ -238,7 +239,7 @@ mod tests {
                 let mut want = 0f32;
                 for v in cv * 8..(cv * 8 + 8).min(h) {
                     for u in cu * 8..(cu * 8 + 8).min(w) {
-                        let raw = g.depth[v * w + u];
+                        let raw = g.depth.as_raw()[v * w + u];
                         let z = (f64::from(raw) * g.depth_m_per_unit) as f32;
                         if raw != 0 && (want == 0.0 || z < want) {
                             want = z;
@@ -249,7 +250,7 @@ mod tests {
             }
         }
         // Every depth missing: nothing stored.
-        let empty = KeyframeGeometry { depth: vec![0; w * h], ..g };
+        let empty = KeyframeGeometry { depth: crate::images::DepthImage::new(w as u32, h as u32), ..g };
         assert!(
             StoredKeyframe::from_geometry(&empty, &empty.world_from_camera, d)
                 .depth_m

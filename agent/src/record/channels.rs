@@ -100,8 +100,8 @@ pub enum EncodeError {
         height: u32,
     },
     /// The JPEG encoder refused the image.
-    #[error("jpeg: {0}")]
-    Jpeg(String),
+    #[error(transparent)]
+    Jpeg(#[from] crate::codec::CodecError),
     /// JSON serialisation failed.
     #[error("json: {0}")]
     Json(#[from] serde_json::Error),
@@ -126,22 +126,6 @@ fn vec3(v: [f64; 3]) -> fg::Vector3 {
 
 fn quat(q: [f64; 4]) -> fg::Quaternion {
     fg::Quaternion { x: q[0], y: q[1], z: q[2], w: q[3] }
-}
-
-/// Encodes RGB8 pixels as JPEG.
-pub fn encode_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<Vec<u8>, EncodeError> {
-    let (w, h) = (u16::try_from(width), u16::try_from(height));
-    let (Ok(w), Ok(h)) = (w, h) else {
-        return Err(EncodeError::Jpeg(format!("{width}×{height} exceeds the JPEG size limit")));
-    };
-    if rgb.len() != width as usize * height as usize * 3 {
-        return Err(EncodeError::Size { what: "color", len: rgb.len(), width, height });
-    }
-    let mut out = Vec::with_capacity(rgb.len() / 8);
-    jpeg_encoder::Encoder::new(&mut out, quality)
-        .encode(rgb, w, h, jpeg_encoder::ColorType::Rgb)
-        .map_err(|e| EncodeError::Jpeg(e.to_string()))?;
-    Ok(out)
 }
 
 /// RGBA colour of a cluster box by state.
@@ -247,15 +231,14 @@ impl ChannelEncoder {
             data: cal.encode_to_vec(),
             bulky: false,
         });
-        let px = w as usize * h as usize;
-        if g.depth.len() != px {
+        if g.depth.dimensions() != (w, h) {
             return Err(EncodeError::Size { what: "depth", len: g.depth.len() * 2, width: w, height: h });
         }
         let d = self.depth_decimation as usize;
         let (dw, dh) = ((w as usize).div_ceil(d), (h as usize).div_ceil(d));
         let mut depth = Vec::with_capacity(dw * dh * 2);
         if d == 1 {
-            for v in &g.depth {
+            for v in g.depth.iter() {
                 depth.extend_from_slice(&v.to_le_bytes());
             }
         } else {
@@ -282,7 +265,10 @@ impl ChannelEncoder {
             bulky: true,
         });
         if !g.color.is_empty() {
-            let jpeg = encode_jpeg(&g.color, w, h, self.jpeg_quality)?;
+            if g.color.dimensions() != (w, h) {
+                return Err(EncodeError::Size { what: "color", len: g.color.len(), width: w, height: h });
+            }
+            let jpeg = crate::codec::encode_jpeg(&g.color, self.jpeg_quality)?;
             let img = fg::CompressedImage {
                 timestamp: ts,
                 frame_id: "camera".into(),

@@ -36,7 +36,7 @@ fn info() -> RunInfo {
 
 fn keyframe(frame_id: u64) -> RecordItem {
     let (w, h) = (64u32, 48u32);
-    let color = (0..w * h * 3).map(|i| (i % 251) as u8).collect();
+    let color = crate::images::ColorImage::from_raw(w, h, (0..w * h * 3).map(|i| (i % 251) as u8).collect());
     // Noisy depth (as a sensor's is): barely compressible.
     let mut x = frame_id.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
     let depth = (0..w * h)
@@ -47,6 +47,7 @@ fn keyframe(frame_id: u64) -> RecordItem {
             1000 + (x % 4000) as u16
         })
         .collect();
+    let (color, depth) = (color.unwrap(), crate::images::DepthImage::from_raw(w, h, depth).unwrap());
     RecordItem::Keyframe(Box::new(KeyframeRecord {
         stream_id: 9,
         frame_id,
@@ -148,8 +149,8 @@ fn a_run_is_written_finished_and_reads_back() {
         reason: String::new(),
         new_assessment: true,
     }));
-    let rgb: Vec<u8> = (0..32 * 24 * 3).map(|i| (i % 256) as u8).collect();
-    let jpeg = channels::encode_jpeg(&rgb, 32, 24, 80).unwrap();
+    let rgb = crate::images::ColorImage::from_fn(32, 24, |u, v| image::Rgb([u as u8 * 8, v as u8 * 10, 99]));
+    let jpeg = crate::codec::encode_jpeg(&rgb, 80).unwrap();
     assert_eq!(&jpeg[..2], &[0xFF, 0xD8]);
     rec.try_record(RecordItem::EvidenceImage(Box::new(EvidenceImage {
         cluster_id: 4,

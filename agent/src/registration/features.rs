@@ -12,6 +12,8 @@
 use kornia_image::{Image, ImageSize};
 use kornia_imgproc::features::OrbDetector;
 
+use crate::images::{self, ColorView, GrayImage};
+
 /// A 256-bit binary descriptor.
 pub type Descriptor = [u64; 4];
 
@@ -114,29 +116,24 @@ pub enum FeatureError {
     Orb(String),
 }
 
-/// RGB8 → 8-bit luma (BT.601 weights in fixed point).
-pub fn rgb_to_gray(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, FeatureError> {
+/// RGB8 pixels of a `width × height` image → 8-bit luma ([`images::to_gray`]), after checking
+/// that the buffer holds exactly that many pixels.
+pub fn rgb_to_gray(rgb: &[u8], width: u32, height: u32) -> Result<GrayImage, FeatureError> {
     let n = width as usize * height as usize;
-    if rgb.len() != n * 3 {
-        return Err(FeatureError::BufferSize { width, height, expected: n * 3, actual: rgb.len() });
-    }
-    Ok(rgb
-        .chunks_exact(3)
-        .map(|c| ((u32::from(c[0]) * 77 + u32::from(c[1]) * 150 + u32::from(c[2]) * 29) >> 8) as u8)
-        .collect())
+    let view = ColorView::from_raw(width, height, rgb).filter(|_| rgb.len() == n * 3);
+    let view = view.ok_or(FeatureError::BufferSize { width, height, expected: n * 3, actual: rgb.len() })?;
+    Ok(images::to_gray(&view))
 }
 
-/// Detects and describes ORB features in an 8-bit gray image.
-pub fn extract(gray: &[u8], width: u32, height: u32, cfg: &OrbConfig) -> Result<Features, FeatureError> {
-    let n = width as usize * height as usize;
-    if gray.len() != n {
-        return Err(FeatureError::BufferSize { width, height, expected: n, actual: gray.len() });
-    }
+/// Detects and describes ORB features in an 8-bit gray image. The image's buffer becomes
+/// kornia's without a copy.
+pub fn extract(gray: GrayImage, cfg: &OrbConfig) -> Result<Features, FeatureError> {
+    let (width, height) = gray.dimensions();
     if width < 64 || height < 64 {
         return Err(FeatureError::TooSmall { width, height });
     }
     let img =
-        Image::<u8, 1>::new(ImageSize { width: width as usize, height: height as usize }, gray.to_vec())
+        Image::<u8, 1>::new(ImageSize { width: width as usize, height: height as usize }, gray.into_raw())
             .map_err(|e| FeatureError::Orb(e.to_string()))?;
     let det = OrbDetector {
         n_keypoints: cfg.max_features,
@@ -297,33 +294,31 @@ pub(crate) mod tests {
 
     #[test]
     fn bad_buffers_are_typed_errors() {
+        assert!(matches!(rgb_to_gray(&[0; 10], 64, 64), Err(FeatureError::BufferSize { .. })));
         assert!(matches!(
-            extract(&[0; 10], 64, 64, &OrbConfig::default()),
-            Err(FeatureError::BufferSize { .. })
-        ));
-        assert!(matches!(
-            extract(&[0; 100], 10, 10, &OrbConfig::default()),
+            extract(GrayImage::new(10, 10), &OrbConfig::default()),
             Err(FeatureError::TooSmall { .. })
         ));
         assert!(rgb_to_gray(&[0; 5], 1, 1).is_err());
-        assert_eq!(rgb_to_gray(&[255, 255, 255], 1, 1).unwrap(), vec![255]);
+        assert!(rgb_to_gray(&[0; 6], 1, 1).is_err());
+        assert_eq!(rgb_to_gray(&[255, 255, 255], 1, 1).unwrap().into_raw(), vec![255]);
     }
 
     #[test]
     fn shifted_image_matches_with_the_shift() {
         let (w, h) = (320u32, 240u32);
         let big = texture(w + 20, h + 20, 3);
-        let crop = |dx: u32, dy: u32| -> Vec<u8> {
+        let crop = |dx: u32, dy: u32| -> GrayImage {
             let mut out = Vec::with_capacity((w * h) as usize);
             for y in 0..h {
                 let row = ((y + dy) * (w + 20) + dx) as usize;
                 out.extend_from_slice(&big[row..row + w as usize]);
             }
-            out
+            GrayImage::from_raw(w, h, out).unwrap()
         };
         let cfg = OrbConfig { max_features: 500, ..OrbConfig::default() };
-        let a = extract(&crop(0, 0), w, h, &cfg).unwrap();
-        let b = extract(&crop(7, 4), w, h, &cfg).unwrap();
+        let a = extract(crop(0, 0), &cfg).unwrap();
+        let b = extract(crop(7, 4), &cfg).unwrap();
         assert!(a.len() > 100 && b.len() > 100, "{} {}", a.len(), b.len());
         let m = match_all(&a, &b, &MatchConfig::default());
         assert!(m.len() > 50, "{} matches", m.len());

@@ -15,6 +15,7 @@ use ipc_types::geometry::WorldFromCamera;
 
 use super::RegistrationConfig;
 use super::features::{self, Descriptor, FeatureError, Features, Keypoint, Match};
+use crate::images::{self, ColorImage, DepthImage};
 use ipc_types::geometry::{Vector3, transform_point};
 
 /// A 3-vector, metres.
@@ -51,10 +52,10 @@ impl Mode {
 pub struct FrameImage<'a> {
     /// Camera model and image size.
     pub camera: PinholeCamera,
-    /// RGB8, row-major.
-    pub color_rgb8: &'a [u8],
-    /// u16 depth, little-endian, row-major (0 = no reading); `None` for a query without depth.
-    pub depth_le: Option<&'a [u8]>,
+    /// RGB8 colour, the camera's size.
+    pub color: &'a ColorImage,
+    /// Depth units, the camera's size (0 = no reading); `None` for a query without depth.
+    pub depth: Option<&'a DepthImage>,
     /// Metres per depth unit.
     pub depth_m_per_unit: f64,
 }
@@ -136,16 +137,15 @@ pub struct RegistrationIndex {
     stats: RegistrationStats,
 }
 
-fn depth_at(depth: &[u8], w: usize, x: usize, y: usize) -> u16 {
-    let i = 2 * (y * w + x);
-    u16::from_le_bytes([depth[i], depth[i + 1]])
+fn depth_at(depth: &DepthImage, w: usize, x: usize, y: usize) -> u16 {
+    depth.as_raw()[y * w + x]
 }
 
 /// The camera-frame point of a keypoint from its depth, `None` on missing, out-of-range or
 /// edge depth.
 fn point_from_depth(
     img: &FrameImage<'_>,
-    depth: &[u8],
+    depth: &DepthImage,
     kp: &Keypoint,
     cfg: &RegistrationConfig,
 ) -> Option<V3> {
@@ -187,12 +187,17 @@ fn point_from_depth(
 }
 
 fn image_features(img: &FrameImage<'_>, cfg: &RegistrationConfig) -> Result<Features, FeatureError> {
-    let gray = features::rgb_to_gray(img.color_rgb8, img.camera.width_px, img.camera.height_px)?;
-    features::extract(&gray, img.camera.width_px, img.camera.height_px, &cfg.orb)
+    let (width, height) = (img.camera.width_px, img.camera.height_px);
+    if img.color.dimensions() != (width, height) {
+        let expected = width as usize * height as usize * 3;
+        return Err(FeatureError::BufferSize { width, height, expected, actual: img.color.len() });
+    }
+    features::extract(images::to_gray(img.color), &cfg.orb)
 }
 
-fn depth_ok<'a>(img: &FrameImage<'a>) -> Option<&'a [u8]> {
-    img.depth_le.filter(|d| d.len() == 2 * img.camera.width_px as usize * img.camera.height_px as usize)
+/// The image's depth when it has the camera's size.
+fn depth_ok<'a>(img: &FrameImage<'a>) -> Option<&'a DepthImage> {
+    img.depth.filter(|d| d.dimensions() == (img.camera.width_px, img.camera.height_px))
 }
 
 /// One baseline keyframe's features with usable depth and their world points, ready to be
@@ -459,12 +464,12 @@ impl RegistrationIndex {
         {
             return Err(fail(FailureReason::BadInput(format!("intrinsics {k:?} must be finite, focal > 0"))));
         }
-        if let Some(d) = query.depth_le {
-            let expected = 2 * query.camera.width_px as usize * query.camera.height_px as usize;
-            if d.len() != expected {
+        if let Some(d) = query.depth {
+            let expected = (query.camera.width_px, query.camera.height_px);
+            if d.dimensions() != expected {
                 return Err(fail(FailureReason::BadInput(format!(
-                    "depth buffer holds {} bytes, expected {expected}",
-                    d.len()
+                    "depth image is {:?}, the camera's {expected:?}",
+                    d.dimensions()
                 ))));
             }
             if !(query.depth_m_per_unit.is_finite() && query.depth_m_per_unit > 0.0) {

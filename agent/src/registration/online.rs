@@ -530,11 +530,10 @@ fn worker(
             return;
         }
         let g = &job.geometry;
-        let depth: Vec<u8> = g.depth.iter().flat_map(|d| d.to_le_bytes()).collect();
         let img = FrameImage {
             camera: g.camera,
-            color_rgb8: &g.color,
-            depth_le: Some(&depth),
+            color: &g.color,
+            depth: Some(&g.depth),
             depth_m_per_unit: g.depth_m_per_unit,
         };
         let t = Instant::now();

@@ -7,7 +7,9 @@ use ipc_types::{ChangeState, RunKind, RunStatus};
 use serde_json::json;
 
 use super::*;
-use crate::record::channels::{ChannelEncoder, Encoded, JsonSchema, SchemaKind, encode_jpeg};
+use crate::codec::encode_jpeg;
+use crate::images::ColorImage;
+use crate::record::channels::{ChannelEncoder, Encoded, JsonSchema, SchemaKind};
 use crate::record::file::{FileOptions, RunFile};
 use crate::record::topics;
 use crate::record::{EvidenceImage, RecordItem, RunInfo, Verdict};
@@ -49,7 +51,7 @@ fn info() -> RunInfo {
 fn jpeg(shade: u8) -> Vec<u8> {
     let (w, h) = (32u32, 16u32);
     let rgb: Vec<u8> = (0..w * h * 3).map(|i| shade.wrapping_add((i % 7) as u8)).collect();
-    encode_jpeg(&rgb, w, h, 80).unwrap()
+    encode_jpeg(&ColorImage::from_raw(w, h, rgb).unwrap(), 80).unwrap()
 }
 
 fn status(clusters: serde_json::Value) -> Encoded {

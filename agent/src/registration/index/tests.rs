@@ -21,11 +21,11 @@ fn wall(x: f64, y: f64, seed: u64) -> f64 {
 }
 
 /// RGB + depth of the wall seen from `pose` (2×2 supersampled colour, z-depth in mm).
-fn view(pose: &WorldFromCamera, seed: u64) -> (Vec<u8>, Vec<u8>) {
+fn view(pose: &WorldFromCamera, seed: u64) -> Rgbd {
     let wfc = pose.to_rigid();
     let k = k();
     let mut rgb = Vec::with_capacity((W * H * 3) as usize);
-    let mut depth = Vec::with_capacity((W * H * 2) as usize);
+    let mut depth = Vec::with_capacity((W * H) as usize);
     for v in 0..H {
         for u in 0..W {
             let mut acc = 0.0;
@@ -47,21 +47,21 @@ fn view(pose: &WorldFromCamera, seed: u64) -> (Vec<u8>, Vec<u8>) {
             }
             let g = acc.clamp(0.0, 255.0) as u8;
             rgb.extend_from_slice(&[g, g, g]);
-            depth.extend_from_slice(&((z_px * 1000.0).round() as u16).to_le_bytes());
+            depth.push((z_px * 1000.0).round() as u16);
         }
     }
-    (rgb, depth)
+    (ColorImage::from_raw(W, H, rgb).unwrap(), DepthImage::from_raw(W, H, depth).unwrap())
 }
 
 fn pose_at(x: f64, y: f64, yaw: f64) -> WorldFromCamera {
     WorldFromCamera::from_rigid(&rigid(exp_so3(&Vector3::new(0.0, yaw, 0.0)), Vector3::new(x, y, 0.0)))
 }
 
-fn frame<'a>(img: &'a (Vec<u8>, Vec<u8>), depth: bool) -> FrameImage<'a> {
+fn frame(img: &Rgbd, depth: bool) -> FrameImage<'_> {
     FrameImage {
         camera: PinholeCamera { intrinsics: k(), width_px: W, height_px: H },
-        color_rgb8: &img.0,
-        depth_le: depth.then_some(img.1.as_slice()),
+        color: &img.0,
+        depth: depth.then_some(&img.1),
         depth_m_per_unit: 0.001,
     }
 }
@@ -75,8 +75,8 @@ fn small_cfg(mode: Mode) -> RegistrationConfig {
     }
 }
 
-/// An RGB8 image and its little-endian u16 depth.
-type Rgbd = (Vec<u8>, Vec<u8>);
+/// An RGB8 image and its depth in millimetres.
+type Rgbd = (ColorImage, DepthImage);
 
 /// Six keyframes of the wall along x, 12 cm apart: images and poses.
 fn wall_keyframes() -> (Vec<Rgbd>, Vec<WorldFromCamera>) {
@@ -155,10 +155,12 @@ fn bad_input_is_a_typed_error() {
     ));
     let index = RegistrationIndex::build(&[(frame(&img, true), p)], &cfg).unwrap();
     let mut q = frame(&img, true);
-    q.color_rgb8 = &img.0[..100];
+    let small_color = ColorImage::new(10, 10);
+    q.color = &small_color;
     assert!(matches!(index.relocalise(&q).unwrap_err().reason, FailureReason::BadInput(_)));
     let mut q = frame(&img, true);
-    q.depth_le = Some(&img.1[..10]);
+    let small_depth = DepthImage::new(5, 2);
+    q.depth = Some(&small_depth);
     assert!(matches!(index.relocalise(&q).unwrap_err().reason, FailureReason::BadInput(_)));
     let mut q = frame(&img, true);
     q.camera.intrinsics.fx_px = 0.0;

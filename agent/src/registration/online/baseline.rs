@@ -30,11 +30,10 @@ fn prepare_archived(
                 continue;
             }
         };
-        let depth: Vec<u8> = kf.depth.iter().flat_map(|d| d.to_le_bytes()).collect();
         let img = FrameImage {
             camera: r.camera(),
-            color_rgb8: &kf.color,
-            depth_le: Some(&depth),
+            color: &kf.color,
+            depth: Some(&kf.depth),
             depth_m_per_unit: r.depth_m_per_unit,
         };
         match RegistrationIndex::prepare_keyframe(i, &img, &r.pose(), cfg) {

@@ -35,6 +35,7 @@ mod score;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use agent::images::{ColorImage, DepthImage};
 use agent::keyframe::{Decision, KeyframeSelector};
 use agent::registration::{
     AlignmentStatus, FrameImage, Mode, RegistrationConfig, RegistrationIndex, RunAligner,
@@ -124,8 +125,8 @@ pub struct RegistrationArgs {
 
 /// One rendered frame.
 struct Rendered {
-    color: Vec<u8>,
-    depth: Vec<u8>,
+    color: ColorImage,
+    depth: DepthImage,
     /// Share of the pixels showing a person (a transient of the change run: nothing of the
     /// baseline to localise against).
     person_frac: f64,
@@ -145,6 +146,10 @@ fn render(world: &World, i: u64) -> Result<Rendered> {
         .map(|o| o.id)
         .collect();
     let person = ids.iter().filter(|id| people.contains(id)).count();
+    let (w, h) = (world.config().width_px, world.config().height_px);
+    let color = ColorImage::from_raw(w, h, color).context("rendered colour of the wrong size")?;
+    let depth =
+        agent::images::depth_from_le_bytes(&depth, w, h).context("rendered depth of the wrong size")?;
     Ok(Rendered { color, depth, person_frac: person as f64 / n.max(1) as f64 })
 }
 
@@ -156,8 +161,10 @@ fn unlocalisable(r: &Rendered, cfg: &RegistrationConfig, c: &WorldConfig) -> Opt
     if r.person_frac >= OCCLUDED_FRAC {
         return Some("occluded_by_person");
     }
-    let gray = agent::registration::features::rgb_to_gray(&r.color, c.width_px, c.height_px).ok()?;
-    let f = agent::registration::features::extract(&gray, c.width_px, c.height_px, &cfg.orb).ok()?;
+    if r.color.dimensions() != (c.width_px, c.height_px) {
+        return None;
+    }
+    let f = agent::registration::features::extract(agent::images::to_gray(&r.color), &cfg.orb).ok()?;
     (f.len() < cfg.min_inliers).then_some("textureless")
 }
 
@@ -277,8 +284,8 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
         fn frame_of<'a>(r: &'a Rendered, c: &WorldConfig, k: Intrinsics) -> FrameImage<'a> {
             FrameImage {
                 camera: PinholeCamera { intrinsics: k, width_px: c.width_px, height_px: c.height_px },
-                color_rgb8: &r.color,
-                depth_le: Some(&r.depth),
+                color: &r.color,
+                depth: Some(&r.depth),
                 depth_m_per_unit: DEPTH_M_PER_UNIT,
             }
         }
@@ -442,9 +449,12 @@ pub fn run(args: &RegistrationArgs) -> Result<()> {
                 args.keep_files,
                 env.name(),
                 &base_cfg,
-                &kf_imgs.iter().map(|r| (r.color.as_slice(), r.depth.as_slice())).collect::<Vec<_>>(),
+                &kf_imgs
+                    .iter()
+                    .map(|r| (r.color.as_raw().as_slice(), r.depth.as_raw().as_slice()))
+                    .collect::<Vec<_>>(),
                 &kf_poses,
-                &r_idx.iter().map(|&j| q_imgs[j].color.as_slice()).collect::<Vec<_>>(),
+                &r_idx.iter().map(|&j| q_imgs[j].color.as_raw().as_slice()).collect::<Vec<_>>(),
                 &cfg,
                 Duration::from_secs(args.reference_timeout_s),
             );

@@ -13,6 +13,7 @@ use agent::change::matching::BaselineIndex;
 use agent::change::{Assessment, ChangeConfig, ClusterCase, Sources, assess};
 use agent::fusion::FusionConfig;
 use agent::fusion::{ClusterSummary, FusionStage, KeyframeGeometry};
+use agent::images::{self, ColorImage};
 use agent::keyframe::KeyframeConfig;
 use agent::keyframe::{Decision, KeyframeSelector};
 use agent::registration::online::load_index;
@@ -241,15 +242,15 @@ fn run_once(
             camera: PinholeCamera { intrinsics: meta.intrinsics, width_px: w, height_px: h },
             world_from_camera: header_pose,
             depth_m_per_unit: meta.depth_m_per_unit,
-            depth: depth.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect(),
-            color: color.clone(),
+            depth: images::depth_from_le_bytes(&depth, w, h).ok_or_else(|| anyhow!("render: depth size"))?,
+            color: ColorImage::from_raw(w, h, color.clone()).ok_or_else(|| anyhow!("render: colour size"))?,
         };
         match (registration, aligner.as_mut()) {
             (Some(index), Some(aligner)) => {
                 let query = FrameImage {
                     camera: geometry.camera,
-                    color_rgb8: &color,
-                    depth_le: Some(&depth),
+                    color: &geometry.color,
+                    depth: Some(&geometry.depth),
                     depth_m_per_unit: meta.depth_m_per_unit,
                 };
                 offered += 1;

@@ -9,6 +9,7 @@
 use std::time::Instant;
 
 use agent::fusion::{BackprojectConfig, KeyframeGeometry, backproject};
+use agent::images::{self, DepthImage};
 use anyhow::Result;
 use ipc_types::geometry::{PinholeCamera, WorldFromCamera};
 
@@ -70,8 +71,9 @@ impl<'a> Feed<'a> {
             camera: PinholeCamera { intrinsics: INTRINSICS, width_px: WIDTH_PX, height_px: HEIGHT_PX },
             world_from_camera: *pose,
             depth_m_per_unit: 0.001,
-            depth: std::mem::take(&mut self.render.depth_mm),
-            color: Vec::new(),
+            depth: DepthImage::from_raw(WIDTH_PX, HEIGHT_PX, std::mem::take(&mut self.render.depth_mm))
+                .unwrap_or_else(images::empty),
+            color: images::empty(),
         };
         Frame { geometry, masks, coverage_px }
     }

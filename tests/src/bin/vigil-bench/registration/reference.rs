@@ -74,7 +74,7 @@ pub fn run_reference(
     keep: bool,
     name: &str,
     world: &WorldConfig,
-    keyframes: &[(&[u8], &[u8])],
+    keyframes: &[(&[u8], &[u16])],
     poses: &[WorldFromCamera],
     queries: &[&[u8]],
     cfg: &RegistrationConfig,
@@ -91,15 +91,15 @@ pub fn run_reference(
         let mut gray = Vec::with_capacity(keyframes.len() * (w * h) as usize);
         let mut depth = Vec::with_capacity(keyframes.len() * (w * h) as usize * 2);
         for (c, d) in keyframes {
-            gray.extend(rgb_to_gray(c, w, h)?);
-            depth.extend_from_slice(d);
+            gray.extend_from_slice(&rgb_to_gray(c, w, h)?);
+            depth.extend(d.iter().flat_map(|u| u.to_le_bytes()));
         }
         std::fs::write(dir.join("kf_gray.u8"), &gray).context("writing kf_gray.u8")?;
         std::fs::write(dir.join("kf_depth.u16"), &depth).context("writing kf_depth.u16")?;
         drop((gray, depth));
         let mut qg = Vec::with_capacity(queries.len() * (w * h) as usize);
         for c in queries {
-            qg.extend(rgb_to_gray(c, w, h)?);
+            qg.extend_from_slice(&rgb_to_gray(c, w, h)?);
         }
         std::fs::write(dir.join("q_gray.u8"), &qg).context("writing q_gray.u8")?;
         let k = world.intrinsics();
