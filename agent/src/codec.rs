@@ -126,6 +126,7 @@ pub fn decode_png16(data: &[u8]) -> Result<DepthImage, CodecError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::images::DepthView;
 
     #[test]
     fn jpeg_and_png_round_trip_and_garbage_is_an_error() {
@@ -142,7 +143,7 @@ mod tests {
         let png = encode_png16(&depth).unwrap();
         assert_eq!(decode_png16(&png).unwrap(), depth);
         // A borrowed buffer encodes the same bytes.
-        let view = ImageBuffer::<Luma<u16>, &[u16]>::from_raw(w, h, depth.as_raw().as_slice()).unwrap();
+        let view = DepthView::from_raw(w, h, depth.as_raw().as_slice()).unwrap();
         assert_eq!(encode_png16(&view).unwrap(), png);
         assert!(decode_jpeg(b"not a jpeg").is_err());
         assert!(decode_png16(&jpg).is_err());

@@ -119,9 +119,9 @@ pub enum FeatureError {
 /// RGB8 pixels of a `width × height` image → 8-bit luma ([`images::to_gray`]), after checking
 /// that the buffer holds exactly that many pixels.
 pub fn rgb_to_gray(rgb: &[u8], width: u32, height: u32) -> Result<GrayImage, FeatureError> {
-    let n = width as usize * height as usize;
-    let view = ColorView::from_raw(width, height, rgb).filter(|_| rgb.len() == n * 3);
-    let view = view.ok_or(FeatureError::BufferSize { width, height, expected: n * 3, actual: rgb.len() })?;
+    let expected = width as usize * height as usize * 3;
+    let view = ColorView::from_raw(width, height, rgb).filter(|_| rgb.len() == expected);
+    let view = view.ok_or(FeatureError::BufferSize { width, height, expected, actual: rgb.len() })?;
     Ok(images::to_gray(&view))
 }
 

@@ -137,8 +137,9 @@ pub struct RegistrationIndex {
     stats: RegistrationStats,
 }
 
-fn depth_at(depth: &DepthImage, w: usize, x: usize, y: usize) -> u16 {
-    depth.as_raw()[y * w + x]
+/// The depth unit at pixel `x, y` (inside the image: the caller checked).
+fn depth_at(depth: &DepthImage, x: usize, y: usize) -> u16 {
+    depth.as_raw()[y * depth.width() as usize + x]
 }
 
 /// The camera-frame point of a keypoint from its depth, `None` on missing, out-of-range or
@@ -149,14 +150,15 @@ fn point_from_depth(
     kp: &Keypoint,
     cfg: &RegistrationConfig,
 ) -> Option<V3> {
-    let (w, h) = (img.camera.width_px as usize, img.camera.height_px as usize);
+    // The depth image's own size bounds the reads (it is the camera's: `depth_ok`).
+    let (w, h) = (depth.width() as usize, depth.height() as usize);
     let x = kp.x.round() as isize;
     let y = kp.y.round() as isize;
     if x < 1 || y < 1 || x as usize + 1 >= w || y as usize + 1 >= h {
         return None;
     }
     let (x, y) = (x as usize, y as usize);
-    let centre = depth_at(depth, w, x, y);
+    let centre = depth_at(depth, x, y);
     if centre == 0 {
         return None;
     }
@@ -168,7 +170,7 @@ fn point_from_depth(
     let mut sum = 0.0;
     for dy in 0..3 {
         for dx in 0..3 {
-            let d = depth_at(depth, w, x + dx - 1, y + dy - 1);
+            let d = depth_at(depth, x + dx - 1, y + dy - 1);
             if d == 0 || (f64::from(d) - f64::from(centre)).abs() > tol {
                 return None;
             }
