@@ -374,6 +374,9 @@ pub fn run(args: &RecordArgs) -> Result<()> {
         }
     }
     recorder.stop_run();
+    // No change filter or VLM runs here: finish the file at once, as the agent does once they
+    // are done with the run (otherwise it stays open for `post_run_grace_s`).
+    recorder.finish_run();
     // The thread's CPU once it has written everything and finished the file (it exits on
     // shutdown, and its /proc entry with it).
     let deadline = Instant::now() + Duration::from_secs(120);
