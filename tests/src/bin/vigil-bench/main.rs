@@ -4,13 +4,15 @@
 //! One subcommand per benchmark, each in its own module with a `run(args)` entry point:
 //! `ipc` (iceoryx2 shared memory against a Unix domain socket), `render` (the synthetic
 //! world's frame time against the simple source's), `fusion` (per-keyframe fusion against
-//! Open3D's batch recompute), `change` (the paper's change-filter evaluation), `record` (the run
+//! Open3D's batch recompute), `change` (the paper's change-filter evaluation), `footprint`
+//! (the agent's memory, CPU and disk over patrols of the real processes), `record` (the run
 //! log's cost against not recording), `registration` (relocalisation against OpenCV). Hidden
 //! subcommands are the helper roles
 //! a benchmark spawns as separate processes (e.g. `ipc-receiver`).
 
 mod change;
 mod clock;
+mod footprint;
 mod fusion;
 mod host;
 mod ipc;
@@ -42,6 +44,9 @@ enum Command {
     /// The paper's evaluation on the synthetic world: Table 1, ROC/AUC, best HM, specificity at
     /// sensitivity 0.9/1.0, VLM calls saved by the geometric prefilter (local scorer, no VLM).
     Change(change::ChangeArgs),
+    /// The agent's memory (RSS), CPU and disk (run log, archive) over a baseline and a patrol
+    /// of each environment with the real processes at 30 fps; `--minutes N` soaks the office.
+    Footprint(footprint::FootprintArgs),
     /// Per-keyframe fusion update (back-projection, voxel maps, incremental DBSCAN) as the
     /// maps grow, against Open3D's batch voxel_down_sample + cluster_dbscan, and their agreement.
     Fusion(fusion::FusionArgs),
@@ -66,6 +71,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Change(args) => change::run(&args),
+        Command::Footprint(args) => footprint::run(&args),
         Command::Fusion(args) => fusion::run(&args),
         Command::Ipc(args) => ipc::run(&args),
         Command::IpcReceiver(args) => ipc::run_receiver(&args),
