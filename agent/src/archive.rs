@@ -58,7 +58,9 @@ pub struct ArchiveConfig {
     pub queue_keyframes: usize,
     /// JPEG quality of archived color images.
     pub jpeg_quality: u8,
-    /// Decoded keyframe images kept in memory, bytes.
+    /// Decoded keyframe images the change filter keeps in memory, bytes (least recently used
+    /// evicted first). The default (32 MiB, ~21 keyframes at 640×480) keeps the agent's peak
+    /// RSS near 150 MB; a larger cache only shortens the verdicts after a patrol.
     pub cache_bytes: u64,
 }
 
@@ -69,7 +71,7 @@ impl Default for ArchiveConfig {
             max_bytes: 8 * 1024 * 1024 * 1024,
             queue_keyframes: 16,
             jpeg_quality: 90,
-            cache_bytes: 256 * 1024 * 1024,
+            cache_bytes: 32 * 1024 * 1024,
         }
     }
 }

@@ -14,16 +14,20 @@
 //! A selected keyframe is copied out of its shared-memory sample exactly once, into a
 //! [`SharedKeyframe`]: fusion's join, the view store, the archive, the recorder and
 //! registration all hold the same pixels (about 1.5 MB at 640×480), never a copy of them.
+//! The stages that store a keyframe (the archive, the run log) share its encodings too: colour
+//! is JPEG-encoded and depth PNG-encoded once, by whichever of them comes first
+//! ([`EncodedImages`]).
 
 use std::collections::HashMap;
 
 use kiddo::SquaredEuclidean;
 use serde::Deserialize;
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, PoisonError};
 
 use ipc_types::geometry::{PinholeCamera, UnitQuaternion, WorldFromCamera, quaternion_angle};
 
+use crate::codec::{CodecError, encode_jpeg, encode_png16};
 use crate::images::{self, ColorImage, DepthImage};
 use crate::ingest::ValidFrame;
 
@@ -183,6 +187,53 @@ pub struct KeyframeGeometry {
     /// RGB8 colour, the camera's size, or empty (0×0) when not kept. The change filter composes
     /// its evidence from it and the run archive stores it as JPEG.
     pub color: ColorImage,
+    /// The colour's JPEG and the depth's PNG, encoded on first use and shared.
+    pub encoded: EncodedImages,
+}
+
+/// A keyframe's images encoded once for every stage that stores them: the run archive and the
+/// run log ask for the same JPEG (at one quality) and the same 16-bit PNG, and the second one
+/// gets the first one's bytes. A caller that asks for another JPEG quality gets its own
+/// encoding (not kept). The bytes live as long as the keyframe is queued somewhere.
+///
+/// A clone starts empty: a clone may have its pixels changed afterwards.
+#[derive(Debug, Default)]
+pub struct EncodedImages {
+    jpeg: Mutex<Option<(u8, Arc<[u8]>)>>,
+    png16: Mutex<Option<Arc<[u8]>>>,
+}
+
+impl Clone for EncodedImages {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl EncodedImages {
+    /// `color` as JPEG at `quality`: encoded by the first caller (the next one waits for it).
+    pub fn jpeg(&self, color: &ColorImage, quality: u8) -> Result<Arc<[u8]>, CodecError> {
+        let mut slot = self.jpeg.lock().unwrap_or_else(PoisonError::into_inner);
+        match &*slot {
+            Some((q, bytes)) if *q == quality => Ok(Arc::clone(bytes)),
+            Some(_) => Ok(encode_jpeg(color, quality)?.into()),
+            None => {
+                let bytes: Arc<[u8]> = encode_jpeg(color, quality)?.into();
+                *slot = Some((quality, Arc::clone(&bytes)));
+                Ok(bytes)
+            }
+        }
+    }
+
+    /// `depth` as a 16-bit grayscale PNG: encoded by the first caller.
+    pub fn png16(&self, depth: &DepthImage) -> Result<Arc<[u8]>, CodecError> {
+        let mut slot = self.png16.lock().unwrap_or_else(PoisonError::into_inner);
+        if let Some(bytes) = &*slot {
+            return Ok(Arc::clone(bytes));
+        }
+        let bytes: Arc<[u8]> = encode_png16(depth)?.into();
+        *slot = Some(Arc::clone(&bytes));
+        Ok(bytes)
+    }
 }
 
 /// The one copy of a keyframe that every stage shares.
@@ -209,6 +260,7 @@ impl KeyframeGeometry {
             depth_m_per_unit: 0.001,
             depth: DepthImage::from_pixel(160, 120, image::Luma([depth_mm])),
             color: images::empty(),
+            encoded: EncodedImages::default(),
         }
     }
 
@@ -232,6 +284,7 @@ impl KeyframeGeometry {
             depth_m_per_unit: frame.depth_m_per_unit,
             depth,
             color,
+            encoded: EncodedImages::default(),
         }
     }
 }
@@ -241,6 +294,29 @@ mod tests {
     use super::*;
     use ipc_types::geometry::Intrinsics;
     use proptest::prelude::*;
+
+    #[test]
+    fn each_image_is_encoded_once_and_shared() {
+        let mut g = KeyframeGeometry::flat_wall(0, 1234);
+        g.color = ColorImage::from_fn(160, 120, |x, y| image::Rgb([x as u8, y as u8, 7]));
+        let a = g.encoded.jpeg(&g.color, 90).unwrap();
+        let b = g.encoded.jpeg(&g.color, 90).unwrap();
+        assert!(Arc::ptr_eq(&a, &b), "the second caller gets the first one's bytes");
+        // Another quality: its own encoding, and the shared one stays.
+        let c = g.encoded.jpeg(&g.color, 50).unwrap();
+        assert!(c.len() < a.len());
+        assert!(Arc::ptr_eq(&a, &g.encoded.jpeg(&g.color, 90).unwrap()));
+        let p = g.encoded.png16(&g.depth).unwrap();
+        assert!(Arc::ptr_eq(&p, &g.encoded.png16(&g.depth).unwrap()));
+        assert_eq!(crate::codec::decode_png16(&p).unwrap(), g.depth, "lossless");
+        // A clone may get other pixels: it starts without encodings.
+        let mut copy = g.clone();
+        copy.depth = DepthImage::from_pixel(160, 120, image::Luma([99]));
+        assert_eq!(
+            crate::codec::decode_png16(&copy.encoded.png16(&copy.depth).unwrap()).unwrap(),
+            copy.depth
+        );
+    }
 
     fn yaw(t: f64) -> [f64; 4] {
         [0.0, 0.0, (t / 2.0).sin(), (t / 2.0).cos()]

@@ -24,6 +24,9 @@ import struct
 import sys
 from collections import Counter
 
+import cv2
+import numpy as np
+
 from jsonschema import Draft7Validator
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_protobuf.decoder import DecoderFactory
@@ -150,12 +153,22 @@ def finished(path, patrol=None):
         size = jpeg_size(img.data)
         if img.format != "jpeg" or k is None or size != (k["width_px"], k["height_px"]):
             fail("keyframe colour %s: jpeg size %s vs %s" % (seq, size, k and (k["width_px"], k["height_px"])))
+    nonzero_depth = 0
     for seq, img in depth:
         k = keyframes.get(seq)
         d = k["depth_decimation"]
         w, h = -(-k["width_px"] // d), -(-k["height_px"] // d)
-        if img.encoding != "16UC1" or (img.width, img.height) != (w, h) or len(img.data) != w * h * 2:
-            fail("keyframe depth %s: %sx%s %s, %d bytes" % (seq, img.width, img.height, img.encoding, len(img.data)))
+        # A 16-bit grayscale PNG (foxglove.CompressedImage), decoded by OpenCV: an independent
+        # PNG decoder, as a Foxglove user's tools would use.
+        px = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
+        if img.format != "png" or px is None or px.dtype != np.uint16 or px.shape != (h, w):
+            fail("keyframe depth %s: format %s, decoded %s (want %dx%d uint16)"
+                 % (seq, img.format, None if px is None else (px.shape, px.dtype), w, h))
+        if px.any():
+            nonzero_depth += 1
+    # A keyframe facing nothing in range has no depth; most see something.
+    if nonzero_depth < len(depth) // 2:
+        fail("only %d of %d keyframe depth images have a pixel of depth" % (nonzero_depth, len(depth)))
     if transforms < len(keyframes):
         fail("%d transforms for %d keyframes" % (transforms, len(keyframes)))
     if not scenes or not statuses:

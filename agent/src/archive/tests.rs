@@ -20,6 +20,7 @@ fn geometry(index: u32) -> KeyframeGeometry {
         depth_m_per_unit: 0.001,
         depth: DepthImage::from_raw(w, h, (0..w * h).map(|i| 1000 + i as u16).collect()).unwrap(),
         color: ColorImage::from_raw(w, h, (0..w * h * 3).map(|i| (i % 251) as u8).collect()).unwrap(),
+        encoded: Default::default(),
     }
 }
 

@@ -16,7 +16,6 @@ use super::{
     ArchiveConfig, ArchiveError, KeyframeRecord, RunManifest, check_name, dir_bytes, io, list_runs, run_dir,
     write_manifest,
 };
-use crate::codec::{encode_jpeg, encode_png16};
 use crate::keyframe::SharedKeyframe;
 
 /// Counters of the archive writer (shared with its thread).
@@ -281,9 +280,10 @@ impl Worker {
         let name = format!("{:06}", g.keyframe_index);
         let jpg_path = self.dir.join("kf").join(format!("{name}.jpg"));
         let png_path = self.dir.join("kf").join(format!("{name}.png"));
-        let jpg = encode_jpeg(&g.color, self.cfg.jpeg_quality)
+        // Shared with the run log, which records the same bytes.
+        let jpg = (g.encoded.jpeg(&g.color, self.cfg.jpeg_quality))
             .map_err(|source| ArchiveError::Codec { path: jpg_path.clone(), source })?;
-        let png = encode_png16(&g.depth)
+        let png = (g.encoded.png16(&g.depth))
             .map_err(|source| ArchiveError::Codec { path: png_path.clone(), source })?;
         let bytes = (jpg.len() + png.len()) as u64;
         if !self.make_room(bytes + 512) {

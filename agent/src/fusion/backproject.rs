@@ -124,6 +124,7 @@ mod tests {
             depth_m_per_unit: 0.001,
             depth: crate::images::DepthImage::from_pixel(64, 48, image::Luma([depth_mm])),
             color: crate::images::empty(),
+            encoded: Default::default(),
         }
     }
 

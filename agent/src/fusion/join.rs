@@ -232,6 +232,7 @@ mod tests {
             depth_m_per_unit: 0.001,
             depth: crate::images::DepthImage::from_pixel(64, 48, image::Luma([1000])),
             color: crate::images::empty(),
+            encoded: Default::default(),
         })
     }
 

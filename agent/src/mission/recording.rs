@@ -5,7 +5,12 @@ use super::*;
 
 /// Starts the recorder; a recorder that cannot start is logged and the agent runs without.
 pub(super) fn start_recorder(cfg: &AgentConfig) -> Recorder {
-    let recorder = Recorder::spawn(cfg.record.clone()).unwrap_or_else(|e| {
+    let mut rc = cfg.record.clone();
+    if !rc.raw_masks {
+        // The byte fusion compares with (`fusion::backproject`): at or below it a pixel is not fused.
+        rc.mask_floor = (cfg.fusion.likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8;
+    }
+    let recorder = Recorder::spawn(rc).unwrap_or_else(|e| {
         error!("recording disabled: {e}");
         Recorder::disabled()
     });

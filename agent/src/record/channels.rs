@@ -4,12 +4,12 @@
 //! | topic | schema | from |
 //! |---|---|---|
 //! | `/vigil/keyframe/color` | `foxglove.CompressedImage` (JPEG) | keyframe |
-//! | `/vigil/keyframe/depth` | `foxglove.RawImage` (`16UC1`, decimated by `depth_decimation`) | keyframe |
+//! | `/vigil/keyframe/depth` | `foxglove.CompressedImage` (16-bit grayscale PNG: lossless depth units, scale in `/vigil/keyframe`; decimated by `depth_decimation`) | keyframe |
 //! | `/vigil/keyframe/calibration` | `foxglove.CameraCalibration` | keyframe |
 //! | `/vigil/keyframe` | JSON `vigil.Keyframe` (ids, intrinsics, depth scale, pose) | keyframe |
 //! | `/tf` | `foxglove.FrameTransform` world → camera (odom → camera and world → odom for an unregistered run) | keyframe, camera pose, alignment |
 //! | `/vigil/detections` | JSON `vigil.Detection` (header, queries, outcome, summary) | detection |
-//! | `/vigil/detections/masks` | `foxglove.RawImage` (`mono8`, masks stacked vertically) | detection |
+//! | `/vigil/detections/masks` | `foxglove.RawImage` (`mono8`, masks stacked vertically; likelihoods at or below the detection's `mask_floor` as 0) | detection |
 //! | `/vigil/map_points/<query>` | `foxglove.PointCloud` (x, y, z, cluster) | map points |
 //! | `/vigil/clusters` | `foxglove.SceneUpdate` (cubes + labels coloured by state) | clusters |
 //! | `/vigil/verdicts` | JSON `vigil.Verdict` | verdict |
@@ -41,7 +41,7 @@ pub use schemas::{JsonSchema, SchemaKind};
 pub mod topics {
     /// Keyframe colour, JPEG.
     pub const KEYFRAME_COLOR: &str = "/vigil/keyframe/color";
-    /// Keyframe depth, 16UC1.
+    /// Keyframe depth, 16-bit grayscale PNG.
     pub const KEYFRAME_DEPTH: &str = "/vigil/keyframe/depth";
     /// Keyframe camera model.
     pub const KEYFRAME_CALIBRATION: &str = "/vigil/keyframe/calibration";
@@ -112,6 +112,7 @@ pub enum EncodeError {
 pub struct ChannelEncoder {
     jpeg_quality: u8,
     depth_decimation: u32,
+    mask_floor: u8,
     detection_seq: u32,
 }
 
@@ -147,7 +148,12 @@ pub fn topic_safe(query: &str) -> String {
 impl ChannelEncoder {
     /// An encoder with the configured JPEG quality and depth decimation.
     pub fn new(jpeg_quality: u8, depth_decimation: u32) -> Self {
-        Self { jpeg_quality, depth_decimation: depth_decimation.max(1), detection_seq: 0 }
+        Self { jpeg_quality, depth_decimation: depth_decimation.max(1), mask_floor: 0, detection_seq: 0 }
+    }
+
+    /// Mask likelihood bytes at or below `floor` are recorded as 0 (0: masks as received).
+    pub fn with_mask_floor(self, floor: u8) -> Self {
+        Self { mask_floor: floor, ..self }
     }
 
     /// Encodes one item into its messages (`stamp_ns`: when it was handed over).
@@ -234,45 +240,39 @@ impl ChannelEncoder {
         if g.depth.dimensions() != (w, h) {
             return Err(EncodeError::Size { what: "depth", len: g.depth.len() * 2, width: w, height: h });
         }
-        let d = self.depth_decimation as usize;
-        let (dw, dh) = ((w as usize).div_ceil(d), (h as usize).div_ceil(d));
-        let mut depth = Vec::with_capacity(dw * dh * 2);
-        if d == 1 {
-            for v in g.depth.iter() {
-                depth.extend_from_slice(&v.to_le_bytes());
-            }
+        let d = self.depth_decimation;
+        // 16-bit grayscale PNG (lossless): at full resolution the very bytes the archive
+        // writes, encoded once for both.
+        let png = if d == 1 {
+            g.encoded.png16(&g.depth)?
         } else {
-            for row in g.depth.chunks_exact(w as usize).step_by(d) {
-                for v in row.iter().step_by(d) {
-                    depth.extend_from_slice(&v.to_le_bytes());
-                }
-            }
-        }
-        let raw = fg::RawImage {
+            let (dw, dh) = (w.div_ceil(d), h.div_ceil(d));
+            let small = crate::images::DepthImage::from_fn(dw, dh, |x, y| *g.depth.get_pixel(x * d, y * d));
+            crate::codec::encode_png16(&small)?.into()
+        };
+        let img = fg::CompressedImage {
             timestamp: ts,
             frame_id: "camera".into(),
-            width: dw as u32,
-            height: dh as u32,
-            encoding: "16UC1".into(),
-            step: (dw * 2) as u32,
-            data: depth.into(),
+            data: png.to_vec().into(),
+            format: "png".into(),
         };
         out.push(Encoded {
             topic: topics::KEYFRAME_DEPTH.into(),
-            schema: SchemaKind::RawImage,
+            schema: SchemaKind::CompressedImage,
             sequence: seq,
-            data: raw.encode_to_vec(),
+            data: img.encode_to_vec(),
             bulky: true,
         });
         if !g.color.is_empty() {
             if g.color.dimensions() != (w, h) {
                 return Err(EncodeError::Size { what: "color", len: g.color.len(), width: w, height: h });
             }
-            let jpeg = crate::codec::encode_jpeg(&g.color, self.jpeg_quality)?;
+            // The archive's JPEG when the qualities agree (the default): colour encoded once.
+            let jpeg = g.encoded.jpeg(&g.color, self.jpeg_quality)?;
             let img = fg::CompressedImage {
                 timestamp: ts,
                 frame_id: "camera".into(),
-                data: jpeg.into(),
+                data: jpeg.to_vec().into(),
                 format: "jpeg".into(),
             };
             out.push(Encoded {
@@ -317,6 +317,7 @@ impl ChannelEncoder {
             mask_height_px: h.mask_height_px,
             mask_count: h.mask_count,
             masks_bytes: d.masks.len(),
+            mask_floor: self.mask_floor,
             queries: &d.queries,
             pixels_above_half: above,
             outcome,
@@ -329,7 +330,12 @@ impl ChannelEncoder {
             height: rows as u32,
             encoding: "mono8".into(),
             step: h.mask_width_px,
-            data: d.masks.clone().into(),
+            data: if self.mask_floor == 0 {
+                d.masks.clone()
+            } else {
+                d.masks.iter().map(|&v| if v <= self.mask_floor { 0 } else { v }).collect()
+            }
+            .into(),
         };
         Ok(vec![
             Encoded {

@@ -32,7 +32,8 @@ pub struct RecordConfig {
     pub chunk_bytes: u64,
     /// zstd level of the chunks (1 = fastest … 19).
     pub zstd_level: u32,
-    /// JPEG quality of keyframe colour and evidence images (1..=100).
+    /// JPEG quality of keyframe colour and evidence images (1..=100). Equal to
+    /// `archive.jpeg_quality` (the default), keyframe colour is encoded once for both.
     pub jpeg_quality: u8,
     /// Depth is recorded every `depth_decimation`-th pixel in both directions (1 = full
     /// resolution: needed for an exact replay).
@@ -54,6 +55,16 @@ pub struct RecordConfig {
     /// Nice value of the recorder thread (0..=19): encoding and compression yield the CPU to
     /// the pipeline; the queue absorbs the backlog.
     pub thread_nice: i32,
+    /// Record the detector's masks exactly as received. Off (the default): likelihoods at or
+    /// below `fusion.likelihood_threshold`, which fusion discards, are recorded as 0, so a
+    /// replay still fuses exactly the same pixels, and the masks compress to a fraction (a
+    /// detector's background noise is what makes them big). The detection message's
+    /// `mask_floor` says which.
+    pub raw_masks: bool,
+    /// Mask bytes at or below this are recorded as 0 (set by the agent from
+    /// `fusion.likelihood_threshold` unless `raw_masks`; 0 = as received).
+    #[serde(skip)]
+    pub mask_floor: u8,
 }
 
 impl Default for RecordConfig {
@@ -69,7 +80,7 @@ impl Default for RecordConfig {
             flush_interval_ms: 1000,
             chunk_bytes: 4 * 1024 * 1024,
             zstd_level: 3,
-            jpeg_quality: 85,
+            jpeg_quality: 90,
             depth_decimation: 1,
             status_interval_s: 5.0,
             map_points_interval_s: 10.0,
@@ -77,6 +88,8 @@ impl Default for RecordConfig {
             record_logs: true,
             post_run_grace_s: 300.0,
             thread_nice: 10,
+            raw_masks: false,
+            mask_floor: 0,
         }
     }
 }

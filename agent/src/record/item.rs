@@ -238,7 +238,7 @@ pub struct LogRecord {
 /// `record::channels`); the enum is the whole interface between pipeline and recorder.
 #[derive(Debug, Clone)]
 pub enum RecordItem {
-    /// A keyframe: colour (JPEG), depth (16UC1), calibration, pose and identity.
+    /// A keyframe: colour (JPEG), depth (16-bit PNG), calibration, pose and identity.
     Keyframe(Box<KeyframeRecord>),
     /// A detector answer with its raw masks.
     Detection(Box<DetectionRecord>),

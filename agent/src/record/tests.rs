@@ -68,6 +68,7 @@ fn keyframe(frame_id: u64) -> RecordItem {
             depth_m_per_unit: 0.001,
             depth,
             color,
+            encoded: Default::default(),
         }),
     }))
 }
@@ -435,4 +436,39 @@ fn a_stopped_run_file_is_finished_after_the_grace_period() {
     wait_until(|| rec.stats().files_finished >= 1);
     rec.shutdown();
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn masks_are_recorded_with_what_fusion_discards_as_zero_and_depth_losslessly() {
+    use foxglove::messages as fg;
+    use prost::Message as _;
+    let mut enc = channels::ChannelEncoder::new(90, 1).with_mask_floor(127);
+    let RecordItem::Detection(mut d) = detection(3) else { unreachable!() };
+    d.masks = (0..16 * 12 * 2).map(|i| (i * 7 % 256) as u8).collect();
+    let out = enc.encode(&RecordItem::Detection(d.clone()), 0).unwrap();
+    let meta: serde_json::Value = serde_json::from_slice(&out[0].data).unwrap();
+    assert_eq!(meta["mask_floor"], 127);
+    // Counted on the masks as received.
+    let above: u64 = d.masks.iter().filter(|&&v| v > 127).count() as u64;
+    assert_eq!(
+        meta["pixels_above_half"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).sum::<u64>(),
+        above
+    );
+    let img = fg::RawImage::decode(out[1].data.as_slice()).unwrap();
+    let want: Vec<u8> = d.masks.iter().map(|&v| if v <= 127 { 0 } else { v }).collect();
+    assert_eq!(img.data.as_ref(), want.as_slice(), "kept pixels exact, discarded ones 0");
+    // raw_masks: as received.
+    let out = channels::ChannelEncoder::new(90, 1).encode(&RecordItem::Detection(d.clone()), 0).unwrap();
+    assert_eq!(fg::RawImage::decode(out[1].data.as_slice()).unwrap().data.as_ref(), d.masks.as_slice());
+
+    // Depth: a 16-bit PNG that decodes to the keyframe's units exactly, the same bytes the
+    // archive writes (encoded once).
+    let RecordItem::Keyframe(k) = keyframe(5) else { unreachable!() };
+    let out = enc.encode(&RecordItem::Keyframe(k.clone()), 0).unwrap();
+    let depth = out.iter().find(|e| e.topic == topics::KEYFRAME_DEPTH).unwrap();
+    assert_eq!(depth.schema, channels::SchemaKind::CompressedImage);
+    let png = fg::CompressedImage::decode(depth.data.as_slice()).unwrap();
+    assert_eq!(png.format, "png");
+    assert_eq!(crate::codec::decode_png16(&png.data).unwrap(), k.geometry.depth);
+    assert_eq!(png.data.as_ref(), &*k.geometry.encoded.png16(&k.geometry.depth).unwrap());
 }

@@ -1,5 +1,6 @@
 //! Reads a Vigil run log (MCAP) as a stream of [`ReplayEvent`]s: recorded keyframes (exact
-//! pose, intrinsics and depth; colour decoded from JPEG) and recorded detector answers, in
+//! pose, intrinsics and depth — a 16-bit PNG, or raw 16UC1 in earlier logs; colour decoded
+//! from JPEG) and recorded detector answers, in
 //! the order the agent saw them. Memory: one event at a time (the file is streamed).
 //!
 //! The topic names and message layouts are the agent recorder's (`agent::record::channels`);
@@ -311,9 +312,19 @@ impl Recording {
                             }
                         }
                         KEYFRAME_DEPTH => {
-                            let d = fg::RawImage::decode(data).map_err(bad)?;
-                            if d.encoding == "16UC1" && d.step == d.width * 2 {
-                                k.depth = Some(d.data.to_vec());
+                            let schema = msg.channel.schema.as_ref().map(|s| s.name.as_str());
+                            if schema == Some("foxglove.CompressedImage") {
+                                // Since the footprint work: 16-bit grayscale PNG, lossless.
+                                let c = fg::CompressedImage::decode(data).map_err(bad)?;
+                                if c.format == "png" {
+                                    k.depth = decode_png16_le(&c.data, k.meta.width_px, k.meta.height_px);
+                                }
+                            } else {
+                                // Earlier logs: raw 16UC1, little-endian.
+                                let d = fg::RawImage::decode(data).map_err(bad)?;
+                                if d.encoding == "16UC1" && d.step == d.width * 2 {
+                                    k.depth = Some(d.data.to_vec());
+                                }
                             }
                         }
                         _ => {
@@ -380,6 +391,27 @@ impl Recording {
         }
         Err(ReplayError::Empty(path.to_owned()))
     }
+}
+
+/// A 16-bit grayscale PNG of exactly `width`×`height` as little-endian depth units (the
+/// frame layout); `None` for anything else. The size is checked before the pixels are
+/// allocated.
+fn decode_png16_le(data: &[u8], width: u32, height: u32) -> Option<Vec<u8>> {
+    let mut r = png::Decoder::new(std::io::Cursor::new(data)).read_info().ok()?;
+    let info = r.info();
+    if info.size() != (width, height)
+        || info.color_type != png::ColorType::Grayscale
+        || info.bit_depth != png::BitDepth::Sixteen
+    {
+        return None;
+    }
+    let mut buf = vec![0u8; r.output_buffer_size()?];
+    r.next_frame(&mut buf).ok()?;
+    // PNG stores 16-bit samples big-endian.
+    for px in buf.chunks_exact_mut(2) {
+        px.swap(0, 1);
+    }
+    Some(buf)
 }
 
 fn decode_jpeg(jpeg: &[u8], width: u32, height: u32) -> Option<Vec<u8>> {

@@ -88,6 +88,9 @@ pub(super) struct DetectionMessage<'a> {
     pub mask_count: u32,
     /// Payload bytes.
     pub masks_bytes: usize,
+    /// Mask likelihood bytes at or below this were recorded as 0 (fusion discards them); 0 =
+    /// the masks as the detector sent them.
+    pub mask_floor: u8,
     /// The active query texts, in mask order.
     pub queries: &'a [String],
     /// Per mask, the pixels above likelihood 0.5.

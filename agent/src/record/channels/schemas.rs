@@ -198,6 +198,7 @@ mod tests {
                     mask_width_px: 8,
                     mask_height_px: 8,
                     mask_count: 1,
+                    mask_floor: 127,
                     masks_bytes: 64,
                     queries: &queries,
                     pixels_above_half: vec![5],

@@ -50,7 +50,8 @@ impl Worker {
             zstd_level: cfg.zstd_level,
         };
         Self {
-            encoder: ChannelEncoder::new(cfg.jpeg_quality, cfg.depth_decimation),
+            encoder: ChannelEncoder::new(cfg.jpeg_quality, cfg.depth_decimation)
+                .with_mask_floor(cfg.mask_floor),
             cfg,
             inner,
             opts,

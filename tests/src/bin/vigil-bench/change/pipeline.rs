@@ -244,6 +244,7 @@ fn run_once(
             depth_m_per_unit: meta.depth_m_per_unit,
             depth: images::depth_from_le_bytes(&depth, w, h).ok_or_else(|| anyhow!("render: depth size"))?,
             color: ColorImage::from_raw(w, h, color.clone()).ok_or_else(|| anyhow!("render: colour size"))?,
+            encoded: Default::default(),
         };
         match (registration, aligner.as_mut()) {
             (Some(index), Some(aligner)) => {

@@ -74,6 +74,7 @@ impl<'a> Feed<'a> {
             depth: DepthImage::from_raw(WIDTH_PX, HEIGHT_PX, std::mem::take(&mut self.render.depth_mm))
                 .unwrap_or_else(images::empty),
             color: images::empty(),
+            encoded: Default::default(),
         };
         Frame { geometry, masks, coverage_px }
     }
