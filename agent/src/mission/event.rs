@@ -54,8 +54,15 @@ impl State {
     pub fn handle(&mut self, event: Event<'_>) -> Effects {
         let mut fx = Effects::default();
         match event {
-            Event::Frame { header, payload } => fx.keyframe = self.on_frame(&header, payload),
+            Event::Frame { header, payload } => {
+                let started = std::time::Instant::now();
+                fx.keyframe = self.on_frame(&header, payload);
+                if fx.keyframe.is_some() {
+                    self.latency.keyframe_notice.push(started.elapsed());
+                }
+            }
             Event::Detection { header, payload } => {
+                let started = std::time::Instant::now();
                 let now = self.clock.now();
                 let result = self.fuse_detection(&header, payload, now);
                 self.note_detection(&header, &result);
@@ -66,6 +73,7 @@ impl State {
                     }
                 }
                 self.record_detection(&header, payload, result.map_err(|r| r.name()));
+                self.latency.detection_fused.push(started.elapsed());
             }
             Event::Control(request) => {
                 debug!(?request, "control request");

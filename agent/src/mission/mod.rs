@@ -56,6 +56,7 @@ use crate::verdicts::{VerdictTable, change_event};
 
 mod assess;
 mod event;
+mod latency;
 mod main_loop;
 mod ports;
 mod recording;
@@ -156,6 +157,8 @@ struct State {
     events_out: Vec<ipc_types::ChangeEvent>,
     events_published: u64,
     events_failed: u64,
+    /// Per-stage latency of this thread (bounded windows).
+    latency: latency::StageLatency,
     /// The VLM schedule, when a VLM is configured.
     vlm: Option<crate::vlm::Scheduler>,
     vlm_refused: u64,
@@ -313,6 +316,7 @@ impl State {
             events_out: Vec::new(),
             events_published: 0,
             events_failed: 0,
+            latency: latency::StageLatency::default(),
             post_run_log_open: false,
             tracker: StreamTracker::new(cfg.ingest.max_tracked_streams),
             selector: KeyframeSelector::new(cfg.keyframes.clone()),

@@ -60,6 +60,8 @@ impl State {
         counters.push(CounterEntry { name: "run_detections_refused".into(), count: self.detections_run[1] });
         counters.push(CounterEntry { name: "change_events_published".into(), count: self.events_published });
         counters.push(CounterEntry { name: "change_events_failed".into(), count: self.events_failed });
+        counters.extend(self.latency.keyframe_notice.entries("keyframe_notice"));
+        counters.extend(self.latency.detection_fused.entries("detection_fused"));
         let (record_fill, record_counters) = self.recorder.fill();
         bounded.push(record_fill);
         counters.extend(record_counters);

@@ -17,15 +17,15 @@
 //!   per minute of the laps' wall time;
 //! - `frames_lost`: frames the sensors published that the agent did not take (its
 //!   `frames_received`), plus the agent's own gap counter;
-//! - `stop_to_last_verdict_s`: from the patrol's `StopRun` until no cluster is a candidate.
+//! - `stop_to_last_verdict_s`: from the patrol's `StopRun` until no cluster is a candidate;
+//! - `keyframe_notice_ms_p50` / `_max`, `detection_fused_ms_p50` / `_max`: the agent's own
+//!   per-stage latency (status counters `latency_*`, its last 256 keyframes / detections at the
+//!   end of the patrol lap): frame handled → keyframe notice, detection arrived → fused.
 //!
 //! `--minutes N` (a soak, office only): after the baseline, patrol laps repeat for N minutes;
 //! adds `rss_slope_mb_per_10min` (least squares over the samples after a 10-minute warm-up, or
 //! after the first half when the soak is shorter) and writes a PNG plot of RSS and CPU over
 //! time to `--plot` (default `footprint.png`).
-//!
-//! Frame → keyframe-notice and detection → fused latencies are not measured here: the agent
-//! does not yet stamp them (see the note).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
@@ -104,6 +104,10 @@ struct EnvFigures {
     archive_mb: f64,
     frames_lost: u64,
     stop_to_last_verdict_s: f64,
+    keyframe_notice_ms_p50: f64,
+    keyframe_notice_ms_max: f64,
+    detection_fused_ms_p50: f64,
+    detection_fused_ms_max: f64,
     clusters: usize,
     #[serde(skip_serializing_if = "Option::is_none")]
     rss_slope_mb_per_10min: Option<f64>,
@@ -268,6 +272,7 @@ fn measure(env: &str, args: &FootprintArgs, soak_s: f64) -> Result<EnvFigures> {
     let mut laps = 0;
     let mut flowing_s = 0.0;
     let mut stop_to_verdict = 0.0_f64;
+    let mut latency = [0.0_f64; 4];
     let soak_start = Instant::now();
     let mut runs = vec![(RunKind::Baseline, "baseline")];
     runs.push((RunKind::Patrol, "change1"));
@@ -286,6 +291,19 @@ fn measure(env: &str, args: &FootprintArgs, soak_s: f64) -> Result<EnvFigures> {
         laps += 1;
         // The last keyframes' detections arrive after the last frame.
         std::thread::sleep(Duration::from_millis(1500));
+        if kind == RunKind::Patrol {
+            let s = status(&client)?;
+            let ms = |name: &str| s.counter(name) as f64 / 1000.0;
+            let now = [
+                ms("latency_keyframe_notice_us_p50"),
+                ms("latency_keyframe_notice_us_max"),
+                ms("latency_detection_fused_us_p50"),
+                ms("latency_detection_fused_us_max"),
+            ];
+            for (l, n) in latency.iter_mut().zip(now) {
+                *l = l.max(n);
+            }
+        }
         sampler.set_phase(2);
         ok(&client, ControlRequest::StopRun)?;
         let stopped = Instant::now();
@@ -345,6 +363,10 @@ fn measure(env: &str, args: &FootprintArgs, soak_s: f64) -> Result<EnvFigures> {
         archive_mb: arch_b as f64 / 1e6,
         frames_lost: lost,
         stop_to_last_verdict_s: stop_to_verdict,
+        keyframe_notice_ms_p50: latency[0],
+        keyframe_notice_ms_max: latency[1],
+        detection_fused_ms_p50: latency[2],
+        detection_fused_ms_max: latency[3],
         clusters,
         rss_slope_mb_per_10min: slope,
         samples,
@@ -467,12 +489,22 @@ pub fn run(args: &FootprintArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{:<13} {:>7} {:>9} {:>8} {:>7} {:>8} {:>9} {:>6} {:>9}",
-        "env", "frames", "peak MB", "p50 MB", "CPU %", "log/min", "arch/min", "lost", "verdict s"
+        "{:<13} {:>7} {:>9} {:>8} {:>7} {:>8} {:>9} {:>6} {:>9} {:>9} {:>9}",
+        "env",
+        "frames",
+        "peak MB",
+        "p50 MB",
+        "CPU %",
+        "log/min",
+        "arch/min",
+        "lost",
+        "verdict s",
+        "kf ms",
+        "det ms"
     );
     for e in &report.envs {
         println!(
-            "{:<13} {:>7} {:>9.1} {:>8.1} {:>7.1} {:>8.1} {:>9.1} {:>6} {:>9.1}",
+            "{:<13} {:>7} {:>9.1} {:>8.1} {:>7.1} {:>8.1} {:>9.1} {:>6} {:>9.1} {:>9.2} {:>9.2}",
             e.env,
             e.frames_published,
             e.agent_peak_rss_mb,
@@ -481,7 +513,9 @@ pub fn run(args: &FootprintArgs) -> Result<()> {
             e.log_mb_per_min,
             e.archive_mb_per_min,
             e.frames_lost,
-            e.stop_to_last_verdict_s
+            e.stop_to_last_verdict_s,
+            e.keyframe_notice_ms_p50,
+            e.detection_fused_ms_p50
         );
     }
     if let Some(s) = report.rss_slope_mb_per_10min {
