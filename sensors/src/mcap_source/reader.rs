@@ -422,3 +422,134 @@ fn decode_jpeg(jpeg: &[u8], width: u32, height: u32) -> Option<Vec<u8>> {
     let rgb = d.decode().ok()?;
     (rgb.len() == width as usize * height as usize * 3).then_some(rgb)
 }
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use foxglove::Encode;
+
+    use super::*;
+
+    const W: u32 = 8;
+    const H: u32 = 6;
+
+    /// Depth units of the test keyframe, noisy enough that no encoding can hide a mistake.
+    fn depth_units() -> Vec<u16> {
+        (0..W * H).map(|i| (1000 + i * 37 % 251) as u16).collect()
+    }
+
+    fn png16(w: u32, h: u32, units: &[u16]) -> Vec<u8> {
+        let mut out = Vec::new();
+        let mut enc = png::Encoder::new(&mut out, w, h);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Sixteen);
+        let be: Vec<u8> = units.iter().flat_map(|v| v.to_be_bytes()).collect();
+        enc.write_header().unwrap().write_image_data(&be).unwrap();
+        out
+    }
+
+    /// A log of one keyframe whose depth message is `depth` under `schema`.
+    fn log(path: &Path, schema: &str, depth: Vec<u8>) {
+        let mut w =
+            mcap::WriteOptions::new().create(std::io::BufWriter::new(File::create(path).unwrap())).unwrap();
+        let proto = |s: Option<foxglove::Schema>| s.map(|s| (s.name, s.data.into_owned())).unwrap();
+        let json = w.add_schema("vigil.Keyframe", "jsonschema", b"{}").unwrap();
+        let channel = |w: &mut mcap::Writer<_>, topic: &str, (name, data): (String, Vec<u8>)| {
+            let enc = if name.is_empty() { "json" } else { "protobuf" };
+            let id = if name.is_empty() { json } else { w.add_schema(&name, "protobuf", &data).unwrap() };
+            w.add_channel(id, topic, enc, &BTreeMap::new()).unwrap()
+        };
+        let meta = serde_json::json!({
+            "stream_id": 1, "frame_id": 7, "stamp_ns": 5, "width_px": W, "height_px": H,
+            "depth_m_per_unit_bits": 0.001f64.to_bits(), "depth_decimation": 1,
+        });
+        let depth_schema = match schema {
+            "foxglove.CompressedImage" => proto(fg::CompressedImage::get_schema()),
+            _ => proto(fg::RawImage::get_schema()),
+        };
+        let tf = fg::FrameTransform {
+            child_frame_id: "camera".into(),
+            translation: Some(fg::Vector3 { x: 1.0, y: 2.0, z: 3.0 }),
+            rotation: Some(fg::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
+            ..Default::default()
+        };
+        let cal = fg::CameraCalibration {
+            k: vec![5.0, 0.0, 4.0, 0.0, 5.0, 3.0, 0.0, 0.0, 1.0],
+            ..Default::default()
+        };
+        let msgs = [
+            (channel(&mut w, KEYFRAME, (String::new(), Vec::new())), serde_json::to_vec(&meta).unwrap()),
+            (channel(&mut w, TF, proto(fg::FrameTransform::get_schema())), tf.encode_to_vec()),
+            (
+                channel(&mut w, KEYFRAME_CALIBRATION, proto(fg::CameraCalibration::get_schema())),
+                cal.encode_to_vec(),
+            ),
+            (channel(&mut w, KEYFRAME_DEPTH, depth_schema), depth),
+        ];
+        for (i, (channel_id, data)) in msgs.into_iter().enumerate() {
+            let header =
+                mcap::records::MessageHeader { channel_id, sequence: 7, log_time: i as u64, publish_time: 0 };
+            w.write_to_known_channel(&header, &data).unwrap();
+        }
+        w.finish().unwrap();
+    }
+
+    fn replay(path: &Path) -> (Option<ReplayEvent>, ReaderCounters) {
+        let mut r = Recording::open(path).unwrap();
+        let ev = r.next_event().unwrap();
+        (ev, r.counters.clone())
+    }
+
+    #[test]
+    fn depth_replays_exactly_from_png_logs_and_from_earlier_raw_16uc1_logs() {
+        let dir = std::env::temp_dir().join(format!("vigil-replay-depth-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let units = depth_units();
+        let le: Vec<u8> = units.iter().flat_map(|v| v.to_le_bytes()).collect();
+
+        let png = fg::CompressedImage {
+            data: png16(W, H, &units).into(),
+            format: "png".into(),
+            ..Default::default()
+        };
+        let new = dir.join("png.mcap");
+        log(&new, "foxglove.CompressedImage", png.encode_to_vec());
+        let raw = fg::RawImage {
+            width: W,
+            height: H,
+            encoding: "16UC1".into(),
+            step: W * 2,
+            data: le.clone().into(),
+            ..Default::default()
+        };
+        let old = dir.join("raw.mcap");
+        log(&old, "foxglove.RawImage", raw.encode_to_vec());
+        for path in [&new, &old] {
+            let (ev, _) = replay(path);
+            let Some(ReplayEvent::Keyframe(k)) = ev else {
+                panic!("{}: no keyframe: {ev:?}", path.display())
+            };
+            assert_eq!(k.depth_le, le, "{}", path.display());
+            assert_eq!((k.frame_id, k.translation_m), (7, [1.0, 2.0, 3.0]));
+        }
+
+        // A PNG of another size (or an 8-bit one) is not this keyframe's depth: counted, not replayed.
+        for bad in [png16(W + 1, H, &[7; ((W + 1) * H) as usize]), {
+            let mut out = Vec::new();
+            let mut enc = png::Encoder::new(&mut out, W, H);
+            enc.set_color(png::ColorType::Grayscale);
+            enc.set_depth(png::BitDepth::Eight);
+            enc.write_header().unwrap().write_image_data(&[9; (W * H) as usize]).unwrap();
+            out
+        }] {
+            let img = fg::CompressedImage { data: bad.into(), format: "png".into(), ..Default::default() };
+            let p = dir.join("bad.mcap");
+            log(&p, "foxglove.CompressedImage", img.encode_to_vec());
+            let (ev, counters) = replay(&p);
+            assert!(ev.is_none(), "{ev:?}");
+            assert_eq!(counters.incomplete_keyframes, 1);
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
