@@ -26,6 +26,12 @@ impl Default for BackprojectConfig {
     }
 }
 
+/// The mask byte a likelihood threshold means (byte b is b / 255): a pixel is fused when its
+/// byte is above it. The recorder uses the same byte for the masks it logs.
+pub fn threshold_byte(likelihood_threshold: f32) -> u8 {
+    (likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8
+}
+
 /// World points (with their likelihood) of one mask of `mask_w × mask_h` bytes, at the
 /// keyframe's own pose. Returns nothing when the mask is larger than the frame or its length
 /// is wrong.
@@ -57,8 +63,7 @@ pub fn backproject_at(
     if mw == 0 || mh == 0 || mw > w || mh > h || mask.len() != mw * mh || kf.depth.len() != w * h {
         return;
     }
-    // Likelihood byte b means b / 255; "above the threshold" as bytes.
-    let threshold = (cfg.likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8;
+    let threshold = threshold_byte(cfg.likelihood_threshold);
     // glam's affine transform sums `((c0·x + c1·y) + c2·z) + t` per component: the same
     // operations in the same order as the row-by-row formula (the tests check bit equality).
     let r = world_from_camera.rotation_rows();

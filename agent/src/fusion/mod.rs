@@ -8,7 +8,7 @@ pub mod stage;
 pub mod views;
 pub mod voxel;
 
-pub use backproject::{BackprojectConfig, KeyframeGeometry, backproject};
+pub use backproject::{BackprojectConfig, KeyframeGeometry, backproject, threshold_byte};
 pub use config::FusionConfig;
 pub use join::{Join, JoinConfig, JoinCounters, JoinReject, Joined};
 pub use stage::FusionStage;

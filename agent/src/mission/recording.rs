@@ -7,8 +7,8 @@ use super::*;
 pub(super) fn start_recorder(cfg: &AgentConfig) -> Recorder {
     let mut rc = cfg.record.clone();
     if !rc.raw_masks {
-        // The byte fusion compares with (`fusion::backproject`): at or below it a pixel is not fused.
-        rc.mask_floor = (cfg.fusion.likelihood_threshold.clamp(0.0, 1.0) * 255.0).floor() as u8;
+        // At or below fusion's byte a pixel is not fused.
+        rc.mask_floor = crate::fusion::threshold_byte(cfg.fusion.likelihood_threshold);
     }
     let recorder = Recorder::spawn(rc).unwrap_or_else(|e| {
         error!("recording disabled: {e}");

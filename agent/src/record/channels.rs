@@ -253,7 +253,7 @@ impl ChannelEncoder {
         let img = fg::CompressedImage {
             timestamp: ts,
             frame_id: "camera".into(),
-            data: png.to_vec().into(),
+            data: bytes::Bytes::from_owner(png),
             format: "png".into(),
         };
         out.push(Encoded {
@@ -272,7 +272,7 @@ impl ChannelEncoder {
             let img = fg::CompressedImage {
                 timestamp: ts,
                 frame_id: "camera".into(),
-                data: jpeg.to_vec().into(),
+                data: bytes::Bytes::from_owner(jpeg),
                 format: "jpeg".into(),
             };
             out.push(Encoded {
