@@ -28,6 +28,7 @@ pub mod images;
 pub mod ingest;
 pub mod keyframe;
 pub mod logging;
+pub mod memory;
 pub mod mission;
 pub mod notify;
 pub mod ratelog;

@@ -279,7 +279,20 @@ impl State {
             self.post_run_log_open = false;
             self.record_snapshot();
             self.recorder.finish_run();
+            self.trim_heap("patrol verdicts done");
         }
+    }
+
+    /// Hands the allocator's free memory back to the kernel (see [`crate::memory`]): called
+    /// when a run's maps were dropped and when its change filter is done, so that what one
+    /// run freed does not stay resident through the next.
+    pub(super) fn trim_heap(&mut self, why: &str) {
+        let t = std::time::Instant::now();
+        let released = crate::memory::trim();
+        let us = u64::try_from(t.elapsed().as_micros()).unwrap_or(u64::MAX);
+        self.heap_trims[0] += 1;
+        self.heap_trims[1] = self.heap_trims[1].saturating_add(us);
+        debug!(released, us, "heap trimmed: {why}");
     }
 
     /// A VLM result for a cluster this process does not hold — assessed before a restart, its

@@ -189,6 +189,9 @@ struct State {
     registrations_archived: [u64; 2],
     /// Query sets that could not be saved with the archive.
     queries_save_failed: u64,
+    /// Times the allocator's free memory was handed back to the kernel (a run's maps dropped,
+    /// a run's log finished), and the microseconds that took in total.
+    heap_trims: [u64; 2],
     /// Detections of the active run: fused, refused.
     detections_run: [u64; 2],
     /// The last refusal of the active run: why, and the query set version it carried.
@@ -299,6 +302,7 @@ impl State {
             vlm_late: 0,
             vlm_late_not_written: 0,
             queries_save_failed: 0,
+            heap_trims: [0; 2],
             detections_run: [0; 2],
             detection_last_refusal: None,
             baseline_warning: None,

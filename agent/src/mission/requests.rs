@@ -56,6 +56,7 @@ impl State {
                 // Keyframes and maps are per run: the new run keeps its own views.
                 self.selector = KeyframeSelector::new(self.cfg.keyframes.clone());
                 self.fusion.reset();
+                self.trim_heap("the previous run's maps dropped");
                 info!(run = %run.name, run_id = run.run_id, ?kind, baseline = ?run.baseline, unregistered, "run started");
                 self.post_run_log_open = false;
                 self.recorder.start_run(self.run_info(&run));
@@ -91,6 +92,7 @@ impl State {
                         self.post_run_log_open = true;
                     } else {
                         self.recorder.finish_run();
+                        self.trim_heap("run log finished");
                     }
                     (ControlResponse::Ok { message, run: Some(run) }, None)
                 }

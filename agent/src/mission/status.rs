@@ -56,6 +56,9 @@ impl State {
             }
         }
         counters.push(CounterEntry { name: "queries_save_failed".into(), count: self.queries_save_failed });
+        counters.push(CounterEntry { name: "heap_trims".into(), count: self.heap_trims[0] });
+        counters.push(CounterEntry { name: "heap_trim_us_total".into(), count: self.heap_trims[1] });
+        counters.extend(crate::memory::entries());
         counters.push(CounterEntry { name: "run_detections_fused".into(), count: self.detections_run[0] });
         counters.push(CounterEntry { name: "run_detections_refused".into(), count: self.detections_run[1] });
         counters.push(CounterEntry { name: "change_events_published".into(), count: self.events_published });

@@ -190,6 +190,21 @@ fn frames_outside_a_run_and_a_second_start_change_nothing() {
     let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
 }
 
+#[test]
+fn each_run_hands_its_freed_memory_back_and_status_shows_the_heap() {
+    let cfg = config("heap");
+    let mut s = state(&cfg);
+    let trims = |s: &State| s.status().counter("heap_trims");
+    assert_eq!(trims(&s), 0);
+    start(&mut s, RunKind::Baseline, "lab");
+    assert_eq!(trims(&s), 1, "the previous run's maps are dropped at a start");
+    assert!(matches!(control(&mut s, ControlRequest::StopRun).0, ControlResponse::Ok { .. }));
+    assert_eq!(trims(&s), 2, "a baseline's log is finished at its stop");
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    assert!(s.status().counter("heap_in_use_bytes") > 0, "{:?}", s.status().counters);
+    let _ = std::fs::remove_dir_all(cfg.archive.data_dir.parent().unwrap());
+}
+
 /// A detection of every query over the whole keyframe, at likelihood 1.
 fn detection(h: &FrameHeader, run_id: u64, set: &QuerySet) -> (DetectionHeader, Vec<u8>) {
     let header = DetectionHeader {

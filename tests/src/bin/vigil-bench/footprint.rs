@@ -111,6 +111,10 @@ struct EnvFigures {
     clusters: usize,
     #[serde(skip_serializing_if = "Option::is_none")]
     rss_slope_mb_per_10min: Option<f64>,
+    /// After each patrol's verdicts: the agent's RSS and, from its status, the live heap and the
+    /// free memory its allocator still holds, MB. RSS that grows while the heap does not is the
+    /// allocator's, not the agent's state.
+    after_patrol_rss_heap_free_mb: Vec<[f64; 3]>,
     #[serde(skip)]
     samples: Vec<Sample>,
 }
@@ -273,6 +277,7 @@ fn measure(env: &str, args: &FootprintArgs, soak_s: f64) -> Result<EnvFigures> {
     let mut flowing_s = 0.0;
     let mut stop_to_verdict = 0.0_f64;
     let mut latency = [0.0_f64; 4];
+    let mut after_patrol = Vec::new();
     let soak_start = Instant::now();
     let mut runs = vec![(RunKind::Baseline, "baseline")];
     runs.push((RunKind::Patrol, "change1"));
@@ -318,6 +323,12 @@ fn measure(env: &str, args: &FootprintArgs, soak_s: f64) -> Result<EnvFigures> {
                 bail!("{env}: clusters still without a verdict after {} s", args.verdict_timeout_s);
             }
             stop_to_verdict = stop_to_verdict.max(stopped.elapsed().as_secs_f64());
+            // The log is finished (and the heap trimmed) on the mission's next tick.
+            std::thread::sleep(Duration::from_millis(500));
+            let s = status(&client)?;
+            let mb = |name: &str| s.counter(name) as f64 / 1e6;
+            let rss = rss_bytes(agent.pid()).map_or(f64::NAN, |(r, _)| r as f64 / 1e6);
+            after_patrol.push([rss, mb("heap_in_use_bytes"), mb("heap_free_bytes")]);
             if soak_start.elapsed().as_secs_f64() < soak_s {
                 runs.push((RunKind::Patrol, "change1"));
             }
@@ -369,6 +380,7 @@ fn measure(env: &str, args: &FootprintArgs, soak_s: f64) -> Result<EnvFigures> {
         detection_fused_ms_max: latency[3],
         clusters,
         rss_slope_mb_per_10min: slope,
+        after_patrol_rss_heap_free_mb: after_patrol,
         samples,
     })
 }
