@@ -59,7 +59,8 @@ pub struct ArchiveConfig {
     /// JPEG quality of archived color images.
     pub jpeg_quality: u8,
     /// Decoded keyframe images the change filter keeps in memory, bytes (least recently used
-    /// evicted first). The default (32 MiB, ~21 keyframes at 640×480) keeps the agent's peak
+    /// evicted first; the prefilter's baseline keyframes are held as depth only). The default
+    /// (32 MiB: ~21 whole keyframes at 640×480, ~54 depth-only) keeps the agent's peak
     /// RSS near 150 MB; a larger cache only shortens the verdicts after a patrol.
     pub cache_bytes: u64,
 }
@@ -216,7 +217,8 @@ impl KeyframeRecord {
 pub struct KeyframeImages {
     /// The record.
     pub record: KeyframeRecord,
-    /// RGB8, the record's size.
+    /// RGB8, the record's size; empty (0×0) when only the depth was read
+    /// ([`ArchivedRun::load_depth`]).
     pub color: ColorImage,
     /// Depth units (0 = none), the record's size.
     pub depth: DepthImage,

@@ -13,6 +13,7 @@ use super::{
     ArchiveError, KeyframeImages, KeyframeRecord, RunManifest, check_name, io, read_manifest, run_dir,
 };
 use crate::codec::{decode_jpeg, decode_png16};
+use crate::images::ColorImage;
 
 /// A run read back from the archive.
 #[derive(Debug, Clone)]
@@ -70,23 +71,48 @@ impl ArchivedRun {
 
     /// Decodes keyframe `index` from disk (use an [`ImageCache`] to avoid doing it twice).
     pub fn load(&self, index: u32) -> Result<KeyframeImages, ArchiveError> {
+        self.load_parts(index, true)
+    }
+
+    /// Decodes only the depth of keyframe `index`: the colour stays empty (0×0). The
+    /// geometric prefilter reads nothing else, and the JPEG is the larger cost of a keyframe.
+    pub fn load_depth(&self, index: u32) -> Result<KeyframeImages, ArchiveError> {
+        self.load_parts(index, false)
+    }
+
+    fn load_parts(&self, index: u32, with_color: bool) -> Result<KeyframeImages, ArchiveError> {
         let record =
             self.record(index).cloned().ok_or_else(|| ArchiveError::NotFound(format!("keyframe {index}")))?;
         let name = format!("{:06}", index);
-        let jpg_path = self.dir.join("kf").join(format!("{name}.jpg"));
         let png_path = self.dir.join("kf").join(format!("{name}.png"));
-        let jpg = fs::read(&jpg_path).map_err(io(&jpg_path))?;
         let png = fs::read(&png_path).map_err(io(&png_path))?;
-        let color =
-            decode_jpeg(&jpg).map_err(|source| ArchiveError::Codec { path: jpg_path.clone(), source })?;
         let depth =
             decode_png16(&png).map_err(|source| ArchiveError::Codec { path: png_path.clone(), source })?;
-        let ((w, h), (dw, dh)) = (color.dimensions(), depth.dimensions());
-        if (w, h) != (record.width_px, record.height_px) || (dw, dh) != (w, h) {
+        let (dw, dh) = depth.dimensions();
+        let color = if with_color {
+            let jpg_path = self.dir.join("kf").join(format!("{name}.jpg"));
+            let jpg = fs::read(&jpg_path).map_err(io(&jpg_path))?;
+            let color =
+                decode_jpeg(&jpg).map_err(|source| ArchiveError::Codec { path: jpg_path.clone(), source })?;
+            let (w, h) = color.dimensions();
+            if (w, h) != (record.width_px, record.height_px) {
+                return Err(ArchiveError::Format {
+                    path: jpg_path,
+                    detail: format!(
+                        "colour is {w}×{h}, the index says {}×{}",
+                        record.width_px, record.height_px
+                    ),
+                });
+            }
+            color
+        } else {
+            ColorImage::new(0, 0)
+        };
+        if (dw, dh) != (record.width_px, record.height_px) {
             return Err(ArchiveError::Format {
-                path: jpg_path,
+                path: png_path,
                 detail: format!(
-                    "images are {w}×{h} and {dw}×{dh}, the index says {}×{}",
+                    "depth is {dw}×{dh}, the index says {}×{}",
                     record.width_px, record.height_px
                 ),
             });
@@ -101,11 +127,14 @@ impl ArchivedRun {
 }
 
 /// Decoded keyframes kept in memory, bounded in bytes; the least recently used goes first.
+/// A keyframe is held either whole ([`ImageCache::get`]) or as its depth alone
+/// ([`ImageCache::get_depth`]), never both: asking for the whole of a depth-only entry replaces it.
 #[derive(Debug)]
 pub struct ImageCache {
     capacity_bytes: u64,
     used: u64,
-    map: HashMap<(u64, u32), Arc<KeyframeImages>>,
+    /// By (run id, keyframe index): the images, and whether the colour was decoded.
+    map: HashMap<(u64, u32), (Arc<KeyframeImages>, bool)>,
     order: VecDeque<(u64, u32)>,
     /// Lookups answered from memory.
     pub hits: u64,
@@ -129,30 +158,50 @@ impl ImageCache {
         }
     }
 
-    /// Keyframe `index` of `run`, decoded once and then served from memory.
+    /// Keyframe `index` of `run`, colour and depth, decoded once and then served from memory.
     pub fn get(&mut self, run: &ArchivedRun, index: u32) -> Result<Arc<KeyframeImages>, ArchiveError> {
+        self.lookup(run, index, true)
+    }
+
+    /// The depth of keyframe `index` of `run` (the colour may be empty): served from a whole
+    /// entry when one is held, else decoded without the colour.
+    pub fn get_depth(&mut self, run: &ArchivedRun, index: u32) -> Result<Arc<KeyframeImages>, ArchiveError> {
+        self.lookup(run, index, false)
+    }
+
+    fn lookup(
+        &mut self,
+        run: &ArchivedRun,
+        index: u32,
+        need_color: bool,
+    ) -> Result<Arc<KeyframeImages>, ArchiveError> {
         let key = (run.manifest.run_id, index);
-        if let Some(img) = self.map.get(&key).cloned() {
-            self.hits += 1;
+        if let Some((img, whole)) = self.map.get(&key).cloned() {
             if let Some(pos) = self.order.iter().position(|k| *k == key) {
                 self.order.remove(pos);
             }
-            self.order.push_back(key);
-            return Ok(img);
+            if whole || !need_color {
+                self.hits += 1;
+                self.order.push_back(key);
+                return Ok(img);
+            }
+            // Held as depth only: replaced by the whole keyframe.
+            self.map.remove(&key);
+            self.used = self.used.saturating_sub(img.bytes());
         }
         self.misses += 1;
-        let img = Arc::new(run.load(index)?);
+        let img = Arc::new(if need_color { run.load(index)? } else { run.load_depth(index)? });
         let bytes = img.bytes();
         while self.used + bytes > self.capacity_bytes && !self.order.is_empty() {
             if let Some(old) = self.order.pop_front()
-                && let Some(o) = self.map.remove(&old)
+                && let Some((o, _)) = self.map.remove(&old)
             {
                 self.used = self.used.saturating_sub(o.bytes());
                 self.evicted += 1;
             }
         }
         self.used += bytes;
-        self.map.insert(key, img.clone());
+        self.map.insert(key, (img.clone(), need_color));
         self.order.push_back(key);
         Ok(img)
     }

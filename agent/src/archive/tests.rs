@@ -76,6 +76,39 @@ fn a_run_is_written_read_back_and_survives_a_torn_index_line() {
 }
 
 #[test]
+fn the_prefilter_s_depth_only_reads_skip_the_colour_and_a_whole_read_replaces_them() {
+    let tmp = tempdir();
+    let cfg = ArchiveConfig { data_dir: tmp.clone(), ..ArchiveConfig::default() };
+    let w = ArchiveWriter::start(&cfg, manifest("lab-baseline-1", RunKind::Baseline, 1)).unwrap();
+    for i in 0..3 {
+        assert!(w.offer(Arc::new(geometry(i)), 7, 100 + u64::from(i), 0));
+    }
+    w.finish(99).unwrap();
+    let run = ArchivedRun::open(&tmp, "lab", "lab-baseline-1").unwrap();
+    let whole = run.load(1).unwrap();
+    let depth = run.load_depth(1).unwrap();
+    assert_eq!(depth.depth, whole.depth, "the same depth, pixel for pixel");
+    assert_eq!(depth.record, whole.record);
+    assert_eq!(depth.color.dimensions(), (0, 0), "the colour is not decoded");
+    assert!(depth.bytes() < whole.bytes());
+    // A JPEG that does not decode fails a whole read, not a depth-only one.
+    fs::write(tmp.join("sites/lab/lab-baseline-1/kf/000002.jpg"), b"not a jpeg").unwrap();
+    assert!(matches!(run.load(2), Err(ArchiveError::Codec { .. })));
+    assert_eq!(run.load_depth(2).unwrap().depth, geometry(2).depth);
+
+    let mut cache = ImageCache::new(whole.bytes() * 8);
+    assert_eq!(cache.get_depth(&run, 0).unwrap().color.dimensions(), (0, 0));
+    assert_eq!(cache.fill().0, depth.bytes());
+    // The whole keyframe replaces its depth-only entry instead of holding the depth twice.
+    assert_eq!(cache.get(&run, 0).unwrap().color.dimensions(), (32, 24));
+    assert_eq!(cache.fill().0, whole.bytes());
+    // A whole entry answers a depth-only lookup.
+    assert_eq!(cache.get_depth(&run, 0).unwrap().color.dimensions(), (32, 24));
+    assert_eq!((cache.hits, cache.misses), (1, 2));
+    let _ = fs::remove_dir_all(&tmp);
+}
+
+#[test]
 fn the_disk_budget_deletes_old_patrols_never_baselines() {
     let tmp = tempdir();
     let one = {

@@ -290,7 +290,8 @@ pub fn assess(case: ClusterCase<'_>, src: &mut Sources<'_>, cfg: &ChangeConfig) 
     used_baseline.truncate(p.max_keyframes);
     let mut depth_images = Vec::new();
     for &k in &used_baseline {
-        match src.cache.get(src.baseline, k) {
+        // The prefilter reads depth only: the colour is not decoded for it.
+        match src.cache.get_depth(src.baseline, k) {
             Ok(img) => depth_images.push(img),
             Err(_) => image_errors += 1,
         }
