@@ -25,6 +25,7 @@ const AGENT_LAYERS: &[&str] = &[
     "notify",
     "doorbell",
     "clock",
+    "memory",
     "control",
     // The pipeline, in the order data flows.
     "ingest",
