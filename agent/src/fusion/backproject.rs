@@ -42,9 +42,15 @@ pub struct BackprojectConfig {
 }
 
 impl Default for BackprojectConfig {
-    /// The `[fusion]` defaults.
     fn default() -> Self {
-        crate::fusion::FusionConfig::default().backproject()
+        Self {
+            likelihood_threshold: 0.5,
+            min_depth_m: 0.3,
+            max_depth_m: 5.0,
+            depth_edge_rel: 0.05,
+            foreground_block_px: 8,
+            behind_foreground_rel: 0.1,
+        }
     }
 }
 
