@@ -140,69 +140,67 @@ pub fn backproject_at(
     // Masks are mostly empty: whole blocks at or below the threshold are skipped at once.
     const BLOCK: usize = 32;
     let depth = kf.depth.as_raw();
-    let fb = cfg.foreground_block_px as usize;
-    let (bw, bh) = if fb > 0 { (mw.div_ceil(fb), mh.div_ceil(fb)) } else { (0, 0) };
-    // Per block of mask pixels, the nearest candidate depth.
-    let mut block_min = vec![u16::MAX; bw * bh];
-    // Candidates: mask pixels above the threshold with a valid depth, not on a depth edge
-    // (mask column, mask row, depth, likelihood byte).
-    let mut cand: Vec<(u32, u32, u16, u8)> = Vec::new();
-    for mv in 0..mh {
-        let v = (2 * mv + 1) * h / (2 * mh);
-        let row = &mask[mv * mw..(mv + 1) * mw];
-        let depth_row = &depth[v * w..(v + 1) * w];
-        for (b, block) in row.chunks(BLOCK).enumerate() {
-            if block.iter().fold(0u8, |m, &x| m.max(x)) <= threshold {
-                continue;
-            }
-            for (k, &l) in block.iter().enumerate() {
-                if l <= threshold {
+    // Calls `f(mu, mv, u, v, d, z, l)` for every mask pixel above the threshold with a valid
+    // depth that is not on a depth edge.
+    let candidates = |f: &mut dyn FnMut(usize, usize, usize, usize, u16, f64, u8)| {
+        for mv in 0..mh {
+            let v = (2 * mv + 1) * h / (2 * mh);
+            let row = &mask[mv * mw..(mv + 1) * mw];
+            let depth_row = &depth[v * w..(v + 1) * w];
+            for (b, block) in row.chunks(BLOCK).enumerate() {
+                if block.iter().fold(0u8, |m, &x| m.max(x)) <= threshold {
                     continue;
                 }
-                let mu = b * BLOCK + k;
-                let Some(&(u, _)) = cols.get(mu) else { continue };
-                let d = depth_row[u];
-                if cfg.valid(d, kf.depth_m_per_unit).is_none()
-                    || (cfg.depth_edge_rel > 0.0 && on_depth_edge(depth, w, h, u, v, d, cfg.depth_edge_rel))
-                {
-                    continue;
+                for (k, &l) in block.iter().enumerate() {
+                    if l <= threshold {
+                        continue;
+                    }
+                    let mu = b * BLOCK + k;
+                    let Some(&(u, _)) = cols.get(mu) else { continue };
+                    let d = depth_row[u];
+                    let Some(z) = cfg.valid(d, kf.depth_m_per_unit) else { continue };
+                    if cfg.depth_edge_rel > 0.0 && on_depth_edge(depth, w, h, u, v, d, cfg.depth_edge_rel) {
+                        continue;
+                    }
+                    f(mu, mv, u, v, d, z, l);
                 }
-                if let (Some(bx), Some(by)) = (mu.checked_div(fb), mv.checked_div(fb)) {
-                    let m = &mut block_min[by * bw + bx];
-                    *m = (*m).min(d);
-                }
-                cand.push((mu as u32, mv as u32, d, l));
             }
         }
-    }
-    // The local foreground: the minimum over each block and its 8 neighbours.
-    let mut near = vec![u16::MAX; bw * bh];
-    for by in 0..bh {
-        for bx in 0..bw {
-            let mut m = u16::MAX;
-            for y in by.saturating_sub(1)..=(by + 1).min(bh - 1) {
-                for x in bx.saturating_sub(1)..=(bx + 1).min(bw - 1) {
-                    m = m.min(block_min[y * bw + x]);
+    };
+    // The local foreground: per block of mask pixels, the nearest candidate depth, then the
+    // minimum over each block and its 8 neighbours.
+    let fb = cfg.foreground_block_px as usize;
+    let (bw, bh) = if fb > 0 { (mw.div_ceil(fb), mh.div_ceil(fb)) } else { (0, 0) };
+    let mut near = Vec::new();
+    if fb > 0 {
+        let mut block_min = vec![u16::MAX; bw * bh];
+        candidates(&mut |mu, mv, _, _, d, _, _| {
+            let i = (mv / fb) * bw + mu / fb;
+            block_min[i] = block_min[i].min(d);
+        });
+        near = vec![u16::MAX; bw * bh];
+        for by in 0..bh {
+            for bx in 0..bw {
+                let mut m = u16::MAX;
+                for y in by.saturating_sub(1)..=(by + 1).min(bh - 1) {
+                    for x in bx.saturating_sub(1)..=(bx + 1).min(bw - 1) {
+                        m = m.min(block_min[y * bw + x]);
+                    }
                 }
+                near[by * bw + bx] = m;
             }
-            near[by * bw + bx] = m;
         }
     }
     let behind = 1.0 + cfg.behind_foreground_rel;
-    out.reserve(cand.len());
-    for (mu, mv, d, l) in cand {
-        let (mu, mv) = (mu as usize, mv as usize);
-        if let (Some(bx), Some(by)) = (mu.checked_div(fb), mv.checked_div(fb))
-            && f64::from(d) > behind * f64::from(near[by * bw + bx])
-        {
-            continue;
+    candidates(&mut |mu, mv, u, v, d, z, l| {
+        if fb > 0 && f64::from(d) > behind * f64::from(near[(mv / fb) * bw + mu / fb]) {
+            return;
         }
-        let v = (2 * mv + 1) * h / (2 * mh);
-        let z = f64::from(d) * kf.depth_m_per_unit;
         let (xn, yn) = (cols[mu].1, (v as f64 - cy_px) / fy_px);
+        debug_assert_eq!(cols[mu].0, u);
         let p = world_from_cam.transform_point3(DVec3::new(xn * z, yn * z, z));
         out.push((p.to_array(), f32::from(l) / 255.0));
-    }
+    });
 }
 
 #[cfg(test)]
