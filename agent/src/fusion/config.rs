@@ -13,15 +13,6 @@ pub struct FusionConfig {
     pub min_depth_m: f64,
     /// Farthest depth used, metres (depth noise grows with range).
     pub max_depth_m: f64,
-    /// Depth-edge rule: a mask pixel whose 3×3 neighbourhood's valid depths span more than
-    /// this fraction of its depth is not fused; 0 = off.
-    pub depth_edge_rel: f64,
-    /// Behind-the-foreground rule: a mask pixel more than `behind_foreground_rel` beyond the
-    /// nearest candidate of its block of `foreground_block_px` mask pixels and the 8 around it
-    /// is not fused; 0 = off.
-    pub foreground_block_px: u32,
-    /// See `foreground_block_px`.
-    pub behind_foreground_rel: f64,
     /// Voxel edge, metres.
     pub voxel_m: f64,
     /// DBSCAN neighbourhood radius over voxel positions, metres.
@@ -57,9 +48,6 @@ impl Default for FusionConfig {
             likelihood_threshold: 0.5,
             min_depth_m: 0.3,
             max_depth_m: 5.0,
-            depth_edge_rel: 0.05,
-            foreground_block_px: 8,
-            behind_foreground_rel: 0.1,
             voxel_m: 0.025,
             dbscan_eps_m: 0.06,
             dbscan_min_points: 5,
@@ -78,18 +66,6 @@ impl Default for FusionConfig {
 }
 
 impl FusionConfig {
-    /// The back-projection rules of this configuration.
-    pub fn backproject(&self) -> crate::fusion::backproject::BackprojectConfig {
-        crate::fusion::backproject::BackprojectConfig {
-            likelihood_threshold: self.likelihood_threshold,
-            min_depth_m: self.min_depth_m,
-            max_depth_m: self.max_depth_m,
-            depth_edge_rel: self.depth_edge_rel,
-            foreground_block_px: self.foreground_block_px,
-            behind_foreground_rel: self.behind_foreground_rel,
-        }
-    }
-
     /// Checks value ranges that serde cannot; the message names the key.
     pub fn validate(&self) -> Result<(), String> {
         if !(self.likelihood_threshold > 0.0 && self.likelihood_threshold < 1.0) {
@@ -97,15 +73,6 @@ impl FusionConfig {
         }
         if !(self.min_depth_m >= 0.0 && self.max_depth_m > self.min_depth_m && self.max_depth_m.is_finite()) {
             return Err(String::from("fusion.min_depth_m must be >= 0 and below a finite max_depth_m"));
-        }
-        let rel_ok = |x: f64| x >= 0.0 && x.is_finite();
-        if !rel_ok(self.depth_edge_rel)
-            || !rel_ok(self.behind_foreground_rel)
-            || self.foreground_block_px > 256
-        {
-            return Err(String::from(
-                "fusion.depth_edge_rel and behind_foreground_rel must be >= 0, foreground_block_px in 0..=256",
-            ));
         }
         if !(self.voxel_m >= 0.001 && self.voxel_m <= 1.0) {
             return Err(String::from("fusion.voxel_m must be in [0.001, 1]"));

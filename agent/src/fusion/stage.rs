@@ -17,7 +17,7 @@ use ipc_types::{ClusterStatus, CounterEntry, DetectionHeader, QueryFill, QuerySe
 use tracing::debug;
 
 use super::FusionConfig;
-use super::backproject::backproject_at;
+use super::backproject::{BackprojectConfig, backproject_at};
 use super::join::{Join, JoinConfig, JoinReject, Joined};
 use super::views::{KeyframeStore, View};
 use super::voxel::{ClusterSummary, VoxelConfig, VoxelMap};
@@ -143,7 +143,11 @@ impl FusionStage {
     pub fn fuse_joined(&mut self, joined: &Joined, header: &DetectionHeader, payload: &[u8]) -> usize {
         let (mw, mh) = (header.mask_width_px, header.mask_height_px);
         let mask_len = mw as usize * mh as usize;
-        let bp = self.cfg.backproject();
+        let bp = BackprojectConfig {
+            likelihood_threshold: self.cfg.likelihood_threshold,
+            min_depth_m: self.cfg.min_depth_m,
+            max_depth_m: self.cfg.max_depth_m,
+        };
         let kf = joined.keyframe.keyframe_index;
         // Each query's map is independent: split the queries over the worker threads (the
         // mission thread is one of them), each with its own scratch buffer.

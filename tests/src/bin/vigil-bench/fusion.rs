@@ -33,7 +33,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use agent::fusion::FusionConfig;
-use agent::fusion::FusionStage;
+use agent::fusion::{BackprojectConfig, FusionStage};
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use ipc_types::{DetectionHeader, QuerySet};
@@ -210,7 +210,11 @@ fn fuse(args: &FusionArgs, work: &WorkDir) -> Result<(Measured, Vec<AgreementFil
     let queries = QuerySet::new(1, &QUERIES).context("building the query set")?;
     let mut stage = FusionStage::new(config.clone());
     stage.set_queries(&queries);
-    let bp = config.backproject();
+    let bp = BackprojectConfig {
+        likelihood_threshold: config.likelihood_threshold,
+        min_depth_m: config.min_depth_m,
+        max_depth_m: config.max_depth_m,
+    };
     eprintln!(
         "fusion: aisle {:.0} m, {} boxes, {} keyframes at {}×{}, {} queries, masks at full resolution",
         scene.length_m,
